@@ -1,0 +1,310 @@
+"""Typed configuration.
+
+Every parameter of the method is named exactly once, here, with its unit and
+a pointer to the section of Modayil & Kuipers, *Towards Bootstrap Learning for
+Object Discovery* that defines it. ``configs/default.yaml`` mirrors these
+defaults. Unknown keys, wrong types and out-of-range values are rejected with
+a :class:`ConfigError` that names the file and the dotted key.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+
+class ConfigError(ValueError):
+    """A configuration file or override is invalid."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+# --------------------------------------------------------------------- sensor
+class SensorConfig(_Section):
+    """How readings are turned into valid returns."""
+
+    min_range_m: float = Field(0.05, ge=0.0, description="Readings at or below this are invalid.")
+    max_range_m: float | None = Field(
+        None, gt=0.0, description="Override of the log's max range; readings at or beyond it are no-return."
+    )
+
+
+# ----------------------------------------------------------------------- SLAM
+class MatcherConfig(_Section):
+    """Scan-to-local-map matching (front end)."""
+
+    name: Literal["correlative", "icp"] = Field(
+        "correlative",
+        description="'correlative': multi-resolution correlative search refined by point-to-line ICP; "
+        "'icp': point-to-line ICP from the prior alone.",
+    )
+    search_xy_m: float = Field(0.3, gt=0.0, description="Half-width of the correlative search window.")
+    search_theta_deg: float = Field(10.0, gt=0.0, le=180.0, description="Half-width of the rotation search.")
+    coarse_resolution_m: float = Field(0.1, gt=0.0, description="Cell size of the coarse correlative level.")
+    fine_resolution_m: float = Field(0.025, gt=0.0, description="Cell size of the fine correlative level.")
+    angle_step_deg: float = Field(0.5, gt=0.0, description="Rotation step of the correlative search.")
+    icp_iterations: int = Field(20, ge=1, le=200)
+    icp_max_correspondence_m: float = Field(0.3, gt=0.0)
+    point_sigma_m: float = Field(0.03, gt=0.0, description="Range noise used for the match covariance.")
+    min_score: float = Field(0.35, ge=0.0, le=1.0, description="Below this inlier fraction a match failed.")
+    voxel_m: float = Field(0.05, gt=0.0, description="Scan points are thinned to one per voxel before matching.")
+    local_map_keyframes: int = Field(12, ge=1, description="Keyframes that make the local map matched against.")
+
+
+class KeyframeConfig(_Section):
+    distance_m: float = Field(0.25, gt=0.0)
+    rotation_deg: float = Field(10.0, gt=0.0)
+    interval_s: float = Field(5.0, gt=0.0)
+
+
+class MotionPriorConfig(_Section):
+    """Odometry noise, or the prior used when a log has no odometry."""
+
+    odom_xy_sigma_m: float = Field(0.05, gt=0.0, description="Per metre travelled plus a floor of 1 cm.")
+    odom_theta_sigma_deg: float = Field(3.0, gt=0.0, description="Per radian turned plus a floor of 0.5°.")
+    model: Literal["constant_velocity", "stationary"] = Field(
+        "constant_velocity", description="Initial guess for logs without odometry."
+    )
+
+
+class GraphConfig(_Section):
+    """The GTSAM pose graph (back end)."""
+
+    prior_xy_sigma_m: float = Field(0.01, gt=0.0)
+    prior_theta_sigma_deg: float = Field(0.1, gt=0.0)
+    isam2_relinearize_threshold: float = Field(0.01, gt=0.0)
+    final_batch: bool = Field(True, description="Run batch Levenberg–Marquardt when the log ends.")
+
+
+class LoopClosureConfig(_Section):
+    enabled: bool = True
+    min_keyframe_gap: int = Field(30, ge=1, description="Closures only to keyframes this many keyframes older.")
+    search_sigma: float = Field(3.0, gt=0.0, description="Search window = this many marginal σ.")
+    min_search_radius_m: float = Field(1.0, gt=0.0)
+    max_search_radius_m: float = Field(8.0, gt=0.0)
+    max_candidates: int = Field(3, ge=1, description="Candidates matched per keyframe at most.")
+    submap_keyframes: int = Field(10, ge=1, description="Keyframes either side that form a candidate's map.")
+    min_score: float = Field(0.55, ge=0.0, le=1.0)
+    robust_kernel: Literal["cauchy", "huber", "dcs"] = "cauchy"
+    robust_kernel_width: float = Field(1.0, gt=0.0)
+    verification: Literal["consistency", "none"] = Field(
+        "consistency", description="Accept a closure only when a second one agrees with it."
+    )
+    consistency_xy_m: float = Field(0.3, gt=0.0)
+    consistency_theta_deg: float = Field(3.0, gt=0.0)
+    every_n_keyframes: int = Field(1, ge=1, description="Search for closures at every n-th keyframe.")
+
+
+class GridConfig(_Section):
+    """Occupancy grid and the paper's transient/permanent cell labels (section Individuation)."""
+
+    resolution_m: float = Field(0.05, gt=0.0)
+    log_odds_occupied: float = Field(0.85, gt=0.0)
+    log_odds_free: float = Field(-0.4, lt=0.0)
+    log_odds_min: float = Field(-4.0, lt=0.0)
+    log_odds_max: float = Field(4.0, gt=0.0)
+    unoccupied_probability: float = Field(
+        0.2, gt=0.0, lt=0.5, description="A cell whose probability falls below this has been 'unoccupied' (paper "
+        "§Individuation leaves it open); it becomes transient for good."
+    )
+    occupied_probability: float = Field(0.65, gt=0.5, lt=1.0, description="map.pgm 'occupied' threshold.")
+    max_range_clear_m: float = Field(8.0, gt=0.0, description="No-return beams clear free space up to this.")
+    neighbour_rule: bool = Field(
+        True, description="Footnote 1: a cell turns transient only if its 8 neighbours are unoccupied too."
+    )
+    submap_keyframes: int = Field(20, ge=1, description="Keyframes per submap; the grid is re-composed from them.")
+
+
+class SlamConfig(_Section):
+    matcher: MatcherConfig = MatcherConfig()
+    keyframes: KeyframeConfig = KeyframeConfig()
+    motion: MotionPriorConfig = MotionPriorConfig()
+    graph: GraphConfig = GraphConfig()
+    loop_closure: LoopClosureConfig = LoopClosureConfig()
+    use_odometry: bool = Field(True, description="Use the log's odometry when it has some.")
+
+
+# ------------------------------------------------------------------- objects
+class IndividuationConfig(_Section):
+    delta_I_m: float = Field(0.5, gt=0.0, description="δ_I: two dynamic endpoints are close below this (paper §Individuation).")
+
+
+class SmoothingConfig(_Section):
+    enabled: bool = Field(False, description="Constant-velocity Kalman filter per tracker (filterpy).")
+    measurement_sigma_m: float = Field(0.1, gt=0.0)
+    acceleration_sigma_mps2: float = Field(1.0, gt=0.0)
+    rts_offline: bool = Field(True, description="RTS-smooth each finished track.")
+    predict_in_dS: bool = Field(False, description="Use the filter's prediction instead of the raw centre in d_S.")
+
+
+class TrackingConfig(_Section):
+    tracker: Literal["unique_clear_successor", "kalman_gated"] = Field(
+        "unique_clear_successor", description="The paper's tracker, or one gated by a Kalman prediction."
+    )
+    delta_T_m: float = Field(1.0, gt=0.0, description="δ_T: a successor must be closer than this in d_S (paper §Tracking).")
+    delta_R_m: float = Field(0.01, ge=0.0, description="δ_R: every rival must be farther by this margin (paper §Tracking).")
+    missing_frames_tolerated: int = Field(2, ge=0, description="Paper §Tracking: two missing frames tolerated, the third ends.")
+    new_track_min_points: int = Field(3, ge=1, description="A 'large' unexplained snapshot (paper leaves it open).")
+    moving_window_s: float = Field(1.0, gt=0.0)
+    moving_displacement_m: float = Field(0.3, gt=0.0, description="Displacement over the window that makes a tracker moving.")
+    gate_sigma: float = Field(3.0, gt=0.0, description="kalman_gated: Mahalanobis gate on the prediction.")
+    smoothing: SmoothingConfig = SmoothingConfig()
+
+
+class ShapeConfig(_Section):
+    delta_M: float = Field(0.5, ge=0.0, le=1.0, description="δ_M: d_D above this means the object moved (paper §Image Description).")
+    delta_N: float = Field(0.1, ge=0.0, le=1.0, description="δ_N: d_D at least this from every model snapshot is distinctive (paper §Image Description).")
+    epsilon_m: float = Field(0.1, gt=0.0, description="ε of d_D: distance at which a point counts as fully unexplained (paper leaves it open).")
+    pose_buckets: int = Field(6, ge=1, description="Paper footnote 3: six 60° bearing buckets make a model complete.")
+    align_with_slam: bool = Field(True, description="Re-project snapshots with optimized poses and refine them by ICP in a small GTSAM graph.")
+    max_model_snapshots: int = Field(60, ge=1)
+    entropy_bins_m: float = Field(0.05, gt=0.0, description="Bin width of the x-projection histogram for the standard shape image.")
+
+
+class CategorizationConfig(_Section):
+    delta_C: float = Field(0.33, ge=0.0, le=1.0, description="δ_C: category distance threshold (paper §Categorization).")
+
+
+class ObjectsConfig(_Section):
+    enabled: bool = True
+    individuation: IndividuationConfig = IndividuationConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    shape: ShapeConfig = ShapeConfig()
+    categorization: CategorizationConfig = CategorizationConfig()
+
+
+# -------------------------------------------------------------------- output
+class OutputConfig(_Section):
+    map: bool = True
+    graph: bool = True
+    tracks: bool = True
+    progress: bool = True
+
+
+class Config(_Section):
+    sensor: SensorConfig = SensorConfig()
+    slam: SlamConfig = SlamConfig()
+    grid: GridConfig = GridConfig()
+    objects: ObjectsConfig = ObjectsConfig()
+    output: OutputConfig = OutputConfig()
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json")
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def digest(self) -> str:
+        """A stable hash of the effective configuration."""
+        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------- loading
+def _describe(err: dict) -> str:
+    kind = err.get("type", "")
+    ctx = err.get("ctx") or {}
+    if kind == "extra_forbidden":
+        return "unknown key"
+    if kind == "literal_error":
+        return f"expected one of {ctx.get('expected', '')}"
+    for bound, word in (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤")):
+        if bound in ctx:
+            return f"{err.get('msg', '')} (allowed: {word} {ctx[bound]})"
+    return err.get("msg", kind)
+
+
+def _format_errors(source: str, exc: ValidationError) -> str:
+    lines = []
+    for err in exc.errors():
+        key = ".".join(str(p) for p in err.get("loc", ()))
+        got = err.get("input")
+        shown = "" if isinstance(got, dict) else f", got {got!r}"
+        lines.append(f"{source}: {key}: {_describe(err)}{shown}")
+    return "\n".join(lines)
+
+
+def _parse_value(text: str) -> Any:
+    """An override value is read as YAML so numbers, booleans and null work."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def _set_dotted(tree: dict, dotted: str, value: Any, source: str) -> None:
+    parts = dotted.split(".")
+    node = tree
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"{source}: {dotted}: '{part}' is a value, not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def parse_overrides(overrides: list[str] | tuple[str, ...]) -> dict:
+    tree: dict = {}
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        key, _, value = item.partition("=")
+        key = key.strip()
+        if not key:
+            raise ConfigError(f"--set {item!r}: empty key")
+        _set_dotted(tree, key, _parse_value(value), f"--set {item}")
+    return tree
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def read_yaml(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}{where}: not valid YAML: {getattr(exc, 'problem', exc)}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of sections at the top level, got {type(data).__name__}")
+    return data
+
+
+def validate(tree: dict, source: str = "config") -> Config:
+    try:
+        return Config.model_validate(tree)
+    except ValidationError as exc:
+        raise ConfigError(_format_errors(source, exc)) from None
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Load a YAML config (or the defaults) and apply ``section.key=value`` overrides."""
+    tree = read_yaml(path) if path is not None else {}
+    source = str(path) if path is not None else "defaults"
+    validate(tree, source)  # report file errors against the file, before overrides mix in
+    if overrides:
+        tree = _merge(tree, parse_overrides(overrides))
+        source = f"{source} + --set"
+    return validate(tree, source)

@@ -1,0 +1,334 @@
+"""Small frozen value types shared by every stage.
+
+Data flows one way: a reader yields :class:`Scan`; SLAM turns it into a
+:class:`LocalizedScan`; the object stages turn that into snapshots and track
+states. Arrays inside these types are never modified after construction (they
+are made read-only), so a value can be handed to any stage safely.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _frozen(a: np.ndarray | None, dtype=np.float64) -> np.ndarray | None:
+    if a is None:
+        return None
+    out = np.ascontiguousarray(a, dtype=dtype)
+    if out is a and a.flags.writeable:
+        out = out.copy()
+    out.flags.writeable = False
+    return out
+
+
+def wrap_angle(theta):
+    """Wrap an angle (or array of angles) into [-pi, pi)."""
+    return (np.asarray(theta) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """A rigid 2D pose (x, y in metres, theta in radians), the SE(2) element
+    that maps points of its local frame into its parent frame."""
+
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+
+    @classmethod
+    def from_array(cls, a) -> "Pose":
+        return cls(float(a[0]), float(a[1]), float(a[2]))
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta])
+
+    def matrix(self) -> np.ndarray:
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return np.array([[c, -s, self.x], [s, c, self.y], [0.0, 0.0, 1.0]])
+
+    def compose(self, other: "Pose") -> "Pose":
+        """self ∘ other: `other` expressed in self's frame, lifted to the parent."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return Pose(
+            self.x + c * other.x - s * other.y,
+            self.y + s * other.x + c * other.y,
+            float(wrap_angle(self.theta + other.theta)),
+        )
+
+    def inverse(self) -> "Pose":
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return Pose(-c * self.x - s * self.y, s * self.x - c * self.y, float(wrap_angle(-self.theta)))
+
+    def between(self, other: "Pose") -> "Pose":
+        """The pose of `other` in self's frame: self⁻¹ ∘ other."""
+        return self.inverse().compose(other)
+
+    def transform(self, points: np.ndarray) -> np.ndarray:
+        """Map an (N, 2) array of local points into the parent frame."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        out = np.empty_like(points)
+        out[:, 0] = c * points[:, 0] - s * points[:, 1] + self.x
+        out[:, 1] = s * points[:, 0] + c * points[:, 1] + self.y
+        return out
+
+    def translation_norm(self) -> float:
+        return math.hypot(self.x, self.y)
+
+
+@dataclass(frozen=True, eq=False)
+class Scan:
+    """One sweep of a 2D laser rangefinder.
+
+    Beam ``i`` points along ``angles[i]`` (radians, sensor frame, x forward,
+    counter-clockwise positive) and measured ``ranges[i]`` metres.
+
+    ``valid[i]`` is true only for a real return strictly inside
+    (``min_range``, ``max_range``) and finite. ``no_return[i]`` is true for a
+    beam that saw nothing within ``max_range`` (a max-range reading or +inf):
+    it is evidence of free space along the beam but never an obstacle. NaN,
+    negative and too-short readings are neither.
+
+    ``odometry`` is the robot base pose in the odometry frame at ``stamp``
+    (None when the log has none); ``sensor_offset`` is the laser pose on the
+    robot base. ``logged_pose`` is the sensor pose the log itself states
+    (e.g. a GMapping-corrected CARMEN log), kept for evaluation only.
+    """
+
+    stamp: float
+    angles: np.ndarray
+    ranges: np.ndarray
+    valid: np.ndarray
+    no_return: np.ndarray
+    max_range: float
+    min_range: float = 0.0
+    odometry: Pose | None = None
+    sensor_offset: Pose = field(default_factory=Pose)
+    logged_pose: Pose | None = None
+    index: int = 0
+    sensor_stamp: float | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.ranges)
+        for name in ("angles", "ranges"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        for name in ("valid", "no_return"):
+            object.__setattr__(self, name, _frozen(getattr(self, name), dtype=bool))
+        for name in ("angles", "valid", "no_return"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"Scan.{name} has {len(getattr(self, name))} entries, ranges has {n}")
+
+    @classmethod
+    def from_ranges(
+        cls,
+        stamp: float,
+        ranges,
+        angle_min: float,
+        angle_increment: float,
+        max_range: float,
+        min_range: float = 0.0,
+        **kwargs,
+    ) -> "Scan":
+        """Build a scan from raw ranges, classifying each beam (see class doc).
+
+        A reading at or above ``max_range`` (within 1 mm, as loggers round it)
+        or +inf is a no-return beam."""
+        r = np.asarray(ranges, dtype=np.float64)
+        angles = angle_min + angle_increment * np.arange(len(r))
+        with np.errstate(invalid="ignore"):
+            no_return = (r >= max_range - 1e-3) | np.isposinf(r)
+            valid = np.isfinite(r) & (r > min_range) & ~no_return
+        return cls(stamp, angles, r, valid, no_return, float(max_range), float(min_range), **kwargs)
+
+    @property
+    def num_beams(self) -> int:
+        return len(self.ranges)
+
+    @property
+    def field_of_view(self) -> float:
+        """Angular span in radians, including one beam's width."""
+        if self.num_beams < 2:
+            return 0.0
+        return float(abs(self.angles[-1] - self.angles[0]) * self.num_beams / (self.num_beams - 1))
+
+    def points(self) -> np.ndarray:
+        """(N_valid, 2) endpoints of the valid beams in the sensor frame."""
+        r = self.ranges[self.valid]
+        a = self.angles[self.valid]
+        return np.column_stack((r * np.cos(a), r * np.sin(a)))
+
+    def free_points(self, limit: float) -> np.ndarray:
+        """(K, 2) points at ``min(limit, max_range)`` along the no-return beams."""
+        d = min(limit, self.max_range)
+        a = self.angles[self.no_return]
+        return np.column_stack((d * np.cos(a), d * np.sin(a)))
+
+    def sensor_odometry(self) -> Pose | None:
+        """Odometry of the sensor itself (robot odometry ∘ sensor offset)."""
+        return None if self.odometry is None else self.odometry.compose(self.sensor_offset)
+
+
+class ReadingLabel(enum.IntEnum):
+    """The paper's label of one range reading (section Individuation)."""
+
+    STATIC = 0  # endpoint in a permanent cell
+    DYNAMIC = 1  # endpoint in a transient cell
+    UNLABELLED = 2  # endpoint in an unknown cell or the footnote-1 rim
+
+
+class CellLabel(enum.IntEnum):
+    """The paper's label of one grid cell (section Individuation)."""
+
+    UNKNOWN = 0  # never observed
+    PERMANENT = 1  # observed, never unoccupied
+    TRANSIENT = 2  # has been unoccupied at some time
+    RIM = 3  # unoccupied once, but a neighbour never was (footnote 1)
+
+
+@dataclass(frozen=True, eq=False)
+class LocalizedScan:
+    """What SLAM hands the object stages for one scan.
+
+    ``pose`` is the sensor pose in the map frame as estimated now. It equals
+    ``keyframe pose(key) ∘ relative``; asking SLAM for the latest optimized
+    pose of ``key`` re-projects this scan after loop closures.
+    ``endpoints`` are the world-frame endpoints of the valid beams
+    (``beams`` indexes them into the scan's arrays) and ``labels`` their
+    :class:`ReadingLabel`.
+    """
+
+    scan: Scan
+    pose: Pose
+    key: int
+    relative: Pose
+    endpoints: np.ndarray
+    beams: np.ndarray
+    labels: np.ndarray
+    is_keyframe: bool = False
+    match_score: float = float("nan")
+    loop_closed: bool = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "endpoints", _frozen(self.endpoints))
+        object.__setattr__(self, "beams", _frozen(self.beams, dtype=np.int64))
+        object.__setattr__(self, "labels", _frozen(self.labels, dtype=np.int8))
+
+    def points_sensor(self) -> np.ndarray:
+        """Endpoints in the sensor frame (for re-projection with newer poses)."""
+        r = self.scan.ranges[self.beams]
+        a = self.scan.angles[self.beams]
+        return np.column_stack((r * np.cos(a), r * np.sin(a)))
+
+
+@dataclass(frozen=True, eq=False)
+class Snapshot:
+    """An object snapshot S_{i,t}: one cluster of dynamic readings in one scan
+    (paper, section Individuation), with its centre of mass μ and radius r.
+
+    ``points`` are in the map frame; ``points_sensor`` the same readings in the
+    sensor frame of scan ``scan_index``, whose pose is ``key ∘ relative`` in
+    SLAM terms, so the snapshot can be re-projected with optimized poses.
+    ``viewpoint`` is the sensor position (map frame) it was seen from.
+    """
+
+    stamp: float
+    scan_index: int
+    points: np.ndarray
+    points_sensor: np.ndarray
+    centre: np.ndarray
+    radius: float
+    viewpoint: np.ndarray
+    key: int = -1
+    relative: Pose = field(default_factory=Pose)
+
+    def __post_init__(self) -> None:
+        for name in ("points", "points_sensor", "centre", "viewpoint"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+
+    @property
+    def size(self) -> int:
+        return len(self.points)
+
+
+class TrackerState(str, enum.Enum):
+    """Where a tracker stands in the paper's ontology."""
+
+    TRACKING = "tracking"  # followed, no stable shape yet (amorphous)
+    MOVING = "moving"  # displacement over the window exceeds the threshold
+    MODELLING = "modelling"  # still, accumulating a shape model
+    COMPLETE = "complete"  # shape model complete (six bearing buckets)
+    CLASSIFIED = "classified"  # matched exactly one category
+    UNCERTAIN = "uncertain"  # within δ_C of several categories
+    ENDED = "ended"
+
+
+@dataclass(frozen=True)
+class TrackStatus:
+    """One tracker's state after a scan, as written to ``tracks.jsonl``."""
+
+    id: int
+    x: float
+    y: float
+    radius: float
+    moving: bool
+    state: str
+    category: int | None = None
+    vx: float | None = None
+    vy: float | None = None
+    age: int = 0
+    missed: int = 0
+
+    def to_json(self) -> dict:
+        out = {
+            "id": self.id,
+            "x": round(self.x, 4),
+            "y": round(self.y, 4),
+            "radius": round(self.radius, 4),
+            "moving": self.moving,
+            "state": self.state,
+            "category": self.category,
+        }
+        if self.vx is not None and self.vy is not None:
+            out["vx"] = round(self.vx, 4)
+            out["vy"] = round(self.vy, 4)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class TrackObservation:
+    """One live tracker T_k after a frame (paper §Tracking).
+
+    ``snapshot`` is T_k(t), the unique clear successor assigned this frame,
+    or None when the tracker missed this frame (it survives up to the
+    configured number of missing frames). ``position``/``velocity`` are the
+    Kalman-filtered estimates when smoothing is on, else the raw centre and
+    None.
+    """
+
+    track_id: int
+    snapshot: Snapshot | None
+    moving: bool
+    position: np.ndarray
+    velocity: np.ndarray | None = None
+    started: bool = False
+    missed: int = 0
+    age: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", _frozen(self.position))
+        object.__setattr__(self, "velocity", _frozen(self.velocity))
+
+
+@dataclass(frozen=True, eq=False)
+class TrackingStep:
+    """All trackers after one frame; ``ended`` lists trackers that ended in
+    it (no successor for too long, or a merge/split)."""
+
+    stamp: float
+    scan_index: int
+    observations: tuple[TrackObservation, ...]
+    ended: tuple[int, ...] = ()
