@@ -1,0 +1,100 @@
+# objectmap default configuration: every parameter, with the paper's values.
+# Paper: Modayil & Kuipers, "Towards Bootstrap Learning for Object Discovery".
+# Symbols (δ_I, δ_T, …) are named once, here and in objectmap/config.py, with
+# units in the key names. A test checks this file equals the built-in defaults.
+
+sensor:
+  min_range_m: 0.05          # readings at or below are invalid
+  max_range_m: null          # null: take the log's max range
+
+slam:
+  use_odometry: true         # use the log's odometry when it has some
+  matcher:
+    name: correlative        # correlative (multi-resolution search + ICP) | icp
+    search_xy_m: 0.3
+    search_theta_deg: 10.0
+    coarse_resolution_m: 0.1
+    fine_resolution_m: 0.025
+    angle_step_deg: 0.5
+    icp_iterations: 20
+    icp_max_correspondence_m: 0.3
+    point_sigma_m: 0.03      # range noise behind the match covariance
+    min_score: 0.35          # inlier fraction below which a match failed
+    voxel_m: 0.05
+    local_map_keyframes: 12
+  keyframes:
+    distance_m: 0.25
+    rotation_deg: 10.0
+    interval_s: 5.0
+  motion:
+    odom_xy_sigma_m: 0.05    # per metre travelled
+    odom_theta_sigma_deg: 3.0  # per radian turned
+    model: constant_velocity # prior for logs without odometry: constant_velocity | stationary
+  graph:
+    prior_xy_sigma_m: 0.01
+    prior_theta_sigma_deg: 0.1
+    isam2_relinearize_threshold: 0.01
+    final_batch: true        # batch Levenberg–Marquardt when the log ends
+  loop_closure:
+    enabled: true
+    min_keyframe_gap: 30
+    search_sigma: 3.0        # window = this many marginal σ
+    min_search_radius_m: 1.0
+    max_search_radius_m: 8.0
+    max_candidates: 3
+    submap_keyframes: 10
+    min_score: 0.55
+    robust_kernel: cauchy    # cauchy | huber | dcs
+    robust_kernel_width: 1.0
+    verification: consistency  # consistency | none
+    consistency_xy_m: 0.3
+    consistency_theta_deg: 3.0
+    every_n_keyframes: 1
+
+grid:
+  resolution_m: 0.05
+  log_odds_occupied: 0.85
+  log_odds_free: -0.4
+  log_odds_min: -4.0
+  log_odds_max: 4.0
+  unoccupied_probability: 0.2  # "unoccupied" (§Individuation leaves it open): below it a cell is transient for good
+  occupied_probability: 0.65   # map.pgm occupied threshold
+  max_range_clear_m: 8.0       # no-return beams clear free space up to this
+  neighbour_rule: true         # footnote 1: transient only if the 8 neighbours are unoccupied too
+  submap_keyframes: 20
+
+objects:
+  enabled: true
+  individuation:
+    delta_I_m: 0.5           # δ_I (§Individuation)
+  tracking:
+    tracker: unique_clear_successor  # unique_clear_successor (the paper's) | kalman_gated
+    delta_T_m: 1.0           # δ_T (§Tracking)
+    delta_R_m: 0.01          # δ_R (§Tracking)
+    missing_frames_tolerated: 2  # §Tracking: the third missing frame ends a tracker
+    new_track_min_points: 3  # a "large" unexplained snapshot (left open by the paper)
+    moving_window_s: 1.0
+    moving_displacement_m: 0.3
+    gate_sigma: 3.0          # kalman_gated: Mahalanobis gate
+    smoothing:
+      enabled: false         # constant-velocity Kalman filter per tracker (filterpy)
+      measurement_sigma_m: 0.1
+      acceleration_sigma_mps2: 1.0
+      rts_offline: true
+      predict_in_dS: false
+  shape:
+    delta_M: 0.5             # δ_M (§Image Description): the object moved
+    delta_N: 0.1             # δ_N (§Image Description): a distinctive snapshot
+    epsilon_m: 0.1           # ε of d_D (left open by the paper)
+    pose_buckets: 6          # footnote 3: six 60° buckets
+    align_with_slam: true
+    max_model_snapshots: 60
+    entropy_bins_m: 0.05
+  categorization:
+    delta_C: 0.33            # δ_C (§Categorization)
+
+output:
+  map: true
+  graph: true
+  tracks: true
+  progress: true

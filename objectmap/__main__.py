@@ -1,0 +1,5 @@
+import sys
+
+from objectmap.cli import main
+
+sys.exit(main())

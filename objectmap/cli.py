@@ -1,0 +1,192 @@
+"""The ``objectmap`` command."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import resources
+from pathlib import Path
+
+from objectmap.config import ConfigError, load_config
+from objectmap.io import FORMATS, open_log
+from objectmap.io.errors import LogError
+
+EXIT_BAD_INPUT = 2
+
+_EXAMPLES = {
+    "run": "objectmap run ../shared/data/carmen/mit-csail.clf --out out/csail --set slam.loop_closure.enabled=false",
+    "demo": "objectmap demo --out out/demo",
+    "info": "objectmap info tests/data/mit-csail-head.clf.gz",
+    "config": "objectmap config show --set objects.tracking.delta_T_m=0.8",
+}
+
+
+def demo_log() -> Path:
+    """The built-in default log: the first scans of the MIT CSAIL log (see objectmap/data/README.md)."""
+    return Path(str(resources.files("objectmap") / "data" / "mit-csail-head.clf.gz"))
+
+
+def _add_config_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="YAML configuration (default: the built-in defaults, as configs/default.yaml)")
+    p.add_argument(
+        "--set",
+        metavar="SECTION.KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one parameter; repeatable (e.g. --set objects.individuation.delta_I_m=0.4)",
+    )
+
+
+def _add_run_options(p: argparse.ArgumentParser, *, log: bool) -> None:
+    if log:
+        p.add_argument("log", help="CARMEN log (.clf/.log, optionally .gz) or ROS bag (.bag, ROS 2 folder, .mcap)")
+        p.add_argument("--format", choices=FORMATS, help="override the format guessed from the path")
+        p.add_argument("--scan-topic", help="bags: the LaserScan topic when there are several")
+        p.add_argument("--odom-topic", help="bags: the Odometry topic when there are several")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; existing outputs are replaced atomically)")
+    _add_config_options(p)
+    p.add_argument("--skip-bad-lines", action="store_true", help="count malformed lines as warnings instead of stopping")
+    p.add_argument("--categories", metavar="FILE", help="category library to load at start and save at the end")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--profile", action="store_true", help="per-stage timings in run.json (always recorded) and printed")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="objectmap",
+        description="Map a changing world with a 2D laser and discover the objects in it (Modayil & Kuipers).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n" + "\n".join(f"  {v}" for v in _EXAMPLES.values()),
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, help_text: str) -> argparse.ArgumentParser:
+        return sub.add_parser(
+            name,
+            help=help_text,
+            description=help_text,
+            epilog=f"example:\n  {_EXAMPLES[name]}",
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+
+    p = command("run", "process a log: trajectory, map, graph, tracks and discovered objects")
+    _add_run_options(p, log=True)
+    p = command("demo", "run on the built-in default log (needs nothing outside the package)")
+    p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default out/demo)")
+    _add_config_options(p)
+    p.add_argument("--quiet", action="store_true")
+    p = command("info", "summarise a log: scans, duration, rate, beams, field of view, max range, odometry")
+    p.add_argument("log")
+    p.add_argument("--format", choices=FORMATS)
+    p = command("config", "configuration tools")
+    p.add_argument("action", choices=["show"], help="show: print the effective configuration as YAML")
+    _add_config_options(p)
+    return parser
+
+
+def _progress(quiet: bool, total: int | None = None):
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="scan", dynamic_ncols=True, smoothing=0.1)
+
+
+def _reader_options(args) -> dict:
+    opts = {}
+    if getattr(args, "scan_topic", None):
+        opts["scan_topic"] = args.scan_topic
+    if getattr(args, "odom_topic", None):
+        opts["odom_topic"] = args.odom_topic
+    return opts
+
+
+def _run(args, log_path: str, out: str, fmt: str | None) -> int:
+    from objectmap.pipeline import Pipeline
+    from objectmap.run import execute
+
+    cfg = load_config(args.config, args.set)
+    categories = None
+    if getattr(args, "categories", None):
+        from objectmap.objects.categorization import CategoryLibrary
+
+        path = Path(args.categories)
+        categories = CategoryLibrary.load(path) if path.exists() else CategoryLibrary(cfg.objects.categorization)
+    pipe = Pipeline(cfg, categories=categories)
+    reader = open_log(
+        log_path,
+        fmt,
+        skip_bad_lines=getattr(args, "skip_bad_lines", False),
+        min_range=cfg.sensor.min_range_m,
+        max_range=cfg.sensor.max_range_m,
+        **_reader_options(args),
+    )
+    bar = _progress(args.quiet or not cfg.output.progress)
+    try:
+        with reader:
+            summary = execute(pipe, reader, out, input_path=log_path, progress=bar, reader=reader)
+    finally:
+        if bar is not None:
+            bar.close()
+    if categories is not None or getattr(args, "categories", None):
+        pipe.objects.library.save(args.categories)
+    skipped = getattr(reader, "skipped", 0)
+    if skipped:
+        print(f"warning: skipped {skipped} bad line(s) in {log_path}; first: {reader.warnings[0]}", file=sys.stderr)
+    print(
+        f"{summary.scans} scans in {summary.seconds:.1f} s ({summary.realtime_factor:.1f}x real time); "
+        f"{pipe.slam.counts.keyframes} keyframes, {pipe.slam.counts.loop_closures} loop closures"
+    )
+    if getattr(args, "profile", False):
+        for k, v in sorted(pipe.timings().items()):
+            print(f"  {k:28s} {1000 * v / max(1, summary.scans):8.3f} ms/scan")
+    print(f"outputs in {Path(out).resolve()}: " + ", ".join(summary.files + ["config.yaml", "run.json"]))
+    return 0
+
+
+def _info(args) -> int:
+    with open_log(args.log, args.format) as reader:
+        s = reader.summary()
+    beams = ", ".join(str(b) for b in sorted(s.beams)) or "-"
+    lines = [
+        f"log:           {s.path}",
+        f"format:        {s.format}",
+        f"scans:         {s.scans}",
+        f"duration:      {s.duration_s:.3f} s",
+        f"rate:          {s.rate_hz:.2f} Hz",
+        f"beams:         {beams}",
+        f"field of view: {'-' if s.field_of_view_deg is None else f'{s.field_of_view_deg:.1f}°'}",
+        f"max range:     {'-' if s.max_range_m is None else f'{s.max_range_m:.2f} m'}",
+        f"odometry:      {'yes' if s.has_odometry else 'no'}",
+    ]
+    if s.messages:
+        lines.append("messages:")
+        lines += [f"  {k}: {v}" for k, v in sorted(s.messages.items())]
+    print("\n".join(lines))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "config":
+            print(load_config(args.config, args.set).to_yaml(), end="")
+            return 0
+        if args.command == "info":
+            return _info(args)
+        if args.command == "demo":
+            args.skip_bad_lines = False
+            args.categories = None
+            args.profile = False
+            return _run(args, str(demo_log()), args.out, "carmen")
+        return _run(args, args.log, args.out, args.format)
+    except (ConfigError, LogError) as exc:
+        print(f"objectmap: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("objectmap: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

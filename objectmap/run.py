@@ -1,0 +1,187 @@
+"""A run: a log through the pipeline into an output folder.
+
+The output names and formats are a contract (README, "Outputs of a run"):
+``trajectory.tum``, ``map.pgm``/``map.yaml``, ``graph.g2o``, ``tracks.jsonl``,
+``scene.json``, ``objects.json``, ``categories.json``, ``config.yaml`` and
+``run.json``. Every file is written under a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+from objectmap.config import Config
+from objectmap.io.atomic import write_json, write_text
+from objectmap.io.mapfile import write_map
+from objectmap.io.tum import write_tum
+from objectmap.pipeline import Pipeline, StepResult
+
+_VERSIONED = ("objectmap", "numpy", "scipy", "gtsam", "filterpy", "pydantic", "rosbags", "pyserial", "PyYAML", "tqdm")
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in _VERSIONED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def file_checksum(path: str | Path) -> str:
+    """sha256 of a file, or of a folder's files in name order (ROS 2 bags)."""
+    path = Path(path)
+    digest = hashlib.sha256()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for f in files:
+        with f.open("rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
+
+
+class _JsonLines:
+    """``tracks.jsonl`` streamed to a temporary sibling, renamed on commit."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        fd, self._tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        self._fh = os.fdopen(fd, "w")
+
+    def write(self, result: StepResult) -> None:
+        pose = result.localized.pose
+        record = {
+            "stamp": round(result.stamp, 6),
+            "pose": [round(pose.x, 5), round(pose.y, 5), round(pose.theta, 6)],
+            "tracks": [t.to_json() for t in result.tracks],
+        }
+        self._fh.write(json.dumps(record, separators=(",", ":")) + "\n")
+
+    def commit(self) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self._fh.close()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        self._fh.close()
+        if os.path.exists(self._tmp):
+            os.unlink(self._tmp)
+
+
+@dataclass
+class RunSummary:
+    out: Path
+    scans: int = 0
+    seconds: float = 0.0
+    data_seconds: float = 0.0
+    files: list[str] = field(default_factory=list)
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.data_seconds / self.seconds if self.seconds > 0 else float("inf")
+
+
+def write_outputs(pipe: Pipeline, out: Path) -> list[str]:
+    """Write the end-of-run products of a finished pipeline."""
+    cfg = pipe.config
+    written = []
+    stamps, poses = pipe.slam.poses()
+    write_tum(out / "trajectory.tum", stamps, poses)
+    written.append("trajectory.tum")
+    if cfg.output.map:
+        grid = pipe.slam.grid
+        write_map(
+            out,
+            grid.map_image(),
+            resolution=grid.resolution,
+            origin=grid.origin,
+            occupied_thresh=cfg.grid.occupied_probability,
+            free_thresh=cfg.grid.unoccupied_probability,
+        )
+        written += ["map.pgm", "map.yaml"]
+    if cfg.output.graph:
+        pipe.slam.graph.write_g2o(out / "graph.g2o")
+        written.append("graph.g2o")
+    if pipe.objects is not None:
+        for name, data in pipe.objects.outputs(pipe.slam).items():
+            write_json(out / name, data)
+            written.append(name)
+    return written
+
+
+def execute(
+    pipe: Pipeline,
+    scans,
+    out: str | Path,
+    *,
+    input_path: str | None = None,
+    progress=None,
+    reader=None,
+    extra: dict | None = None,
+) -> RunSummary:
+    """Run ``scans`` through ``pipe`` into ``out``; ``run.json`` records the
+    outcome even when the run fails (then with status "error")."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg: Config = pipe.config
+    write_text(out / "config.yaml", cfg.to_yaml())
+    summary = RunSummary(out)
+    info: dict = {
+        "versions": versions(),
+        "config_hash": cfg.digest(),
+        "input": None if input_path is None else {"path": str(input_path), "sha256": file_checksum(input_path)},
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "command": sys.argv,
+    }
+    info.update(extra or {})
+    tracks = _JsonLines(out / "tracks.jsonl") if cfg.output.tracks else None
+    t0 = time.perf_counter()
+    first = last = None
+    try:
+        for scan in scans:
+            result = pipe.step(scan)
+            first = scan.stamp if first is None else first
+            last = scan.stamp
+            if tracks is not None:
+                tracks.write(result)
+            if progress is not None:
+                progress.update(1)
+        if pipe.scans == 0:
+            raise RuntimeError("the log holds no scans")
+        pipe.finish()
+        if tracks is not None:
+            tracks.commit()
+            summary.files.append("tracks.jsonl")
+        summary.files += write_outputs(pipe, out)
+        info["status"] = "ok"
+    except BaseException as exc:
+        if tracks is not None:
+            tracks.abort()
+        info["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
+        info["error"] = f"{type(exc).__name__}: {exc}"
+        raise
+    finally:
+        summary.seconds = time.perf_counter() - t0
+        summary.scans = pipe.scans
+        summary.data_seconds = (last - first) if first is not None else 0.0
+        info["counts"] = {"scans": pipe.scans, **pipe.slam.counts.__dict__, **(pipe.objects.counts() if pipe.objects else {})}
+        info["seconds"] = {"wall": round(summary.seconds, 4), "data": round(summary.data_seconds, 4)}
+        info["stage_seconds"] = {k: round(v, 4) for k, v in pipe.timings().items()}
+        info["realtime_factor"] = round(summary.realtime_factor, 2) if summary.seconds > 0 else None
+        if reader is not None:
+            info["skipped_lines"] = reader.skipped
+            info["warnings"] = list(reader.warnings)[:20]
+        info["outputs"] = summary.files + ["config.yaml", "run.json"]
+        write_json(out / "run.json", info)
+    return summary

@@ -1,0 +1,315 @@
+"""Scan-matching pose-graph SLAM: what happens to one scan.
+
+Each scan is matched against a local map made of the last few keyframes
+(front end); keyframes become Pose2 variables of a GTSAM graph with odometry,
+match and loop-closure factors, solved incrementally by iSAM2 (back end); the
+occupancy grid is built from submaps anchored on keyframes, so it follows the
+optimized poses after a loop closure without re-casting any ray.
+
+Every scan's pose is kept as (keyframe key, pose relative to that keyframe),
+so the trajectory of every scan follows the optimized keyframes too.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from objectmap.config import GridConfig, SlamConfig
+from objectmap.slam.graph import PoseGraph
+from objectmap.slam.grid import OccupancyGrid
+from objectmap.slam.loop_closure import LoopCloser
+from objectmap.slam.matching import make_matcher, voxel_downsample
+from objectmap.types import LocalizedScan, Pose, Scan
+
+# A scan matcher's covariance comes from the curvature of one fit and is
+# optimistic (correlated range errors, discretised maps); these keep the
+# graph from trusting it more than the sensor deserves.
+_MIN_XY_SIGMA_M = 0.01
+_MIN_THETA_SIGMA_RAD = math.radians(0.25)
+_MATCH_COVARIANCE_INFLATION = 4.0
+
+
+@dataclass
+class StageTimes:
+    """Seconds spent per SLAM stage (the counters `--profile` and the bench use)."""
+
+    matching: float = 0.0
+    graph: float = 0.0
+    loop_closure: float = 0.0
+    grid: float = 0.0
+    labelling: float = 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class SlamCounts:
+    scans: int = 0
+    keyframes: int = 0
+    matches_failed: int = 0
+    loop_closures: int = 0
+    grid_recompositions: int = 0
+
+
+@dataclass
+class _Keyframe:
+    key: int
+    stamp: float
+    points: np.ndarray  # thinned, sensor frame
+    submap: int
+
+
+@dataclass
+class _Trajectory:
+    """Every scan as (stamp, keyframe key, pose relative to it)."""
+
+    stamps: list[float] = field(default_factory=list)
+    keys: list[int] = field(default_factory=list)
+    relative: list[tuple[float, float, float]] = field(default_factory=list)
+
+
+def _odometry_covariance(delta: Pose, cfg) -> np.ndarray:
+    sxy = 0.01 + cfg.odom_xy_sigma_m * delta.translation_norm()
+    sth = math.radians(0.5) + math.radians(cfg.odom_theta_sigma_deg) * abs(delta.theta)
+    return np.diag([sxy**2, sxy**2, sth**2])
+
+
+def _to_local_covariance(cov_world: np.ndarray, theta: float) -> np.ndarray:
+    """Rotate an (x, y, θ) covariance from map axes into the pose's own axes,
+    which is where GTSAM's Pose2 noise models live."""
+    c, s = math.cos(theta), math.sin(theta)
+    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    return rot @ cov_world @ rot.T
+
+
+def _floored(cov: np.ndarray) -> np.ndarray:
+    cov = 0.5 * (cov + cov.T) * _MATCH_COVARIANCE_INFLATION
+    floor = np.diag([_MIN_XY_SIGMA_M**2, _MIN_XY_SIGMA_M**2, _MIN_THETA_SIGMA_RAD**2])
+    return cov + floor
+
+
+class Slam:
+    """The SLAM stage: ``step(scan) -> LocalizedScan`` once per scan, then ``finish()``."""
+
+    def __init__(self, cfg: SlamConfig | None = None, grid_cfg: GridConfig | None = None) -> None:
+        self.cfg = cfg or SlamConfig()
+        self.grid_cfg = grid_cfg or GridConfig()
+        self.matcher = make_matcher(self.cfg.matcher)
+        self.graph = PoseGraph(self.cfg.graph, self.cfg.loop_closure)
+        self.loops = LoopCloser(self.cfg.loop_closure, self.matcher) if self.cfg.loop_closure.enabled else None
+        self.grid = OccupancyGrid(self.grid_cfg)
+        self.times = StageTimes()
+        self.counts = SlamCounts()
+        self.trajectory = _Trajectory()
+        self._keyframes: deque[_Keyframe] = deque(maxlen=self.cfg.matcher.local_map_keyframes)
+        self._anchors: dict[int, int] = {}  # submap id -> anchor keyframe key
+        self._reference = None
+        self._last_pose: Pose | None = None
+        self._last_odom: Pose | None = None
+        self._last_stamp: float | None = None
+        self._velocity = Pose()  # per second, for logs without odometry
+        self._kf_odom: Pose | None = None
+        self._finished = False
+
+    # ------------------------------------------------------------ one scan
+    def step(self, scan: Scan) -> LocalizedScan:
+        points = scan.points()
+        thinned = voxel_downsample(points, self.cfg.matcher.voxel_m) if len(points) else points
+        guess = self._predict(scan)
+        pose, score = self._register(thinned, guess)
+        loop_closed = False
+        is_keyframe = self._needs_keyframe(pose, scan.stamp)
+        if is_keyframe:
+            loop_closed = self._add_keyframe(scan, thinned, pose)
+            pose = self.graph.pose(self._keyframes[-1].key)
+        kf = self._keyframes[-1]
+        relative = self.graph.pose(kf.key).between(pose)
+        self._remember(scan, pose)
+        self.trajectory.stamps.append(scan.stamp)
+        self.trajectory.keys.append(kf.key)
+        self.trajectory.relative.append((relative.x, relative.y, relative.theta))
+        self.counts.scans += 1
+        return self._localize(scan, points, kf, relative, pose, is_keyframe, score, loop_closed)
+
+    def _predict(self, scan: Scan) -> Pose:
+        """The initial guess: odometry motion when the log has it, else the motion prior."""
+        if self._last_pose is None:
+            return Pose()
+        odom = scan.sensor_odometry() if self.cfg.use_odometry else None
+        if odom is not None and self._last_odom is not None:
+            return self._last_pose.compose(self._last_odom.between(odom))
+        if self.cfg.motion.model == "stationary" or self._last_stamp is None:
+            return self._last_pose
+        dt = max(0.0, scan.stamp - self._last_stamp)
+        v = self._velocity
+        return self._last_pose.compose(Pose(v.x * dt, v.y * dt, v.theta * dt))
+
+    def _register(self, thinned: np.ndarray, guess: Pose) -> tuple[Pose, float]:
+        if self._reference is None:
+            return guess, float("nan")
+        t0 = time.perf_counter()
+        match = self.matcher.match(thinned, self._reference, guess)
+        self.times.matching += time.perf_counter() - t0
+        self._last_match = match
+        if not match.success:
+            self.counts.matches_failed += 1
+            return guess, match.score
+        return match.pose, match.score
+
+    def _needs_keyframe(self, pose: Pose, stamp: float) -> bool:
+        if not self._keyframes:
+            return True
+        kf = self._keyframes[-1]
+        delta = self.graph.pose(kf.key).between(pose)
+        k = self.cfg.keyframes
+        return (
+            delta.translation_norm() >= k.distance_m
+            or abs(delta.theta) >= math.radians(k.rotation_deg)
+            or stamp - kf.stamp >= k.interval_s
+        )
+
+    def _add_keyframe(self, scan: Scan, thinned: np.ndarray, pose: Pose) -> bool:
+        key = self.counts.keyframes
+        t0 = time.perf_counter()
+        odom = scan.sensor_odometry() if self.cfg.use_odometry else None
+        if key == 0:
+            self.graph.add_keyframe(key, pose, prior=True)
+        else:
+            prev = self._keyframes[-1]
+            prev_pose = self.graph.pose(prev.key)
+            measured = prev_pose.between(pose)
+            self.graph.add_keyframe(key, pose)
+            match = getattr(self, "_last_match", None)
+            matched = match is not None and match.success
+            if matched:
+                cov = _to_local_covariance(_floored(match.covariance), pose.theta)
+                self.graph.add_between(prev.key, key, measured, cov, "match")
+            if odom is not None and self._kf_odom is not None:
+                odelta = self._kf_odom.between(odom)
+                self.graph.add_between(prev.key, key, odelta, _odometry_covariance(odelta, self.cfg.motion), "odometry")
+            elif not matched:
+                # Neither a match nor odometry: a weak motion prior keeps the graph connected.
+                cov = _odometry_covariance(measured, self.cfg.motion) * 25.0
+                self.graph.add_between(prev.key, key, measured, cov, "odometry")
+        self.graph.update()
+        self.times.graph += time.perf_counter() - t0
+        self._kf_odom = odom
+        submap = key // self.grid_cfg.submap_keyframes
+        self._anchors.setdefault(submap, key)
+        self._keyframes.append(_Keyframe(key, scan.stamp, thinned, submap))
+        self.counts.keyframes += 1
+        loop_closed = self._close_loops(key, thinned)
+        t0 = time.perf_counter()
+        self._reference = self.matcher.prepare(self._local_map_points())
+        self.times.matching += time.perf_counter() - t0
+        return loop_closed
+
+    def _close_loops(self, key: int, thinned: np.ndarray) -> bool:
+        if self.loops is None:
+            return False
+        t0 = time.perf_counter()
+        self.loops.add_keyframe(key, thinned)
+        closed = False
+        if key % self.cfg.loop_closure.every_n_keyframes == 0:
+            for c in self.loops.detect(key, self.graph):
+                self.graph.add_loop(c.i, c.j, c.measured, c.covariance)
+                closed = True
+        if closed:
+            self.graph.update()
+            self.counts.loop_closures = sum(1 for c in self.graph.closures() if getattr(c, "active", True))
+        self.times.loop_closure += time.perf_counter() - t0
+        if closed:
+            self._recompose_grid()
+        return closed
+
+    def _recompose_grid(self) -> None:
+        t0 = time.perf_counter()
+        anchors = {sub: self.graph.pose(key) for sub, key in self._anchors.items()}
+        if self.grid.update_anchors(anchors):
+            self.counts.grid_recompositions += 1
+        self.times.grid += time.perf_counter() - t0
+
+    def _local_map_points(self) -> np.ndarray:
+        clouds = [self.graph.pose(kf.key).transform(kf.points) for kf in self._keyframes if len(kf.points)]
+        return np.concatenate(clouds) if clouds else np.empty((0, 2))
+
+    def _remember(self, scan: Scan, pose: Pose) -> None:
+        if self._last_pose is not None and self._last_stamp is not None:
+            dt = scan.stamp - self._last_stamp
+            if dt > 1e-6:
+                d = self._last_pose.between(pose)
+                self._velocity = Pose(d.x / dt, d.y / dt, d.theta / dt)
+        self._last_pose = pose
+        self._last_stamp = scan.stamp
+        self._last_odom = scan.sensor_odometry() if self.cfg.use_odometry else None
+
+    def _localize(self, scan, points, kf, relative, pose, is_keyframe, score, loop_closed) -> LocalizedScan:
+        endpoints = pose.transform(points)
+        t0 = time.perf_counter()
+        labels = self.grid.label_readings(endpoints)
+        t1 = time.perf_counter()
+        anchor_key = self._anchors[kf.submap]
+        anchor = self.graph.pose(anchor_key)
+        free = scan.free_points(self.grid_cfg.max_range_clear_m)
+        self.grid.insert(kf.submap, anchor, anchor.between(pose), points, free)
+        t2 = time.perf_counter()
+        self.times.labelling += t1 - t0
+        self.times.grid += t2 - t1
+        return LocalizedScan(
+            scan=scan,
+            pose=pose,
+            key=kf.key,
+            relative=relative,
+            endpoints=endpoints,
+            beams=np.flatnonzero(scan.valid),
+            labels=labels,
+            is_keyframe=is_keyframe,
+            match_score=score,
+            loop_closed=loop_closed,
+        )
+
+    # -------------------------------------------------- the objects' view
+    def keyframe_pose(self, key: int) -> Pose:
+        """Latest optimized pose of a keyframe (for re-projecting old readings)."""
+        return self.graph.pose(key)
+
+    def keyframe_covariance(self, key: int) -> np.ndarray | None:
+        try:
+            return self.graph.marginal_covariance(key)
+        except Exception:  # noqa: BLE001 - a marginal is a refinement, never a reason to stop
+            return None
+
+    # ------------------------------------------------------------ the end
+    def finish(self) -> None:
+        """Final batch optimisation; the grid follows the final poses."""
+        if self._finished or self.counts.keyframes == 0:
+            self._finished = True
+            return
+        t0 = time.perf_counter()
+        if self.cfg.graph.final_batch:
+            self.graph.finalize()
+        self.times.graph += time.perf_counter() - t0
+        self._recompose_grid()
+        self._finished = True
+
+    def poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) stamps and (n,3) sensor poses of every scan, from the latest keyframe estimates."""
+        stamps = np.asarray(self.trajectory.stamps)
+        if not len(stamps):
+            return stamps, np.empty((0, 3))
+        keys = np.asarray(self.trajectory.keys)
+        rel = np.asarray(self.trajectory.relative)
+        kf = self.graph.poses()
+        base = np.array([kf[k].as_array() for k in range(self.counts.keyframes)])[keys]
+        c, s = np.cos(base[:, 2]), np.sin(base[:, 2])
+        out = np.empty_like(rel)
+        out[:, 0] = base[:, 0] + c * rel[:, 0] - s * rel[:, 1]
+        out[:, 1] = base[:, 1] + s * rel[:, 0] + c * rel[:, 1]
+        out[:, 2] = (base[:, 2] + rel[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        return stamps, out
