@@ -5,7 +5,7 @@ from objectmap.io import guess_format
 from objectmap.io.atomic import atomic_open, write_json
 from objectmap.io.errors import FormatError, LineError
 from objectmap.io.mapfile import read_pgm, write_map
-from objectmap.io.tum import TumError, read_tum, write_tum
+from objectmap.io.tum import read_tum, write_tum
 
 
 def test_atomic_open_leaves_old_file_on_failure(tmp_path):
@@ -41,9 +41,8 @@ def test_tum_round_trip(tmp_path):
 def test_tum_bad_line_names_file_and_line(tmp_path):
     f = tmp_path / "t.tum"
     f.write_text("1 0 0 0 0 0 0 1\n2 0 0 0 zero 0 0 1\n")
-    with pytest.raises(TumError, match=r"t\.tum:2: non-numeric"):
+    with pytest.raises(LineError, match=r"t\.tum:2: .*not a number"):
         read_tum(f)
-    assert issubclass(TumError, LineError)
 
 
 def test_map_files(tmp_path):

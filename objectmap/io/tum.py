@@ -1,55 +1,115 @@
-"""TUM trajectory files: ``stamp tx ty tz qx qy qz qw`` per line (planar poses:
-tz = qx = qy = 0, qz = sin θ/2, qw = cos θ/2)."""
+"""TUM trajectory files: ``stamp tx ty tz qx qy qz qw`` per line (planar
+poses: tz = qx = qy = 0, qz = sin θ/2, qw = cos θ/2)."""
 
 from __future__ import annotations
 
+import math
+import os
 from pathlib import Path
 
 import numpy as np
 
 from objectmap.io.atomic import atomic_open
 from objectmap.io.errors import FormatError, LineError
+from objectmap.types import wrap_angle
 
 
-class TumError(LineError):
-    """A malformed line in a TUM trajectory file."""
+def _as_poses(poses, name: str) -> np.ndarray:
+    a = np.asarray(poses, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name} must be an (n, 3) array of x, y, theta; got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
+        raise ValueError(f"{name} has a non-finite pose at row {bad}: {a[bad].tolist()}")
+    return a
 
 
-def format_tum_line(stamp: float, x: float, y: float, theta: float) -> str:
-    return f"{stamp:.6f} {x:.6f} {y:.6f} 0 0 0 {np.sin(theta / 2):.9f} {np.cos(theta / 2):.9f}\n"
+def _as_stamps(stamps, n: int | None, name: str) -> np.ndarray:
+    s = np.asarray(stamps, dtype=np.float64)
+    if s.ndim != 1:
+        raise ValueError(f"{name} must be a 1-D array of stamps; got shape {s.shape}")
+    if n is not None and len(s) != n:
+        raise ValueError(f"{name} has {len(s)} stamps but there are {n} poses")
+    if not np.all(np.isfinite(s)):
+        bad = int(np.flatnonzero(~np.isfinite(s))[0])
+        raise ValueError(f"{name} has a non-finite stamp at index {bad}")
+    return s
+
+def _yaw_from_quaternion(qx: float, qy: float, qz: float, qw: float) -> float:
+    # Yaw of the ZYX Euler decomposition; for a planar pose (qx = qy = 0) this
+    # reduces to 2·atan2(qz, qw).
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
-def write_tum(path: str | Path, stamps: np.ndarray, poses: np.ndarray) -> None:
-    """Write (n,) stamps and (n,3) x, y, θ poses atomically."""
-    stamps = np.asarray(stamps, dtype=float)
-    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
-    if len(stamps) != len(poses):
-        raise ValueError(f"{len(stamps)} stamps but {len(poses)} poses")
-    with atomic_open(path) as fh:
-        fh.writelines(format_tum_line(t, *p) for t, p in zip(stamps, poses))
+def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM trajectory file: one ``stamp tx ty tz qx qy qz qw`` per line.
 
-
-def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a TUM file into (n,) stamps and (n,3) x, y, yaw poses."""
-    path = Path(path)
-    stamps, poses = [], []
+    Blank lines and ``#`` comments are skipped; ``tz`` is ignored and θ is the
+    yaw of the (normalised) quaternion. Returns ``(stamps (n,), poses (n, 3))``
+    in file order. A malformed line raises :class:`LineError` naming
+    ``file:line``; an unreadable or pose-less file a :class:`FormatError`.
+    """
+    path = str(path)
     try:
-        fh = path.open()
+        fh = open(path, encoding="utf-8", errors="replace")
     except OSError as exc:
-        raise FormatError(str(path), f"cannot read: {exc.strerror or exc}") from None
+        raise FormatError(path, f"cannot read TUM trajectory: {exc.strerror or exc}") from None
+    stamps: list[float] = []
+    poses: list[tuple[float, float, float]] = []
     with fh:
-        for lineno, line in enumerate(fh, 1):
+        for lineno, line in enumerate(fh, start=1):
             text = line.strip()
             if not text or text.startswith("#"):
                 continue
             fields = text.split()
             if len(fields) != 8:
-                raise TumError(str(path), f"expected 8 fields 'stamp tx ty tz qx qy qz qw', got {len(fields)}", str(lineno))
+                raise LineError(
+                    path, f"expected 8 fields 'stamp tx ty tz qx qy qz qw', got {len(fields)}", where=str(lineno)
+                )
             try:
-                t, x, y, _z, qx, qy, qz, qw = (float(f) for f in fields)
+                vals = [float(f) for f in fields]
             except ValueError:
-                raise TumError(str(path), f"non-numeric field in {text[:60]!r}", str(lineno)) from None
-            yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-            stamps.append(t)
-            poses.append((x, y, yaw))
-    return np.array(stamps), np.array(poses).reshape(-1, 3)
+                bad = next(f for f in fields if not _is_float(f))
+                raise LineError(path, f"field {bad!r} is not a number", where=str(lineno)) from None
+            if not all(math.isfinite(v) for v in vals):
+                raise LineError(path, "non-finite value (nan/inf)", where=str(lineno))
+            stamp, tx, ty, _tz, qx, qy, qz, qw = vals
+            norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+            if norm < 1e-9:
+                raise LineError(path, "quaternion (qx qy qz qw) has zero norm", where=str(lineno))
+            qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+            stamps.append(stamp)
+            poses.append((tx, ty, _yaw_from_quaternion(qx, qy, qz, qw)))
+    if not stamps:
+        raise FormatError(path, "TUM trajectory holds no poses")
+    return np.array(stamps), np.array(poses)
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def write_tum(path: str | os.PathLike, stamps: np.ndarray, poses: np.ndarray) -> None:
+    """Write ``(stamps (n,), poses (n, 3) x, y, θ)`` as a TUM trajectory file.
+
+    Each line is ``stamp tx ty 0 0 0 qz qw`` with ``qz = sin(θ/2)``,
+    ``qw = cos(θ/2)`` (a rotation about z). Stamps keep 6 decimals (1 µs; a
+    float64 Unix stamp holds no more), positions 6 (1 µm), quaternions 9.
+    The file is written to a temporary sibling and moved into place with
+    ``os.replace`` (:func:`objectmap.io.atomic.atomic_open`), so a reader
+    never sees a half-written trajectory. Same line format as
+    :func:`objectmap.io.tum.write_tum`.
+    """
+    p = _as_poses(poses, "poses")
+    s = _as_stamps(stamps, len(p), "stamps")
+    theta = wrap_angle(p[:, 2])
+    table = np.column_stack(
+        (s, p[:, 0], p[:, 1], np.zeros(len(p)), np.zeros(len(p)), np.zeros(len(p)), np.sin(theta / 2), np.cos(theta / 2))
+    )
+    with atomic_open(Path(path)) as fh:
+        np.savetxt(fh, table, fmt=["%.6f", "%.6f", "%.6f", "%d", "%d", "%d", "%.9f", "%.9f"])
+
