@@ -1,0 +1,510 @@
+"""Tracking: following object snapshots from frame to frame.
+
+Paper §Tracking. A snapshot S has a location and extent ⟨μ, r⟩ and two
+snapshots differ by
+
+    d_S(S_i, S_j) = ‖μ_i − μ_j‖ + |r_i − r_j|,
+
+which sees both a move of the centre and a change of size (a pedestrian's
+snapshot changes in both). S_{t'} is the *unique clear successor* (u.c.s.)
+of S_t when
+
+    d_S(S_t, S_{t'}) < δ_T   and   ∀ S_{t''} ≠ S_{t'}:  d_S(S_t, S_{t''}) > d_S(S_t, S_{t'}) + δ_R,
+
+i.e. it is close enough, and every other snapshot of that frame is farther by
+a clear margin. A tracker T_k is a chain of snapshots, one per frame at most,
+each the u.c.s. of the one before; its domain ends where the relation cannot
+be extended. Two missing frames are tolerated, the third ends it; large
+unexplained snapshots start new trackers, small ones are noise.
+
+How the rules give the paper's merge and split behaviour
+---------------------------------------------------------
+Per frame, every live tracker looks for the u.c.s. of its last snapshot
+among the new snapshots (all pairs at once: one ``dS_matrix``). Three
+outcomes are possible:
+
+* **clear** — a u.c.s. exists. The tracker claims it.
+* **none** — nothing is within δ_T. The tracker *misses* the frame: it keeps
+  its last snapshot (the next frame is compared against it, "object
+  permanence") and ends after more than ``missing_frames_tolerated``
+  consecutive misses.
+* **ambiguous** — the nearest snapshot is within δ_T but a rival is not
+  clearly farther (within δ_R of it). This is a *split*: the readings the
+  tracker followed now form two (or more) snapshots and neither is uniquely
+  its continuation, so the relation cannot be extended and the tracker
+  **ends** now. Its parts are unexplained, so each large one starts a new
+  tracker ("when they separate again, new trackers will be created"). A
+  split with a clear winner (one part much nearer in d_S) is not ambiguous:
+  the tracker continues on that part and the other part, unexplained,
+  starts its own tracker.
+
+A tracker is a function of time with one snapshot per frame, and each
+tracker is a distinct identity assumed to *cause* its readings, so one
+snapshot cannot continue two trackers. When two trackers claim the same
+snapshot, their objects' readings have **merged** into one snapshot: both
+trackers end (neither identity can be told apart from the other any more),
+and the merged snapshot — unexplained now — starts a new tracker if it is
+large. This is how the paper's trackers "lose [individuals] when they get
+too close together", and why it says identity across merges and splits
+needs more than this tracker. (If the merged snapshot is too different in
+size for one of the two, that one simply misses frames and the other
+continues on the merged snapshot — the plain u.c.s. rule.)
+
+Snapshots claimed by exactly one tracker are explained; every other
+snapshot with at least ``new_track_min_points`` readings starts a tracker,
+in snapshot order, with ids 1, 2, 3, … .
+
+Moving
+------
+A tracker is *moving* when its position now is more than
+``moving_displacement_m`` from its position one ``moving_window_s`` ago (the
+newest sample at or before that time, or its first sample if it is
+younger). The position is the filtered one with ``smoothing.enabled``, else
+the last raw centre (unchanged through missed frames). Each tracker keeps
+only the samples of one window in a deque.
+
+Variants
+--------
+``UniqueClearSuccessorTracking`` ("unique_clear_successor") is the paper's
+tracker; with ``smoothing.enabled`` it also runs a constant-velocity Kalman
+filter per tracker to report filtered positions and velocities, and with
+``smoothing.predict_in_dS`` (an ablation) compares the filter's predicted
+centre, not the last raw centre, in d_S. ``KalmanGatedTracking``
+("kalman_gated") always compares the prediction and also drops candidates
+outside a ``gate_sigma`` Mahalanobis gate on the innovation covariance, so a
+fast target is followed past objects near its previous position.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from objectmap.config import TrackingConfig
+from objectmap.objects.smoothing import ConstantVelocityFilter, rts_smooth
+from objectmap.types import Snapshot, TrackingStep, TrackObservation
+
+
+# ------------------------------------------------------------------ formulas
+def d_S(a: Snapshot, b: Snapshot) -> float:
+    """The paper's snapshot dissimilarity ‖μ_a − μ_b‖ + |r_a − r_b| (metres)."""
+    return float(math.hypot(*(np.asarray(a.centre) - np.asarray(b.centre))) + abs(a.radius - b.radius))
+
+
+def dS_matrix(centres_a, radii_a, centres_b, radii_b) -> np.ndarray:
+    """d_S between every snapshot a (rows) and b (columns): shape (K, N)."""
+    ca = np.asarray(centres_a, dtype=np.float64).reshape(-1, 2)
+    cb = np.asarray(centres_b, dtype=np.float64).reshape(-1, 2)
+    ra = np.asarray(radii_a, dtype=np.float64).reshape(-1)
+    rb = np.asarray(radii_b, dtype=np.float64).reshape(-1)
+    if len(ra) != len(ca) or len(rb) != len(cb):
+        raise ValueError(
+            f"dS_matrix: {len(ca)} centres_a vs {len(ra)} radii_a, {len(cb)} centres_b vs {len(rb)} radii_b"
+        )
+    diff = ca[:, None, :] - cb[None, :, :]
+    return np.hypot(diff[..., 0], diff[..., 1]) + np.abs(ra[:, None] - rb[None, :])
+
+
+class Succession(enum.IntEnum):
+    """What the u.c.s. rule says about one tracker in one frame."""
+
+    CLEAR = 0  # a unique clear successor exists
+    NONE = 1  # nothing within δ_T: a missed frame
+    AMBIGUOUS = 2  # nearest within δ_T but a rival within δ_R: a split
+
+
+def unique_clear_successors(D, delta_T_m: float, delta_R_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Apply the u.c.s. rule to each row of a (K, N) d_S matrix.
+
+    Entries may be +inf for candidates ruled out beforehand (outside a gate);
+    they are neither successors nor rivals. Returns ``best`` (K,), the
+    column of each row's nearest candidate (meaningful where the status is
+    not NONE), and ``status`` (K,) of :class:`Succession` codes.
+    """
+    D = np.asarray(D, dtype=np.float64)
+    if D.ndim != 2:
+        raise ValueError(f"D must be a (K, N) matrix, got shape {D.shape}")
+    K, N = D.shape
+    status = np.full(K, Succession.NONE, dtype=np.int8)
+    if N == 0 or K == 0:
+        return np.zeros(K, dtype=np.int64), status
+    best = np.argmin(D, axis=1)
+    d1 = D[np.arange(K), best]
+    if N >= 2:
+        d2 = np.partition(D, 1, axis=1)[:, 1]  # a tie with d1 shows up here as d2 == d1
+    else:
+        d2 = np.full(K, np.inf)
+    near = d1 < delta_T_m
+    clear = d2 > d1 + delta_R_m
+    status[near & clear] = Succession.CLEAR
+    status[near & ~clear] = Succession.AMBIGUOUS
+    return best, status
+
+
+# ------------------------------------------------------------------- results
+class EndReason(str, enum.Enum):
+    MISSED = "missed"  # more than missing_frames_tolerated frames without a successor
+    MERGE = "merge"  # its successor was claimed by another tracker too
+    SPLIT = "split"  # two successors not clearly separated
+    CLOSED = "closed"  # still live when tracking was closed (end of the log)
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class FinishedTrack:
+    """The whole history of one ended tracker, frame by frame.
+
+    Frame ``i`` is ``stamps[i]``/``scan_indices[i]``; ``snapshots[i]`` is
+    T_k(t_i) or None for a tolerated missing frame. The history runs from the
+    starting snapshot to the last snapshot (trailing misses are dropped: the
+    tracker's domain ended there). ``filtered`` holds the online Kalman
+    states [x, y, vx, vy] (None without a filter) and ``smoothed`` the
+    offline RTS-smoothed ones (with ``smoothing.enabled`` and
+    ``rts_offline``).
+    """
+
+    track_id: int
+    stamps: np.ndarray
+    scan_indices: np.ndarray
+    snapshots: tuple[Snapshot | None, ...]
+    moving: np.ndarray
+    filtered: np.ndarray | None
+    smoothed: np.ndarray | None
+    end_reason: EndReason
+    end_stamp: float
+
+    @property
+    def centres(self) -> np.ndarray:
+        """(n, 2) raw snapshot centres, NaN rows for missed frames."""
+        out = np.full((len(self.snapshots), 2), np.nan)
+        for i, s in enumerate(self.snapshots):
+            if s is not None:
+                out[i] = s.centre
+        return out
+
+    @property
+    def num_snapshots(self) -> int:
+        return sum(s is not None for s in self.snapshots)
+
+    @property
+    def start_stamp(self) -> float:
+        return float(self.stamps[0])
+
+
+class Tracking(Protocol):
+    """What the pipeline needs of a tracker, whichever variant."""
+
+    name: str
+
+    def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int) -> TrackingStep: ...
+
+    def active(self) -> tuple[TrackObservation, ...]: ...
+
+    def finished(self) -> list[FinishedTrack]: ...
+
+    def close(self) -> tuple[int, ...]: ...
+
+
+# ------------------------------------------------------------------ trackers
+class _Tracker:
+    """Mutable state of one live tracker T_k (internal to this module)."""
+
+    __slots__ = (
+        "age",
+        "filter",
+        "filter_stamp",
+        "h_indices",
+        "h_moving",
+        "h_snapshots",
+        "h_stamps",
+        "h_states",
+        "id",
+        "last",
+        "missed",
+        "moving",
+        "window",
+    )
+
+    def __init__(self, track_id: int, snapshot: Snapshot, stamp: float, flt: ConstantVelocityFilter | None):
+        self.id = track_id
+        self.last = snapshot  # T_k at its latest frame with a snapshot
+        self.missed = 0  # consecutive missed frames
+        self.age = 0  # frames since the tracker started
+        self.filter = flt
+        self.filter_stamp = stamp
+        self.window: deque[tuple[float, np.ndarray]] = deque()
+        self.moving = False
+        self.h_stamps: list[float] = []
+        self.h_indices: list[int] = []
+        self.h_snapshots: list[Snapshot | None] = []
+        self.h_moving: list[bool] = []
+        self.h_states: list[np.ndarray] = []
+
+    def update_moving(self, stamp: float, position: np.ndarray, window_s: float, threshold_m: float) -> None:
+        """Moving ⇔ displacement since the newest sample at or before ``stamp − window_s`` exceeds the threshold.
+
+        The deque keeps one sample at or before the window start and the ones
+        after it, so it holds about window × frame rate entries.
+        """
+        w = self.window
+        w.append((stamp, position))
+        cutoff = stamp - window_s
+        while len(w) >= 2 and w[1][0] <= cutoff:
+            w.popleft()
+        ref = w[0][1]
+        self.moving = math.hypot(position[0] - ref[0], position[1] - ref[1]) > threshold_m
+
+    def record(self, stamp: float, scan_index: int, snapshot: Snapshot | None) -> None:
+        self.h_stamps.append(stamp)
+        self.h_indices.append(scan_index)
+        self.h_snapshots.append(snapshot)
+        self.h_moving.append(self.moving)
+        if self.filter is not None:
+            self.h_states.append(self.filter.state)
+
+
+class _SuccessorTracking:
+    """The u.c.s. tracker; subclasses choose the reference centre and gating."""
+
+    name = ""
+    _gated = False
+
+    def __init__(self, cfg: TrackingConfig) -> None:
+        self.cfg = cfg
+        sm = cfg.smoothing
+        self._report_filtered = sm.enabled
+        self._predicted_reference = self._gated or (sm.enabled and sm.predict_in_dS)
+        self._use_filter = sm.enabled or self._predicted_reference
+        self._next_id = 1
+        self._live: list[_Tracker] = []  # always in id order
+        self._finished: list[FinishedTrack] = []
+        self._observations: tuple[TrackObservation, ...] = ()
+        self._last_stamp = -math.inf
+
+    # ------------------------------------------------------------ interface
+    def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int) -> TrackingStep:
+        """Extend every live tracker into this frame and start new ones."""
+        stamp = float(stamp)
+        if not math.isfinite(stamp):
+            raise ValueError(f"tracking step for scan {scan_index}: stamp must be finite, got {stamp!r}")
+        if stamp < self._last_stamp:
+            raise ValueError(
+                f"tracking step for scan {scan_index}: stamp {stamp} is earlier than the previous frame's {self._last_stamp}"
+            )
+        self._last_stamp = stamp
+        snaps = tuple(snapshots)
+        for j, s in enumerate(snaps):
+            if not isinstance(s, Snapshot):
+                raise TypeError(f"tracking step for scan {scan_index}: snapshots[{j}] is {type(s).__name__}, not Snapshot")
+        N = len(snaps)
+        centres = np.array([s.centre for s in snaps], dtype=np.float64).reshape(N, 2)
+        radii = np.array([s.radius for s in snaps], dtype=np.float64)
+        if not (np.all(np.isfinite(centres)) and np.all(np.isfinite(radii))):
+            raise ValueError(f"tracking step for scan {scan_index}: a snapshot has a non-finite centre or radius")
+
+        live = self._live
+        if self._use_filter:
+            for t in live:
+                t.filter.predict(stamp - t.filter_stamp)
+                t.filter_stamp = stamp
+        best, status = self._successors(live, centres, radii)
+
+        clear = status == Succession.CLEAR
+        merged = np.zeros(len(live), dtype=bool)
+        if N:
+            claims = np.bincount(best[clear], minlength=N)
+            merged = clear & (claims[best] >= 2)
+        continuing = clear & ~merged
+        explained = np.zeros(N, dtype=bool)
+        explained[best[continuing]] = True
+
+        cfg = self.cfg
+        survivors: list[_Tracker] = []
+        ended: list[int] = []
+        assigned: dict[int, Snapshot] = {}
+        for k, t in enumerate(live):
+            if continuing[k]:
+                snap = snaps[best[k]]
+                t.last, t.missed = snap, 0
+                if t.filter is not None:
+                    t.filter.update(snap.centre)
+                assigned[t.id] = snap
+            elif merged[k]:
+                self._end(t, EndReason.MERGE, stamp)
+                ended.append(t.id)
+                continue
+            elif status[k] == Succession.AMBIGUOUS:
+                self._end(t, EndReason.SPLIT, stamp)
+                ended.append(t.id)
+                continue
+            else:
+                t.missed += 1
+                if t.missed > cfg.missing_frames_tolerated:
+                    self._end(t, EndReason.MISSED, stamp)
+                    ended.append(t.id)
+                    continue
+            t.age += 1
+            self._advance(t, stamp, scan_index, assigned.get(t.id))
+            survivors.append(t)
+
+        started: set[int] = set()
+        for j in np.flatnonzero(~explained):
+            snap = snaps[j]
+            if snap.size < cfg.new_track_min_points:
+                continue  # small unexplained snapshots are noise (paper §Tracking)
+            flt = ConstantVelocityFilter(cfg.smoothing, snap.centre) if self._use_filter else None
+            t = _Tracker(self._next_id, snap, stamp, flt)
+            self._next_id += 1
+            self._advance(t, stamp, scan_index, snap)
+            assigned[t.id] = snap
+            started.add(t.id)
+            survivors.append(t)
+
+        self._live = survivors  # ids only grow, so this stays in id order
+        self._observations = tuple(
+            self._observe(t, assigned.get(t.id), t.id in started) for t in survivors
+        )
+        return TrackingStep(stamp, scan_index, self._observations, tuple(sorted(ended)))
+
+    def active(self) -> tuple[TrackObservation, ...]:
+        """The live trackers after the latest frame."""
+        return self._observations
+
+    def finished(self) -> list[FinishedTrack]:
+        """Every tracker ended so far, in the order they ended."""
+        return list(self._finished)
+
+    def close(self) -> tuple[int, ...]:
+        """End every live tracker (end of the log); returns their ids."""
+        ids = tuple(t.id for t in self._live)
+        for t in self._live:
+            self._end(t, EndReason.CLOSED, self._last_stamp)
+        self._live = []
+        self._observations = ()
+        return ids
+
+    # ------------------------------------------------------------ internals
+    def _successors(self, live: list[_Tracker], centres: np.ndarray, radii: np.ndarray):
+        """u.c.s. of every live tracker's last snapshot among this frame's snapshots."""
+        K, N = len(live), len(centres)
+        if K == 0 or N == 0:
+            return np.zeros(K, dtype=np.int64), np.full(K, Succession.NONE, dtype=np.int8)
+        if self._predicted_reference:
+            ref = np.array([t.filter.position for t in live])
+        else:
+            ref = np.array([t.last.centre for t in live])
+        D = dS_matrix(ref, [t.last.radius for t in live], centres, radii)
+        if self._gated:
+            # Squared Mahalanobis distance of every candidate centre from every
+            # tracker's prediction, with that tracker's innovation covariance.
+            S_inv = np.linalg.inv(np.array([t.filter.innovation_covariance() for t in live]))
+            y = centres[None, :, :] - ref[:, None, :]
+            m2 = np.einsum("kni,kij,knj->kn", y, S_inv, y)
+            D[m2 > self.cfg.gate_sigma**2] = np.inf
+        return unique_clear_successors(D, self.cfg.delta_T_m, self.cfg.delta_R_m)
+
+    def _position(self, t: _Tracker) -> np.ndarray:
+        return t.filter.position if self._report_filtered else np.asarray(t.last.centre)
+
+    def _advance(self, t: _Tracker, stamp: float, scan_index: int, snapshot: Snapshot | None) -> None:
+        t.update_moving(stamp, self._position(t), self.cfg.moving_window_s, self.cfg.moving_displacement_m)
+        t.record(stamp, scan_index, snapshot)
+
+    def _observe(self, t: _Tracker, snapshot: Snapshot | None, started: bool) -> TrackObservation:
+        return TrackObservation(
+            track_id=t.id,
+            snapshot=snapshot,
+            moving=t.moving,
+            position=self._position(t),
+            velocity=t.filter.velocity if self._report_filtered else None,
+            started=started,
+            missed=t.missed,
+            age=t.age,
+        )
+
+    def _end(self, t: _Tracker, reason: EndReason, stamp: float) -> None:
+        # The domain of the tracker ends at its last snapshot.
+        n = max(i for i, s in enumerate(t.h_snapshots) if s is not None) + 1
+        stamps = _readonly(np.array(t.h_stamps[:n], dtype=np.float64))
+        filtered = _readonly(np.array(t.h_states[:n])) if t.filter is not None else None
+        smoothed = None
+        sm = self.cfg.smoothing
+        if sm.enabled and sm.rts_offline:
+            centres = np.full((n, 2), np.nan)
+            for i, s in enumerate(t.h_snapshots[:n]):
+                if s is not None:
+                    centres[i] = s.centre
+            smoothed = _readonly(rts_smooth(stamps, centres, sm))
+        self._finished.append(
+            FinishedTrack(
+                track_id=t.id,
+                stamps=stamps,
+                scan_indices=_readonly(np.array(t.h_indices[:n], dtype=np.int64)),
+                snapshots=tuple(t.h_snapshots[:n]),
+                moving=_readonly(np.array(t.h_moving[:n], dtype=bool)),
+                filtered=filtered,
+                smoothed=smoothed,
+                end_reason=reason,
+                end_stamp=stamp,
+            )
+        )
+
+
+class UniqueClearSuccessorTracking(_SuccessorTracking):
+    """The paper's tracker: d_S against each tracker's last snapshot.
+
+    With ``smoothing.predict_in_dS`` the last centre is replaced by the
+    Kalman prediction (no gate) — an ablation that needs
+    ``smoothing.enabled``.
+    """
+
+    name = "unique_clear_successor"
+
+    def __init__(self, cfg: TrackingConfig) -> None:
+        if cfg.smoothing.predict_in_dS and not cfg.smoothing.enabled:
+            raise ValueError(
+                "tracking.smoothing.predict_in_dS needs tracking.smoothing.enabled: "
+                "the prediction comes from the Kalman filter"
+            )
+        super().__init__(cfg)
+
+
+class KalmanGatedTracking(_SuccessorTracking):
+    """u.c.s. on d_S from each tracker's Kalman-predicted centre, gated.
+
+    d_S compares the predicted centre x⁻ (and the last radius) with each
+    candidate, and a candidate whose innovation has Mahalanobis distance
+    √(yᵀ S⁻¹ y) > ``gate_sigma`` is excluded altogether — it is neither a
+    successor nor a rival. A target moving by nearly δ_T per frame is then
+    compared where it is expected, not where it was, so a still object next
+    to its previous position neither captures nor blocks it. The filter runs
+    whether or not ``smoothing.enabled``; that flag only decides whether the
+    filtered position is reported.
+    """
+
+    name = "kalman_gated"
+    _gated = True
+
+
+TRACKERS: dict[str, type[_SuccessorTracking]] = {
+    UniqueClearSuccessorTracking.name: UniqueClearSuccessorTracking,
+    KalmanGatedTracking.name: KalmanGatedTracking,
+}
+
+
+def make_tracking(cfg: TrackingConfig) -> Tracking:
+    """The tracker named by ``cfg.tracker``."""
+    try:
+        cls = TRACKERS[cfg.tracker]
+    except KeyError:
+        raise ValueError(f"tracking.tracker: unknown tracker {cfg.tracker!r}; expected one of {sorted(TRACKERS)}") from None
+    return cls(cfg)

@@ -1,0 +1,334 @@
+"""Tracking by unique clear successor (paper §Tracking) and its Kalman-gated variant."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from objectmap.config import SmoothingConfig, TrackingConfig
+from objectmap.objects.tracking import (
+    TRACKERS,
+    EndReason,
+    KalmanGatedTracking,
+    Succession,
+    UniqueClearSuccessorTracking,
+    d_S,
+    dS_matrix,
+    make_tracking,
+    unique_clear_successors,
+)
+from objectmap.types import Snapshot
+
+DT = 0.125  # exact in binary, so window arithmetic on stamps is exact
+
+
+def snap(x, y, r=0.2, n=8, stamp=0.0):
+    """A snapshot of ``n`` readings on a circle of radius ``r`` about (x, y)."""
+    a = 2 * np.pi * np.arange(n) / n
+    pts = np.column_stack((x + r * np.cos(a), y + r * np.sin(a)))
+    return Snapshot(stamp, 0, pts, pts, np.array([x, y]), float(r), np.zeros(2))
+
+
+def run(tracking, frames, dt=DT):
+    """Feed ``frames`` (lists of snapshots) at ``dt`` spacing; returns the steps."""
+    return [tracking.step(tuple(f), k * dt, k) for k, f in enumerate(frames)]
+
+
+def paper(**kw):
+    return UniqueClearSuccessorTracking(TrackingConfig(**kw))
+
+
+def obs_by_id(step):
+    return {o.track_id: o for o in step.observations}
+
+
+# ------------------------------------------------------------------ formulas
+def test_d_S_by_hand():
+    # ‖(0,0) − (3,4)‖ + |0.2 − 0.5| = 5 + 0.3
+    assert d_S(snap(0, 0, 0.2), snap(3, 4, 0.5)) == pytest.approx(5.3)
+    assert d_S(snap(1, 1, 0.4), snap(1, 1, 0.4)) == 0.0
+
+
+def test_dS_matrix_matches_pairwise_d_S():
+    rng = np.random.default_rng(2)
+    a = [snap(*rng.uniform(-3, 3, 2), r=rng.uniform(0.1, 0.5)) for _ in range(4)]
+    b = [snap(*rng.uniform(-3, 3, 2), r=rng.uniform(0.1, 0.5)) for _ in range(6)]
+    D = dS_matrix([s.centre for s in a], [s.radius for s in a], [s.centre for s in b], [s.radius for s in b])
+    assert D.shape == (4, 6)
+    assert np.allclose(D, [[d_S(p, q) for q in b] for p in a])
+    assert dS_matrix(np.zeros((0, 2)), [], [[0, 0]], [0.1]).shape == (0, 1)
+    with pytest.raises(ValueError, match="radii"):
+        dS_matrix([[0, 0]], [0.1, 0.2], [[0, 0]], [0.1])
+
+
+def test_unique_clear_successor_rule_by_hand():
+    inf = np.inf
+    D = np.array(
+        [
+            [0.6, 0.9],  # 0.9 > 0.6 + 0.01 → clear successor 0
+            [1.0, 2.0],  # 1.0 is not < δ_T → none
+            [0.605, 0.6],  # 0.605 ≤ 0.6 + 0.01 → ambiguous (a split)
+            [0.6, 0.6],  # a tie is never clear
+            [0.3, inf],  # the rival was gated out → clear
+            [inf, inf],  # everything gated out → none
+        ]
+    )
+    best, status = unique_clear_successors(D, 1.0, 0.01)
+    C, N, A = Succession.CLEAR, Succession.NONE, Succession.AMBIGUOUS
+    assert status.tolist() == [C, N, A, A, C, N]
+    assert best[[0, 2, 4]].tolist() == [0, 1, 0]
+    # A single candidate has no rivals.
+    assert unique_clear_successors([[0.99]], 1.0, 0.01)[1].tolist() == [C]
+    assert unique_clear_successors(np.zeros((2, 0)), 1.0, 0.01)[1].tolist() == [N, N]
+
+
+# ----------------------------------------------------------------- the tracker
+def test_successor_accepted_and_the_other_snapshot_starts_a_tracker():
+    # From (0,0) r .2: (0.5,0) r .3 is at d_S 0.6, (0,0.9) r .2 at 0.9 > 0.61.
+    a, b = snap(0.5, 0, 0.3), snap(0, 0.9, 0.2)
+    steps = run(paper(), [[snap(0, 0, 0.2)], [a, b]])
+    assert [o.track_id for o in steps[0].observations] == [1]
+    obs = obs_by_id(steps[1])
+    assert obs[1].snapshot is a and not obs[1].started and obs[1].age == 1
+    assert obs[2].snapshot is b and obs[2].started
+    assert steps[1].ended == ()
+
+
+def test_successor_rejected_by_delta_T():
+    # d_S = 0.8 + |0.4 − 0.2| = 1.0, not < δ_T = 1: a missed frame.
+    far = snap(0.8, 0, 0.4)
+    steps = run(paper(), [[snap(0, 0, 0.2)], [far]])
+    obs = obs_by_id(steps[1])
+    assert obs[1].snapshot is None and obs[1].missed == 1
+    np.testing.assert_array_equal(obs[1].position, [0.0, 0.0])  # keeps its last snapshot
+    assert obs[2].snapshot is far and obs[2].started
+
+
+def test_rival_within_delta_R_ends_the_tracker_as_a_split():
+    # d_S 0.6 and 0.605: the rival is not 0.01 farther → no unique clear successor.
+    tr = paper()
+    steps = run(tr, [[snap(0, 0, 0.2)], [snap(0.6, 0, 0.2), snap(0, 0.605, 0.2)]])
+    assert steps[1].ended == (1,)
+    assert sorted(obs_by_id(steps[1])) == [2, 3]
+    assert all(o.started for o in steps[1].observations)
+    (done,) = tr.finished()
+    assert done.track_id == 1 and done.end_reason is EndReason.SPLIT
+
+
+def test_tracker_survives_two_missing_frames_and_ends_at_the_third():
+    tr = paper(missing_frames_tolerated=2)
+    steps = run(tr, [[snap(0, 0)], [], [], []])
+    assert [o.missed for o in steps[1].observations] == [1]
+    assert [o.missed for o in steps[2].observations] == [2]
+    assert steps[3].observations == () and steps[3].ended == (1,)
+    (done,) = tr.finished()
+    assert done.end_reason is EndReason.MISSED
+    # Trailing misses are not part of the track's domain.
+    assert len(done.snapshots) == 1 and done.snapshots[0] is not None
+
+
+def test_no_missing_frames_tolerated_ends_at_the_first():
+    steps = run(paper(missing_frames_tolerated=0), [[snap(0, 0)], []])
+    assert steps[1].ended == (1,) and steps[1].observations == ()
+
+
+def test_after_a_miss_the_last_snapshot_is_the_reference():
+    # The object reappears 0.9 m from where it was last seen → same tracker.
+    # (0.9 m from the last snapshot, whatever time passed.)
+    tr = paper()
+    steps = run(tr, [[snap(0, 0)], [], [], [snap(0.9, 0)], [snap(1.0, 0)]])
+    assert [o.track_id for o in steps[3].observations] == [1]
+    assert steps[3].observations[0].missed == 0
+    tr.close()
+    (done,) = tr.finished()
+    assert [s is not None for s in done.snapshots] == [True, False, False, True, True]
+    assert done.end_reason is EndReason.CLOSED
+
+
+def test_small_unexplained_snapshots_are_noise():
+    tr = paper(new_track_min_points=3)
+    steps = run(tr, [[snap(0, 0, n=2), snap(5, 5, n=3)]])
+    (o,) = steps[0].observations
+    assert o.track_id == 1 and np.allclose(o.position, [5, 5])
+    # But a small snapshot may continue an existing tracker.
+    steps = run(paper(new_track_min_points=3), [[snap(5, 5, n=3)], [snap(5.1, 5, n=1)]])
+    assert [o.track_id for o in steps[1].observations] == [1]
+    assert steps[1].observations[0].snapshot.size == 1
+
+
+def test_merge_ends_both_trackers_and_the_split_after_it_starts_new_ones():
+    tr = paper()
+    frames = [
+        [snap(-0.8, 0, 0.15), snap(0.8, 0, 0.15)],
+        [snap(-0.4, 0, 0.15), snap(0.4, 0, 0.15)],
+        # Readings merged into one snapshot: d_S from each = 0.4 + 0.4 = 0.8 < δ_T,
+        # so both trackers claim it.
+        [snap(0.0, 0, 0.55, n=16)],
+        # They separate: from the merged snapshot both parts are at d_S 0.8 —
+        # no clear successor, a split.
+        [snap(-0.4, 0, 0.15), snap(0.4, 0, 0.15)],
+        [snap(-0.8, 0, 0.15), snap(0.8, 0, 0.15)],
+    ]
+    steps = run(tr, frames)
+    assert [o.track_id for o in steps[1].observations] == [1, 2]
+    assert steps[2].ended == (1, 2)
+    (merged,) = steps[2].observations
+    assert merged.track_id == 3 and merged.started and merged.snapshot.size == 16
+    assert steps[3].ended == (3,)
+    assert [(o.track_id, o.started) for o in steps[3].observations] == [(4, True), (5, True)]
+    assert [(o.track_id, o.started) for o in steps[4].observations] == [(4, False), (5, False)]
+    reasons = {f.track_id: f.end_reason for f in tr.finished()}
+    assert reasons == {1: EndReason.MERGE, 2: EndReason.MERGE, 3: EndReason.SPLIT}
+
+
+def test_clear_split_continues_on_the_nearer_part():
+    # d_S to the parts: 0.1 + 0.05 = 0.15 and 1.5 + 0.1 = 1.6 — clear.
+    steps = run(paper(), [[snap(0, 0, 0.3)], [snap(0.1, 0, 0.25), snap(1.5, 0, 0.2)]])
+    obs = obs_by_id(steps[1])
+    assert steps[1].ended == ()
+    assert np.allclose(obs[1].snapshot.centre, [0.1, 0]) and np.allclose(obs[2].snapshot.centre, [1.5, 0])
+
+
+def test_moving_flag_for_a_walker_and_a_still_object():
+    # Window 1 s = 8 frames. The walker does 0.12 m per frame for 10 frames,
+    # then stops at x = 1.2; the still object jitters by ~2 cm.
+    rng = np.random.default_rng(3)
+    frames = []
+    for k in range(24):
+        walker = snap(0.12 * min(k, 10), 0.0)
+        still = snap(*(np.array([5.0, 5.0]) + rng.normal(0, 0.02, 2)))
+        frames.append([walker, still])
+    steps = run(paper(moving_window_s=1.0, moving_displacement_m=0.3), frames)
+    walker = [obs_by_id(s)[1].moving for s in steps]
+    still = [obs_by_id(s)[2].moving for s in steps]
+    assert not any(still)
+    # Displacement from the sample one window back (or the first sample):
+    # 0.24 m at k=2, 0.36 m at k=3 … then after the stop |p_k − p_{k−8}| is
+    # 0.36 m at k=15 and 0.24 m at k=16.
+    assert walker == [False] * 3 + [True] * 13 + [False] * 8
+
+
+def test_track_ids_and_output_are_deterministic():
+    def scene(seed):
+        rng = np.random.default_rng(seed)
+        starts = rng.uniform(-5, 5, (6, 2))
+        vel = rng.uniform(-0.15, 0.15, (6, 2))
+        frames = []
+        for k in range(40):
+            f = [snap(*(starts[i] + vel[i] * k + rng.normal(0, 0.02, 2)), n=int(rng.integers(1, 9)))
+                 for i in range(6) if rng.random() > 0.15]
+            frames.append(f)
+        return frames
+
+    def digest(tracking, frames):
+        out = []
+        for st in run(tracking, frames):
+            out.append((st.ended, tuple((o.track_id, o.started, o.missed, o.moving, tuple(o.position))
+                                        for o in st.observations)))
+        return out
+
+    frames = scene(7)
+    for cfg in (TrackingConfig(), TrackingConfig(tracker="kalman_gated", smoothing=SmoothingConfig(enabled=True))):
+        first, second = digest(make_tracking(cfg), frames), digest(make_tracking(cfg), frames)
+        assert first == second
+        ids = sorted({i for _, obs in first for i, *_ in obs})
+        assert ids == list(range(1, len(ids) + 1))
+
+
+# ------------------------------------------------------------ Kalman variants
+def crossing_frames():
+    """A at y=0 moving +0.7 m/frame, B at y=0.6 moving −0.7 m/frame (5.6 m/s).
+
+    They pass between frames 10 and 11: from A's frame-10 position, B's
+    frame-11 snapshot (0.6 m away) is nearer than A's own (0.7 m away).
+    """
+    frames, owner = [], {}
+    for k in range(21):
+        a = snap(-7.35 + 0.7 * k, 0.0)
+        b = snap(7.35 - 0.7 * k, 0.6)
+        owner[id(a)], owner[id(b)] = "A", "B"
+        frames.append([a, b])
+    return frames, owner
+
+
+def objects_followed(tracking, frames, owner):
+    """For each track id, the object label of each of its snapshots."""
+    out: dict[int, list[str]] = {}
+    for st in run(tracking, frames, dt=0.125):
+        for o in st.observations:
+            if o.snapshot is not None:
+                out.setdefault(o.track_id, []).append(owner[id(o.snapshot)])
+    return out
+
+
+def test_kalman_gated_follows_a_fast_crossing_target_the_paper_tracker_loses():
+    frames, owner = crossing_frames()
+    raw = objects_followed(paper(), frames, owner)
+    # The paper's tracker swaps identities at the crossing.
+    assert raw[1] == ["A"] * 11 + ["B"] * 10
+    gated = objects_followed(make_tracking(TrackingConfig(tracker="kalman_gated")), frames, owner)
+    assert gated == {1: ["A"] * 21, 2: ["B"] * 21}
+
+
+def test_predict_in_dS_ablation_also_follows_the_crossing():
+    frames, owner = crossing_frames()
+    cfg = TrackingConfig(smoothing=SmoothingConfig(enabled=True, predict_in_dS=True))
+    assert objects_followed(UniqueClearSuccessorTracking(cfg), frames, owner) == {1: ["A"] * 21, 2: ["B"] * 21}
+
+
+def test_kalman_gate_excludes_implausible_candidates():
+    # A still object tracked for 20 frames has a tight innovation covariance;
+    # a snapshot 0.5 m away is within δ_T but far outside a 3σ gate, so it is
+    # no successor (and no rival): the tracker misses and a new one starts.
+    frames = [[snap(0, 0)] for _ in range(20)] + [[snap(0.5, 0)]]
+    steps = run(KalmanGatedTracking(TrackingConfig(tracker="kalman_gated")), frames)
+    obs = obs_by_id(steps[-1])
+    assert obs[1].snapshot is None and obs[1].missed == 1 and obs[2].started
+    # The paper's tracker takes it (d_S 0.5 < δ_T).
+    steps = run(paper(), frames)
+    assert [o.track_id for o in steps[-1].observations] == [1]
+
+
+def test_smoothing_reports_filtered_state_and_smooths_finished_tracks():
+    cfg = TrackingConfig(smoothing=SmoothingConfig(enabled=True, rts_offline=True))
+    tr = make_tracking(cfg)
+    frames = [[snap(0.1 * k, 0.0)] if k != 3 else [] for k in range(8)] + [[], [], []]
+    steps = run(tr, frames, dt=0.1)
+    last = steps[7].observations[0]
+    assert last.velocity is not None and np.allclose(last.velocity, [1.0, 0.0], atol=0.2)
+    assert steps[10].ended == (1,)
+    (done,) = tr.finished()
+    assert len(done.snapshots) == 8 and done.snapshots[3] is None
+    assert done.filtered.shape == (8, 4) and done.smoothed.shape == (8, 4)
+    assert np.isnan(done.centres[3]).all() and done.num_snapshots == 7
+    assert np.allclose(done.smoothed[:, 0], 0.1 * np.arange(8), atol=0.02)
+    # Without smoothing there is no velocity, and the position is the raw centre.
+    (o,) = run(paper(), [[snap(0.3, 0.1)]])[0].observations
+    assert o.velocity is None and np.allclose(o.position, [0.3, 0.1])
+    assert paper().close() == ()  # closing with nothing live is fine
+
+
+def test_close_ends_live_trackers():
+    tr = paper()
+    run(tr, [[snap(0, 0), snap(3, 3)]])
+    assert tr.close() == (1, 2)
+    assert tr.active() == ()
+    assert [f.end_reason for f in tr.finished()] == [EndReason.CLOSED] * 2
+
+
+# ---------------------------------------------------------------- bad input
+def test_bad_input_is_rejected():
+    tr = paper()
+    tr.step((snap(0, 0),), 1.0, 0)
+    with pytest.raises(ValueError, match="earlier"):
+        tr.step((), 0.5, 1)
+    with pytest.raises(TypeError, match=r"snapshots\[0\]"):
+        tr.step(([0, 0],), 2.0, 2)
+    with pytest.raises(ValueError, match="predict_in_dS"):
+        paper(smoothing=SmoothingConfig(enabled=False, predict_in_dS=True))
+
+
+def test_registry():
+    assert set(TRACKERS) == {"unique_clear_successor", "kalman_gated"}
+    assert isinstance(make_tracking(TrackingConfig()), UniqueClearSuccessorTracking)
+    assert isinstance(make_tracking(TrackingConfig(tracker="kalman_gated")), KalmanGatedTracking)
