@@ -1,0 +1,816 @@
+"""Laser scans and odometry from ROS bags.
+
+Reads ROS1 ``.bag`` files and ROS2 bags (a folder holding ``metadata.yaml``
+and ``.db3`` (sqlite3) or ``.mcap`` storage, or a lone ``.db3``/``.mcap``
+file) through ``rosbags.highlevel.AnyReader``; no ROS installation is needed.
+ROS1 bags carry the full text definition of every message type in their
+connection records, and AnyReader registers those definitions in its
+typestore, so custom types (``leg_tracker/msg/Person``) deserialize like
+standard ones. ROS2 bags without embedded definitions fall back to the ROS2
+Humble typestore.
+
+What a scan becomes
+-------------------
+A ``sensor_msgs/msg/LaserScan`` becomes a :class:`~objectmap.types.Scan` whose
+beam ``i`` points along ``angle_min + i·angle_increment`` and whose stamp is
+the header stamp (``sec + nanosec·1e-9``). Each reading is classified as ROS
+REP 117 prescribes (the classification itself is
+:meth:`Scan.from_ranges`):
+
+* a finite ``r`` with ``min_range < r < range_max`` is a return (``valid``);
+* ``r ≥ range_max`` (within 1 mm) or ``+inf`` means the beam saw nothing in
+  range (``no_return``): evidence of free space, never of an obstacle;
+* ``0`` (what many drivers write for "no measurement"), negative values,
+  ``NaN`` (an error), ``-inf`` (too close to measure) and anything at or below
+  ``min_range`` are neither, and are ignored downstream. Zeros must never be
+  taken for returns: in the leg_tracker bags ~5 % of the beams are 0.
+
+``min_range`` is applied on top of the driver's ``range_min`` (the larger
+wins), which drops echoes from the robot's own body and dust on the window.
+``max_range`` overrides ``range_max``: readings at or beyond it become
+no-return, i.e. free space up to ``max_range`` along that beam.
+
+Odometry at the scan stamps
+---------------------------
+A robot publishes its dead-reckoned pose either as ``nav_msgs/msg/Odometry``
+messages or as the ``odom → base_link`` transform on ``/tf``, at its own rate
+and never exactly at a scan's stamp. The pose at a scan stamp ``t`` is
+interpolated between the samples ``(t₀, x₀, y₀, θ₀)`` and ``(t₁, x₁, y₁, θ₁)``
+that bracket it, with ``f = (t − t₀)/(t₁ − t₀)``::
+
+    x = x₀ + f·(x₁ − x₀)      y = y₀ + f·(y₁ − y₀)
+    θ = θ₀ + f·wrap(θ₁ − θ₀)
+
+``wrap`` takes the short way round, so a heading going from 179° to −179°
+passes through 180°, not through 0°. Between samples 10–100 ms apart the
+robot's path is nearly straight, so the chord's error is tiny (≈ v·ω·Δt²/8).
+Yaw comes from the quaternion as ``atan2(2(wz + xy), w² + x² − y² − z²)``,
+which is exact for any non-zero quaternion, unit or not.
+
+A scan gets a pose only if some odometry sample lies within
+``max_odom_gap_s`` of its stamp: interpolated when two samples bracket it,
+else (before the first sample or after the last) the nearest sample's pose.
+Any other scan (say, in an odometry dropout) is dropped, as ROS's own tf
+message filters drop data that cannot be transformed, and counted in
+:attr:`BagReader.dropped_no_odometry`. A log without any odometry source
+yields every scan, with ``odometry=None``.
+
+Streaming, bounded memory
+-------------------------
+Messages arrive in receive-time order, and a scan is usually received before
+the odometry that brackets its stamp. The reader therefore holds each scan
+until odometry at or after its stamp has been seen (or until the scans have
+run ``_MAX_WAIT_S`` ahead of it, or the bag ends), and keeps only the
+odometry samples from the last one before the oldest scan it may still need:
+memory is a few scans and a few dozen samples, whatever the log's length.
+
+Laser pose on the robot
+-----------------------
+``Scan.sensor_offset`` is the pose of the scan's ``header.frame_id`` in the
+robot base frame, from ``/tf_static`` or ``/tf``. Before streaming, the reader
+reads the first transforms of the bag (at most ``_PREPASS_S`` = 10 s of them) until
+the transform chain linking the base frame to the laser frame is complete,
+possibly through intermediate frames; the chain is composed in 3D and
+projected to the plane (x, y and the heading of the laser's x axis). A laser
+mounted upside down (its z axis pointing down) sweeps clockwise in the base
+frame, so its beam angles are negated.
+"""
+
+from __future__ import annotations
+
+import bisect
+import itertools
+import math
+import re
+import sqlite3
+import struct
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Self
+
+import numpy as np
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag1 import ReaderError as Ros1ReaderError
+from rosbags.rosbag2 import ReaderError as Ros2ReaderError
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, TypesysError, get_typestore
+
+from objectmap.io.base import LogSummary
+from objectmap.io.errors import FormatError, LineError
+from objectmap.types import Pose, Scan, wrap_angle
+
+LASER_SCAN = "sensor_msgs/msg/LaserScan"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+
+_BAG_SUFFIXES = (".bag", ".db3", ".mcap")
+_MAX_WARNINGS = 20
+# How far (in scan time) the scans may run ahead of a scan still waiting for
+# odometry before it is released anyway: covers odometry recorded late.
+_MAX_WAIT_S = 2.0
+# How much of the bag's transforms the pre-pass reads before giving up on
+# finding the base → laser chain (static transforms come in the first second).
+_PREPASS_S = 10.0
+_ODOM_FRAME = re.compile(r"(^|[/_])odom($|[/_])")
+_BASE_FRAME = re.compile(r"(^|[/_])base(_link|_footprint)?$")
+
+# What rosbags (and the storage libraries under it) raise on unreadable data.
+_READ_ERRORS = (
+    AnyReaderError,
+    Ros1ReaderError,
+    Ros2ReaderError,
+    SerdeError,
+    TypesysError,
+    sqlite3.Error,
+    struct.error,
+    OSError,
+    EOFError,
+    UnicodeDecodeError,
+    ValueError,
+    KeyError,
+    IndexError,
+    RuntimeError,
+    AssertionError,
+)
+
+
+class BagFormatError(FormatError):
+    """The bag as a whole is unusable: unreadable, or lacking a topic we need."""
+
+
+class BagMessageError(LineError):
+    """One message is unusable; ``skip_bad_lines=True`` skips it. ``where`` is
+    ``topic#index`` with the message's 0-based index on that topic."""
+
+
+@dataclass(frozen=True)
+class OdometrySource:
+    """Where the robot's odometry comes from: an Odometry topic, or the
+    ``odom_frame → base_frame`` transform on a TFMessage topic."""
+
+    topic: str
+    msgtype: str
+    odom_frame: str
+    base_frame: str
+
+
+@dataclass(frozen=True)
+class _Sample:
+    """One odometry sample: base pose in the odometry frame at ``stamp``."""
+
+    stamp: float
+    x: float
+    y: float
+    theta: float
+
+
+def normalize_frame(name: str) -> str:
+    """tf frame ids without the leading slash ROS1 (tf1) allowed."""
+    return name.lstrip("/")
+
+
+def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Heading (rotation about z) of a quaternion; scale-invariant, so it needs
+    no normalization. Exact for planar rotations, the yaw of the ZYX Euler
+    angles otherwise."""
+    return math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
+
+
+def _rotation_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not n > 1e-12 or not math.isfinite(n):
+        raise ValueError(f"quaternion ({x}, {y}, {z}, {w}) has no direction")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _transform_matrix(tf) -> np.ndarray:
+    """4×4 homogeneous matrix of a geometry_msgs/Transform (child in parent)."""
+    m = np.eye(4)
+    r = tf.rotation
+    m[:3, :3] = _rotation_matrix(r.x, r.y, r.z, r.w)
+    t = tf.translation
+    m[:3, 3] = (t.x, t.y, t.z)
+    return m
+
+
+def _stamp(header) -> float:
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def _bag_kind(path: Path) -> str:
+    if path.is_dir():
+        storage = {p.suffix for p in path.iterdir()} & {".db3", ".mcap"}
+        return "rosbag2/" + ("mcap" if ".mcap" in storage else "sqlite3")
+    return {".bag": "rosbag1", ".db3": "rosbag2/sqlite3", ".mcap": "rosbag2/mcap"}[path.suffix]
+
+
+def _open_any_reader(path: str | Path) -> tuple[Path, AnyReader]:
+    """Check the path, open an AnyReader on it, and turn every failure into a
+    :class:`BagFormatError`."""
+    p = Path(path)
+    if p.name == "metadata.yaml" and p.is_file():
+        p = p.parent
+    if not p.exists():
+        raise BagFormatError(str(path), "no such file or directory")
+    if p.is_dir() and not (p / "metadata.yaml").is_file():
+        raise BagFormatError(str(path), "a directory, but not a ROS 2 bag (no metadata.yaml in it)")
+    if p.is_file() and p.suffix not in _BAG_SUFFIXES:
+        raise BagFormatError(
+            str(path), f"unrecognised bag file suffix {p.suffix!r}; expected .bag, .db3, .mcap or a ROS 2 bag directory"
+        )
+    store = Stores.ROS1_NOETIC if p.suffix == ".bag" else Stores.ROS2_HUMBLE
+    try:
+        reader = AnyReader([p], default_typestore=get_typestore(store))
+        reader.open()
+    except _READ_ERRORS as err:
+        raise BagFormatError(str(path), f"cannot read the bag: {err}") from err
+    return p, reader
+
+
+def _describe_topics(reader: AnyReader) -> str:
+    topics = sorted({(c.topic, c.msgtype) for c in reader.connections})
+    return ", ".join(f"{t} ({m})" for t, m in topics) or "none"
+
+
+def _topics_of_type(reader: AnyReader, msgtype: str) -> list[str]:
+    return sorted({c.topic for c in reader.connections if c.msgtype == msgtype})
+
+
+def _stream(reader: AnyReader, path: str, conns) -> Iterator[tuple[object, int, bytes, int]]:
+    """``reader.messages(conns)`` plus each message's index on its topic, with
+    a failure to read the bag (rather than to decode one message) turned into
+    a :class:`BagFormatError` naming the last good message."""
+    if not conns:
+        return  # AnyReader reads every topic for an empty filter
+    it = reader.messages(conns)
+    counts: dict[str, int] = {}
+    last: str | None = None
+    while True:
+        try:
+            conn, t_ns, raw = next(it)
+        except StopIteration:
+            return
+        except _READ_ERRORS as err:
+            what = "the bag beyond this message" if last else "the bag's first message"
+            raise BagFormatError(path, f"cannot read {what}: {err}", last) from err
+        index = counts.get(conn.topic, 0)
+        counts[conn.topic] = index + 1
+        last = f"{conn.topic}#{index}"
+        yield conn, t_ns, raw, index
+
+
+class _TfTree:
+    """The tf tree seen so far: each child frame's pose in its parent."""
+
+    def __init__(self) -> None:
+        self.parent: dict[str, tuple[str, np.ndarray]] = {}
+
+    def add(self, transform) -> None:
+        parent = normalize_frame(transform.header.frame_id)
+        child = normalize_frame(transform.child_frame_id)
+        if parent and child and parent != child:
+            self.parent[child] = (parent, _transform_matrix(transform.transform))
+
+    def _to_root(self, frame: str) -> dict[str, np.ndarray]:
+        """Every ancestor of ``frame`` (itself included) → pose of ``frame`` in it."""
+        out = {frame: np.eye(4)}
+        pose = np.eye(4)
+        while frame in self.parent:
+            frame, in_parent = self.parent[frame]
+            pose = in_parent @ pose
+            if frame in out:  # a cycle: malformed tree, stop climbing
+                break
+            out[frame] = pose
+        return out
+
+    def lookup(self, target: str, source: str) -> np.ndarray | None:
+        """Pose of ``source`` in ``target`` (4×4), or None if not linked yet."""
+        up_source = self._to_root(source)
+        up_target = self._to_root(target)
+        common = next((f for f in up_source if f in up_target), None)
+        if common is None:
+            return None
+        return np.linalg.inv(up_target[common]) @ up_source[common]
+
+    def edges(self) -> list[tuple[str, str]]:
+        return sorted((parent, child) for child, (parent, _) in self.parent.items())
+
+
+def _odometry_pairs(tree: _TfTree, odom_frame: str | None, base_frame: str | None) -> list[tuple[str, str]]:
+    """Transforms that look like odometry: the given frames, else a parent
+    named like ``odom`` and a child named like ``base_link``/``base_footprint``."""
+    return [
+        (p, c)
+        for p, c in tree.edges()
+        if (p == odom_frame if odom_frame else bool(_ODOM_FRAME.search(p)))
+        and (c == base_frame if base_frame else bool(_BASE_FRAME.search(c)))
+    ]
+
+
+class BagReader:
+    """Streams :class:`~objectmap.types.Scan` objects out of a ROS bag (see the
+    module docstring for the conventions).
+
+    ``scan_topic``: the LaserScan topic; needed only when the bag has several.
+    ``odom_topic``: an Odometry topic, or a TFMessage topic (``"/tf"``) to read
+    the odometry from the ``odom_frame → base_frame`` transform; by default the
+    bag's only Odometry topic, else ``/tf`` when it holds such a transform.
+    ``odom_frame``/``base_frame``: the frames of that transform (found by name
+    otherwise: a parent like ``odom``, a child like ``base_link`` or
+    ``base_footprint``); ``base_frame`` is also the frame ``sensor_offset`` is
+    expressed in (by default the Odometry messages' ``child_frame_id``).
+    ``skip_bad_lines``: skip bad messages (counted in :attr:`skipped`) instead
+    of raising :class:`BagMessageError`. ``min_range``/``max_range`` (m): see
+    the module docstring. ``max_odom_gap_s``: how far the nearest odometry
+    sample may be from a scan's stamp for the scan to get a pose.
+
+    The bag is opened, and the topics and frames chosen, in the constructor,
+    so a bag that cannot be used fails there with a :class:`BagFormatError`.
+    Iterating again re-reads the bag from the start.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        scan_topic: str | None = None,
+        odom_topic: str | None = None,
+        odom_frame: str | None = None,
+        base_frame: str | None = None,
+        skip_bad_lines: bool = False,
+        min_range: float = 0.05,
+        max_range: float | None = None,
+        max_odom_gap_s: float = 0.25,
+    ) -> None:
+        if not (math.isfinite(min_range) and min_range >= 0.0):
+            raise ValueError(f"min_range must be a finite number >= 0 m, got {min_range!r}")
+        if max_range is not None and not (math.isfinite(max_range) and max_range > min_range):
+            raise ValueError(f"max_range must be finite and > min_range ({min_range} m), got {max_range!r}")
+        if not (math.isfinite(max_odom_gap_s) and max_odom_gap_s >= 0.0):
+            raise ValueError(f"max_odom_gap_s must be a finite number >= 0 s, got {max_odom_gap_s!r}")
+        self.path = str(path)
+        self.skip_bad_lines = skip_bad_lines
+        self.min_range = float(min_range)
+        self.max_range = None if max_range is None else float(max_range)
+        self.max_odom_gap_s = float(max_odom_gap_s)
+        self.skipped = 0
+        self.warnings: list[str] = []
+        self.dropped_no_odometry = 0
+        self.odometry: OdometrySource | None = None
+        self.sensor_offset = Pose()
+        self._flip_angles = False
+        self._warned: set[str] = set()
+        self._closed = False
+
+        self._bag_path, self._reader = _open_any_reader(path)
+        try:
+            self.format = _bag_kind(self._bag_path)
+            self.scan_topic = self._choose_scan_topic(scan_topic)
+            self._scan_conns = [c for c in self._reader.connections if c.topic == self.scan_topic]
+            self.laser_frame = self._first_scan_frame()
+            self._resolve_frames(odom_topic, odom_frame, base_frame)
+        except BaseException:
+            self.close()
+            raise
+        # What the constructor found stays at the head of every pass's warnings.
+        self._setup_warnings = list(self.warnings)
+
+    # ------------------------------------------------------------------ setup
+
+    def _stream(self, conns) -> Iterator[tuple[object, int, bytes, int]]:
+        return _stream(self._reader, self.path, conns)
+
+    def _choose_scan_topic(self, scan_topic: str | None) -> str:
+        candidates = _topics_of_type(self._reader, LASER_SCAN)
+        if not candidates:
+            raise BagFormatError(
+                self.path, f"no {LASER_SCAN} topic in the bag; topics: {_describe_topics(self._reader)}"
+            )
+        if scan_topic is not None:
+            if scan_topic not in candidates:
+                raise BagFormatError(
+                    self.path,
+                    f"scan_topic {scan_topic!r} is not a {LASER_SCAN} topic of the bag; "
+                    f"LaserScan topics: {', '.join(candidates)}",
+                )
+            return scan_topic
+        if len(candidates) > 1:
+            raise BagFormatError(
+                self.path, f"several {LASER_SCAN} topics, choose one with scan_topic: {', '.join(candidates)}"
+            )
+        return candidates[0]
+
+    def _first_header_frames(self, topic: str) -> tuple[str, str]:
+        """(header.frame_id, child_frame_id or "") of the first decodable message."""
+        conns = [c for c in self._reader.connections if c.topic == topic]
+        for conn, _, raw, _ in itertools.islice(self._stream(conns), 100):
+            try:
+                msg = self._reader.deserialize(raw, conn.msgtype)
+            except _READ_ERRORS:
+                continue  # a bad message: the streaming pass will report it
+            return normalize_frame(msg.header.frame_id), normalize_frame(getattr(msg, "child_frame_id", ""))
+        return "", ""
+
+    def _first_scan_frame(self) -> str:
+        """The laser's tf frame, from the first decodable scan message."""
+        return self._first_header_frames(self.scan_topic)[0]
+
+    def _resolve_frames(self, odom_topic: str | None, odom_frame: str | None, base_frame: str | None) -> None:
+        """Choose the odometry source, then read the first transforms to find
+        the base → laser chain (and, for odometry on tf, its frames)."""
+        odom_frame = None if odom_frame is None else normalize_frame(odom_frame)
+        base_frame = None if base_frame is None else normalize_frame(base_frame)
+        odometry_topics = _topics_of_type(self._reader, ODOMETRY)
+        tf_topics = _topics_of_type(self._reader, TF_MESSAGE)
+        tf_odom_topic: str | None = None
+        if odom_topic is not None:
+            if odom_topic in tf_topics:
+                tf_odom_topic = odom_topic
+            elif odom_topic not in odometry_topics:
+                raise BagFormatError(
+                    self.path,
+                    f"odom_topic {odom_topic!r} is neither a {ODOMETRY} nor a {TF_MESSAGE} topic of the bag; "
+                    f"topics: {_describe_topics(self._reader)}",
+                )
+        elif len(odometry_topics) > 1:
+            raise BagFormatError(
+                self.path, f"several {ODOMETRY} topics, choose one with odom_topic: {', '.join(odometry_topics)}"
+            )
+        elif odometry_topics:
+            odom_topic = odometry_topics[0]
+        elif tf_topics:
+            tf_odom_topic = "/tf" if "/tf" in tf_topics else tf_topics[0]
+
+        if odom_topic is not None and tf_odom_topic is None:
+            parent, child = self._first_header_frames(odom_topic)
+            base_frame = base_frame or child
+            self.odometry = OdometrySource(odom_topic, ODOMETRY, odom_frame or parent, base_frame)
+
+        tree = self._prepass_tf(tf_topics, tf_odom_topic is not None, odom_frame, base_frame)
+
+        if tf_odom_topic is not None:
+            pairs = _odometry_pairs(tree, odom_frame, base_frame)
+            if len(pairs) == 1:
+                odom_frame, base_frame = pairs[0]
+                self.odometry = OdometrySource(tf_odom_topic, TF_MESSAGE, odom_frame, base_frame)
+            elif len(pairs) > 1:
+                raise BagFormatError(
+                    self.path,
+                    f"several odometry-like transforms on {tf_odom_topic}, choose with odom_frame/base_frame: "
+                    + ", ".join(f"{p} -> {c}" for p, c in pairs),
+                )
+            elif odom_topic is not None or odom_frame is not None:
+                # Asked for explicitly, so its absence is an error, not "no odometry".
+                raise BagFormatError(
+                    self.path,
+                    f"no odometry transform {odom_frame or '<odom>'} -> {base_frame or '<base_link>'} on "
+                    f"{tf_odom_topic}; transforms seen: "
+                    + (", ".join(f"{p} -> {c}" for p, c in tree.edges()) or "none"),
+                )
+
+        base = self.odometry.base_frame if self.odometry else base_frame
+        if base and self.laser_frame and base != self.laser_frame:
+            offset = tree.lookup(base, self.laser_frame)
+            if offset is None:
+                self._warn(
+                    f"no transform links {base} to the laser frame {self.laser_frame} "
+                    f"in the first {_PREPASS_S:.0f} s of tf; sensor_offset is the identity"
+                )
+            else:
+                self._set_offset(offset)
+
+    def _prepass_tf(
+        self, tf_topics: list[str], need_odom: bool, odom_frame: str | None, base_frame: str | None
+    ) -> _TfTree:
+        """Read the first transforms until the frames we need are linked (or
+        ``_PREPASS_S`` of them have gone by)."""
+        tree = _TfTree()
+        conns = [c for c in self._reader.connections if c.topic in tf_topics]
+
+        def linked() -> bool:
+            base = self.odometry.base_frame if self.odometry else base_frame
+            if need_odom:
+                pairs = _odometry_pairs(tree, odom_frame, base_frame)
+                if not pairs:
+                    return False
+                base = pairs[0][1]
+            if not base or not self.laser_frame or base == self.laser_frame:
+                return True
+            return tree.lookup(base, self.laser_frame) is not None
+
+        first_ns: int | None = None
+        for conn, t_ns, raw, _ in self._stream(conns):
+            first_ns = t_ns if first_ns is None else first_ns
+            if (t_ns - first_ns) * 1e-9 > _PREPASS_S:
+                break
+            try:
+                transforms = self._reader.deserialize(raw, conn.msgtype).transforms
+                for transform in transforms:
+                    tree.add(transform)
+            except (*_READ_ERRORS, AttributeError):
+                continue  # one bad tf message does not hide the others
+            if linked():
+                break
+        return tree
+
+    def _set_offset(self, m: np.ndarray) -> None:
+        """Project a 3D base → laser transform to the plane: position, and the
+        heading of the laser's x axis."""
+        yaw = math.atan2(m[1, 0], m[0, 0])
+        self.sensor_offset = Pose(float(m[0, 3]), float(m[1, 3]), float(wrap_angle(yaw)))
+        if m[2, 2] < 0.0:
+            self._flip_angles = True
+            self._warn(f"laser frame {self.laser_frame} is mounted upside down; beam angles are negated")
+        elif m[2, 2] < math.cos(math.radians(5.0)):
+            tilt = math.degrees(math.acos(min(1.0, m[2, 2])))
+            self._warn(f"laser frame {self.laser_frame} is tilted {tilt:.1f} deg; scans are treated as planar")
+
+    def _warn(self, message: str) -> None:
+        if len(self.warnings) < _MAX_WARNINGS:
+            self.warnings.append(message)
+
+    def _warn_once(self, key: str, message: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self._warn(message)
+
+    def _start_pass(self) -> None:
+        self.skipped = 0
+        self.dropped_no_odometry = 0
+        self.warnings = list(self._setup_warnings)
+        self._warned = set()
+
+    # --------------------------------------------------------------- decoding
+
+    def _bad(self, topic: str, index: int, message: str) -> None:
+        """Raise, or count and remember, a bad message."""
+        err = BagMessageError(self.path, message, f"{topic}#{index}")
+        if not self.skip_bad_lines:
+            raise err
+        self.skipped += 1
+        self._warn(str(err))
+
+    def _decode_scan(self, conn, raw, t_ns: int, index: int) -> Scan | None:
+        """LaserScan → Scan (no odometry yet, index 0), or None if skipped."""
+        try:
+            msg = self._reader.deserialize(raw, conn.msgtype)
+            ranges = np.asarray(msg.ranges, dtype=np.float64)
+            angle_min = float(msg.angle_min)
+            angle_increment = float(msg.angle_increment)
+            range_min = float(msg.range_min)
+            range_max = float(msg.range_max)
+            stamp = _stamp(msg.header)
+            frame = normalize_frame(msg.header.frame_id)
+        except (*_READ_ERRORS, AttributeError, TypeError) as err:
+            self._bad(conn.topic, index, f"cannot decode {conn.msgtype}: {err}")
+            return None
+        if ranges.ndim != 1 or len(ranges) == 0:
+            self._bad(conn.topic, index, "LaserScan has no ranges")
+            return None
+        if not (math.isfinite(angle_min) and math.isfinite(angle_increment) and angle_increment != 0.0):
+            self._bad(
+                conn.topic,
+                index,
+                f"LaserScan angles unusable: angle_min={angle_min}, angle_increment={angle_increment}",
+            )
+            return None
+        max_range = self.max_range if self.max_range is not None else range_max
+        if not (math.isfinite(max_range) and max_range > 0.0):
+            self._bad(conn.topic, index, f"LaserScan range_max={range_max} is not a positive finite number")
+            return None
+        min_range = max(range_min if math.isfinite(range_min) else 0.0, self.min_range)
+        if stamp <= 0.0:
+            # A driver that never filled the header: the receive time is the best we have.
+            stamp = t_ns * 1e-9
+            self._warn_once("stamp", f"{conn.topic}#{index}: header stamp is zero; using the bag's receive time")
+        if frame != self.laser_frame:
+            self._warn_once(
+                "frame", f"{conn.topic}#{index}: frame {frame!r} differs from the first scan's {self.laser_frame!r}"
+            )
+        if self._flip_angles:
+            angle_min, angle_increment = -angle_min, -angle_increment
+        return Scan.from_ranges(
+            stamp,
+            ranges,
+            angle_min,
+            angle_increment,
+            max_range=max_range,
+            min_range=min_range,
+            sensor_offset=self.sensor_offset,
+        )
+
+    def _decode_odometry(self, conn, raw, t_ns: int, index: int) -> list[_Sample]:
+        """Odometry or TFMessage → the samples of the odometry transform in it."""
+        src = self.odometry
+        assert src is not None
+        try:
+            msg = self._reader.deserialize(raw, conn.msgtype)
+            if src.msgtype == ODOMETRY:
+                p, q = msg.pose.pose.position, msg.pose.pose.orientation
+                poses = [(_stamp(msg.header), p.x, p.y, q)]
+            else:
+                poses = [
+                    (_stamp(t.header), t.transform.translation.x, t.transform.translation.y, t.transform.rotation)
+                    for t in msg.transforms
+                    if normalize_frame(t.header.frame_id) == src.odom_frame
+                    and normalize_frame(t.child_frame_id) == src.base_frame
+                ]
+        except (*_READ_ERRORS, AttributeError, TypeError) as err:
+            self._bad(conn.topic, index, f"cannot decode {conn.msgtype}: {err}")
+            return []
+        out = []
+        for stamp, x, y, q in poses:
+            qn = q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w
+            if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(qn) and qn > 1e-12):
+                self._bad(conn.topic, index, f"odometry pose is not finite or has a zero quaternion: x={x}, y={y}")
+                continue
+            out.append(_Sample(stamp if stamp > 0.0 else t_ns * 1e-9, x, y, quaternion_yaw(q.x, q.y, q.z, q.w)))
+        return out
+
+    # -------------------------------------------------------------- streaming
+
+    def _pose_at(self, stamps: list[float], samples: list[_Sample], t: float) -> Pose | None:
+        """Odometry at ``t``: interpolated between the bracketing samples, or
+        the nearest one; None unless a sample lies within ``max_odom_gap_s``."""
+        i = bisect.bisect_left(stamps, t)
+        before = samples[i - 1] if i > 0 else None
+        after = samples[i] if i < len(samples) else None
+        gap = min(
+            t - before.stamp if before else math.inf,
+            after.stamp - t if after else math.inf,
+        )
+        if gap > self.max_odom_gap_s:
+            return None
+        if after is not None and after.stamp == t:
+            return Pose(after.x, after.y, after.theta)
+        if before is None or after is None:
+            s = before or after
+            return Pose(s.x, s.y, s.theta)
+        f = (t - before.stamp) / (after.stamp - before.stamp)
+        theta = before.theta + f * float(wrap_angle(after.theta - before.theta))
+        return Pose(
+            before.x + f * (after.x - before.x),
+            before.y + f * (after.y - before.y),
+            float(wrap_angle(theta)),
+        )
+
+    def __iter__(self) -> Iterator[Scan]:
+        self._start_pass()
+        if self.odometry is None:
+            yield from self._iter_without_odometry()
+            return
+        odom_conns = [c for c in self._reader.connections if c.topic == self.odometry.topic]
+        pending: deque[Scan] = deque()  # scans waiting for odometry past their stamp
+        samples: list[_Sample] = []  # the odometry window, in stamp order
+        stamps: list[float] = []  # their stamps, for bisection
+        emitted = 0
+
+        def release(scan: Scan) -> Scan | None:
+            nonlocal emitted
+            pose = self._pose_at(stamps, samples, scan.stamp)
+            if pose is None:
+                self.dropped_no_odometry += 1
+                self._warn_once(
+                    "dropped",
+                    f"scan at t={scan.stamp:.3f} has no odometry within {self.max_odom_gap_s} s; "
+                    "such scans are dropped (see dropped_no_odometry)",
+                )
+                return None
+            emitted += 1
+            return replace(scan, odometry=pose, index=emitted - 1)
+
+        last_scan = -math.inf
+        for kind, item in self._decoded(self._scan_conns + odom_conns):
+            if kind == "scan":
+                last_scan = item.stamp
+                pending.append(item)
+                # Odometry that never comes must not make us hold scans forever.
+                while pending and item.stamp - pending[0].stamp > _MAX_WAIT_S:
+                    if (out := release(pending.popleft())) is not None:
+                        yield out
+            else:
+                if samples and item.stamp <= samples[-1].stamp:
+                    continue  # a repeat or out of order: keep the timeline monotonic
+                samples.append(item)
+                stamps.append(item.stamp)
+                while pending and stamps[-1] >= pending[0].stamp:
+                    if (out := release(pending.popleft())) is not None:
+                        yield out
+            if stamps:
+                # Keep the last sample before the oldest stamp any scan may still
+                # need: the oldest pending scan, else the next scan (never before
+                # the last one), and never more than _MAX_WAIT_S of samples.
+                need = pending[0].stamp if pending else max(last_scan, stamps[-1] - _MAX_WAIT_S)
+                k = bisect.bisect_right(stamps, need) - 1
+                if k > 0:
+                    del samples[:k]
+                    del stamps[:k]
+        while pending:
+            if (out := release(pending.popleft())) is not None:
+                yield out
+
+    def _iter_without_odometry(self) -> Iterator[Scan]:
+        for index, (_, scan) in enumerate(self._decoded(self._scan_conns)):
+            yield replace(scan, index=index)
+
+    def _decoded(self, conns) -> Iterator[tuple[str, Scan | _Sample]]:
+        """("scan", Scan) and ("odom", _Sample) in receive order, bad messages
+        raised or skipped, scans whose stamp goes back in time rejected."""
+        last_stamp = -math.inf
+        for conn, t_ns, raw, index in self._stream(conns):
+            if conn.topic != self.scan_topic:
+                for sample in self._decode_odometry(conn, raw, t_ns, index):
+                    yield "odom", sample
+                continue
+            scan = self._decode_scan(conn, raw, t_ns, index)
+            if scan is None:
+                continue
+            if scan.stamp < last_stamp:
+                self._bad(
+                    conn.topic, index, f"scan stamp {scan.stamp:.6f} goes back in time (previous {last_stamp:.6f})"
+                )
+                continue
+            last_stamp = scan.stamp
+            yield "scan", scan
+
+    # ---------------------------------------------------------------- summary
+
+    def summary(self) -> LogSummary:
+        """Message counts from the bag's index, plus one pass over the scan
+        topic for stamps, beam counts, field of view and range."""
+        self._start_pass()
+        out = LogSummary(path=self.path, format=self.format, has_odometry=self.odometry is not None)
+        for topic, info in sorted(self._reader.topics.items()):
+            out.messages[f"{topic} ({info.msgtype})"] = info.msgcount
+        fov = 0.0
+        for _, scan in self._decoded(self._scan_conns):
+            out.scans += 1
+            out.first_stamp = scan.stamp if out.first_stamp is None else out.first_stamp
+            out.last_stamp = scan.stamp
+            out.beams.add(scan.num_beams)
+            fov = max(fov, scan.field_of_view)
+            out.max_range_m = max(out.max_range_m or 0.0, scan.max_range)
+        out.field_of_view_deg = math.degrees(fov) if out.scans else None
+        return out
+
+    def close(self) -> None:
+        """Close the bag (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            if self._reader.stack is not None:  # AnyReader.close() refuses a closed reader
+                self._reader.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_messages(path: str | Path, topic: str) -> Iterator[tuple[float, object]]:
+    """Yield ``(stamp, message)`` for every message on ``topic``, in receive order.
+
+    ``stamp`` is the header stamp (s) when the message has a non-zero one, else
+    the bag's receive time. ``leg_tracker/msg/Person`` on
+    ``/ground_truth_people_tracks`` has no header: its receive time falls
+    within 10 ms of the header stamp of the scan it annotates (measured on
+    general_tracking_moving_1.bag, where scans are 133 ms apart), so match
+    annotations to the nearest scan stamp. ``message.pose.position`` is the
+    person in the laser frame, ``message.id`` the person.
+    A message that cannot be decoded raises :class:`BagMessageError`.
+    """
+    _, reader = _open_any_reader(path)
+    try:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            raise BagFormatError(str(path), f"no topic {topic!r} in the bag; topics: {_describe_topics(reader)}")
+        for conn, t_ns, raw, index in _stream(reader, str(path), conns):
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+            except _READ_ERRORS as err:
+                raise BagMessageError(str(path), f"cannot decode {conn.msgtype}: {err}", f"{topic}#{index}") from err
+            header = getattr(msg, "header", None)
+            stamp = _stamp(header) if hasattr(header, "stamp") else 0.0
+            yield (stamp if stamp > 0.0 else t_ns * 1e-9), msg
+    finally:
+        reader.close()
+
+
+__all__ = [
+    "BagFormatError",
+    "BagMessageError",
+    "BagReader",
+    "OdometrySource",
+    "normalize_frame",
+    "quaternion_yaw",
+    "read_messages",
+]
