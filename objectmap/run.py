@@ -101,13 +101,14 @@ def write_outputs(pipe: Pipeline, out: Path) -> list[str]:
     written.append("trajectory.tum")
     if cfg.output.map:
         grid = pipe.slam.grid
+        meta = grid.map_metadata()
         write_map(
             out,
             grid.map_image(),
-            resolution=grid.resolution,
-            origin=grid.origin,
-            occupied_thresh=cfg.grid.occupied_probability,
-            free_thresh=cfg.grid.unoccupied_probability,
+            resolution=meta.resolution,
+            origin=meta.origin,
+            occupied_thresh=meta.occupied_thresh,
+            free_thresh=meta.free_thresh,
         )
         written += ["map.pgm", "map.yaml"]
     if cfg.output.graph:

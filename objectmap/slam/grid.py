@@ -1,0 +1,650 @@
+"""Occupancy grid with the paper's transient / permanent cell labels.
+
+The grid
+--------
+Each cell holds the log-odds ``l = log(p / (1 - p))`` that it is occupied
+(Moravec 1988). A beam is evidence that every cell it crosses is empty and
+that the cell of its endpoint is occupied, so one scan adds ``log_odds_free``
+(< 0) to the crossed cells and ``log_odds_occupied`` (> 0) to the endpoint
+cells, then clamps ``l`` to ``[log_odds_min, log_odds_max]``. The clamp is
+what makes the grid forget: a cell that was occupied for a long time needs
+only ``(l_max - l_threshold) / |l_free|`` free observations to look empty, which
+is the paper's "changes in occupancy are quickly washed out". A cell with
+``l = 0`` (p = 0.5) that no beam has touched is *unknown*.
+
+Within one scan a cell gets at most one free and one occupied update, however
+many beams cross it (beams fan out from one point, so cells near the sensor
+are crossed by dozens of them); when a cell is both crossed and hit, the hit
+wins, because the endpoint is the only direct evidence a beam gives.
+
+Beams are traversed exactly (Amanatides & Woo): the cells a segment visits are
+the start cell plus the cell entered at each crossing of a vertical or a
+horizontal grid line. The crossings with the vertical lines are at known
+parameters ``t = (x_k - x_0) / dx``, so the cell entered there is
+``(floor(y(t)), x_k ± 1)`` — no marching loop, no sort, one vectorized
+expression for all beams of a scan.
+
+The paper's labels (section Individuation)
+------------------------------------------
+A cell is *transient* once its probability has *ever* fallen below
+``unoccupied_probability``, i.e. ``l < logit(unoccupied_probability)``, and it
+stays transient for good; an observed cell that never did is *permanent*.
+Footnote 1 adds, against small localization errors, that a cell turns
+transient only if all its 8 neighbours are below the threshold at the same
+moment; a cell that was below the threshold alone is left on the thin *rim*
+of unlabelled cells around permanent structure. Only the cells a scan touches
+are checked, so labelling costs as much as the scan, never the map.
+
+A reading is *static* when its endpoint lies in a permanent cell, *dynamic* in
+a transient one, unlabelled otherwise (unknown cell or rim).
+
+Following the pose graph (submaps)
+----------------------------------
+After a loop closure the keyframe poses move, and the grid must move with
+them without re-casting a single ray. Each scan belongs to a submap anchored
+on a keyframe; the grid keeps, per submap, a sparse record of what the
+submap's scans did: for every cell they touched, the change in log-odds they
+*actually applied* (after clamping), and the labels they *raised* (observed,
+below threshold, transient). Records are merged per cell as scans arrive, so
+a record holds one entry per cell its submap touched.
+
+Why applied changes, replayed in order: the live grid is
+``l_k = clamp(l_{k-1} + Δ_k)`` scan after scan, and the applied changes
+``l_k − l_{k−1}`` telescope, so replaying the records in the order they were
+made, ``l ← clamp(l + Δ_record)``, gives back the live grid exactly when no
+anchor moved (given that submaps are filled one after another, as SLAM does). (Summing raw increments and clamping once would not: a wall
+seen 1000 times would sum to +850 and never clear again.) When anchors
+moved, every record is rigidly re-placed and the same replay gives the
+corrected grid. Why only the labels a scan raised: while the grid is
+misaligned, a cell may be below the threshold only through another submap's
+evidence; attributing that to this submap would carry a transient flag onto
+its walls once the misalignment is corrected.
+
+A record lives on the world lattice as it was when its scans were inserted
+with anchor pose ``R`` (its *reference*; equivalently, cells in the anchor's
+frame via ``R⁻¹``); placed with a new anchor ``Q`` its cells move by
+``T = Q ∘ R⁻¹``. Re-placing is done by pulling, not pushing: every
+destination cell takes the value of the record cell nearest to
+``T⁻¹(destination centre)``, nearest-neighbour image resampling. Pushing
+each record cell to its nearest destination cell would leave holes and
+double-counted cells in a moiré pattern as soon as ``T`` rotates the lattice.
+If a submap's anchor estimate drifts by more than the move tolerance between
+two of its scans, its later scans start a new record with the new reference.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from objectmap.config import GridConfig
+from objectmap.types import CellLabel, Pose, ReadingLabel, wrap_angle
+
+__all__ = ["MOVE_TOLERANCE_CELLS", "MOVE_TOLERANCE_DEG", "GridStats", "MapMetadata", "OccupancyGrid", "traverse"]
+
+# Cell flag bits. TRANSIENT implies WAS_FREE implies OBSERVED, everywhere.
+_OBSERVED = np.uint8(1)
+_WAS_FREE = np.uint8(2)  # has been below the unoccupied threshold
+_TRANSIENT = np.uint8(4)  # ... with all 8 neighbours too (or without the rule)
+
+# An anchor that moved less than this is treated as unmoved: half a cell of
+# translation, and 0.1° of rotation (1.4 cm, a quarter cell, at 8 m range).
+MOVE_TOLERANCE_CELLS = 0.5
+MOVE_TOLERANCE_DEG = 0.1
+
+# Touched cells are kept this many cells away from the array border, so the
+# 3x3 neighbourhood of every touched cell is inside the array.
+_MARGIN_CELLS = 2
+# Growth adds at least this many cells (or a quarter of the current size) on
+# the side that overflowed, so enlarging is amortised over many scans.
+_GROW_MIN_CELLS = 64
+
+# map_server (negate = 0) reads a pixel v as p = (255 - v) / 255, so the
+# unknown pixel 205 reads as 50/255 ≈ 0.19608; a map.yaml free_thresh must stay
+# below that (ROS's default 0.196 does) or unknown cells load as free.
+_MAP_FREE_THRESH_MAX = 0.196
+
+
+def _logit(p: float) -> float:
+    return math.log(p / (1.0 - p))
+
+
+def _points(name: str, a) -> np.ndarray:
+    """Validate an (N, 2) array of finite coordinates."""
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.size == 0:
+        return arr.reshape(0, 2)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"{name}: expected an (N, 2) array of points, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+        raise ValueError(f"{name}: point {bad} is not finite: {arr[bad].tolist()}")
+    return arr
+
+
+def _moved(a: Pose, b: Pose, resolution: float) -> bool:
+    return math.hypot(a.x - b.x, a.y - b.y) > MOVE_TOLERANCE_CELLS * resolution or abs(
+        float(wrap_angle(a.theta - b.theta))
+    ) > math.radians(MOVE_TOLERANCE_DEG)
+
+
+def traverse(u0: float, v0: float, u1: np.ndarray, v1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All cells crossed by the segments from (u0, v0) to each (u1[i], v1[i]).
+
+    Coordinates are in cell units (cell (r, c) is ``[c, c+1) × [r, r+1)``).
+    Returns (rows, cols) of the start cell once, then for every segment the
+    cell entered at each crossing of a vertical line ``u = k`` and of a
+    horizontal line ``v = k``; together these are exactly the cells the
+    segment passes through, its end cell included. Order is unspecified and
+    cells shared by several segments repeat.
+    """
+    c0, r0 = math.floor(u0), math.floor(v0)
+    du, dv = u1 - u0, v1 - v0
+    c1, r1 = np.floor(u1).astype(np.int64), np.floor(v1).astype(np.int64)
+    rows = [np.array([r0], dtype=np.int64)]
+    cols = [np.array([c0], dtype=np.int64)]
+    # The same construction twice: crossings of vertical lines (the column
+    # steps, row read off at the crossing) and of horizontal ones.
+    for a0, b0, da, db, a1, b1, out_a, out_b in (
+        (u0, v0, du, dv, c1, r1, cols, rows),
+        (v0, u0, dv, du, r1, c1, rows, cols),
+    ):
+        ia0, ib0 = math.floor(a0), math.floor(b0)
+        n = np.abs(a1 - ia0)
+        total = int(n.sum())
+        if total == 0:
+            continue
+        beam = np.repeat(np.arange(len(n)), n)
+        j = np.arange(total) - np.repeat(np.cumsum(n) - n, n)
+        step = np.sign(a1 - ia0)[beam]
+        entered = ia0 + step * (j + 1)
+        line = np.where(step > 0, entered, entered + 1)  # the grid line between the two cells
+        t = (line - a0) / da[beam]
+        b = np.floor(b0 + t * db[beam]).astype(np.int64)
+        # At a crossing near a cell corner rounding may put b one cell past
+        # the segment; the segment's own b-range bounds it.
+        lo = np.minimum(ib0, b1[beam])
+        hi = np.maximum(ib0, b1[beam])
+        out_a.append(entered)
+        out_b.append(np.clip(b, lo, hi))
+    return np.concatenate(rows), np.concatenate(cols)
+
+
+@dataclass(frozen=True)
+class GridStats:
+    """Cell counts of the grid (observed = permanent + rim + transient)."""
+
+    shape: tuple[int, int]
+    cells_observed: int
+    cells_transient: int
+    cells_permanent: int
+    cells_rim: int
+    submaps: int
+    records: int  # a submap has several when its anchor estimate moved while it was filled
+    record_entries: int  # cells stored in all records (their memory)
+
+
+@dataclass(frozen=True)
+class MapMetadata:
+    """What ``map.yaml`` needs for :meth:`OccupancyGrid.map_image` (ROS map_server).
+
+    ``free_thresh`` is the value that decodes the trinary image exactly: the
+    unknown pixel 205 reads as p ≈ 0.196, so a free threshold at or above that
+    (e.g. the config's 0.2) would make map_server read unknown cells as free.
+    """
+
+    resolution: float
+    origin: tuple[float, float, float]
+    occupied_thresh: float
+    free_thresh: float
+    negate: int = 0
+
+
+class _Record:
+    """One submap's contribution, on the world lattice of reference anchor ``ref``.
+
+    Entry i says: absolute lattice cell (iy[i], ix[i]) changed by delta[i] in
+    log-odds and raised flags[i], summed / OR-ed over the scans of this
+    record. ``placed`` is the anchor pose with which the contribution sits in
+    the global grid now. One entry per cell touched: the grid merges a scan
+    into the record through a cell -> entry index (see OccupancyGrid._bind).
+    """
+
+    __slots__ = ("_delta", "_flags", "_ix", "_iy", "n", "placed", "ref", "seq")
+
+    def __init__(self, seq: int, ref: Pose) -> None:
+        self.seq = seq
+        self.ref = ref
+        self.placed = ref
+        self.n = 0
+        self._iy = np.empty(0, dtype=np.int32)
+        self._ix = np.empty(0, dtype=np.int32)
+        self._delta = np.empty(0, dtype=np.float64)
+        self._flags = np.empty(0, dtype=np.uint8)
+
+    @property
+    def iy(self) -> np.ndarray:
+        return self._iy[: self.n]
+
+    @property
+    def ix(self) -> np.ndarray:
+        return self._ix[: self.n]
+
+    @property
+    def delta(self) -> np.ndarray:
+        return self._delta[: self.n]
+
+    @property
+    def flags(self) -> np.ndarray:
+        return self._flags[: self.n]
+
+    def add_cells(self, iy: np.ndarray, ix: np.ndarray) -> np.ndarray:
+        """Append zeroed entries for new cells; returns their entry indices."""
+        k = len(iy)
+        if self.n + k > len(self._iy):
+            cap = max(2 * len(self._iy), self.n + k, 1024)  # doubling: amortised O(1) per entry
+            for name in ("_iy", "_ix", "_delta", "_flags"):
+                old = getattr(self, name)
+                new = np.zeros(cap, dtype=old.dtype)
+                new[: self.n] = old[: self.n]
+                setattr(self, name, new)
+        idx = np.arange(self.n, self.n + k)
+        self._iy[idx], self._ix[idx] = iy, ix
+        self._delta[idx], self._flags[idx] = 0.0, 0
+        self.n += k
+        return idx
+
+    def accumulate(self, entry: np.ndarray, delta: np.ndarray, flags: np.ndarray) -> None:
+        """Add one scan's changes to distinct entries."""
+        self._delta[entry] += delta
+        self._flags[entry] |= flags
+
+
+class OccupancyGrid:
+    """A growing log-odds occupancy grid with transient/permanent labels.
+
+    Array layout: ``array[row, col]`` is the cell whose lower-left corner is
+    ``origin + (col, row) * resolution`` — rows go with y (row 0 = smallest
+    y), columns with x. Cells sit on a world-fixed lattice (cell edges at
+    integer multiples of ``resolution``), so growing the array shifts
+    ``origin`` by whole cells and never resamples anything. The array is
+    empty (0 × 0) until the first :meth:`insert`.
+
+    Call :meth:`label_readings` with a scan's endpoints before inserting that
+    scan, then :meth:`insert`; after the pose graph moves the anchors, call
+    :meth:`update_anchors`.
+    """
+
+    def __init__(self, cfg: GridConfig) -> None:
+        if not isinstance(cfg, GridConfig):
+            raise TypeError(f"OccupancyGrid needs a GridConfig, got {type(cfg).__name__}")
+        self.cfg = cfg
+        self.resolution = float(cfg.resolution_m)
+        self._l_free = float(cfg.log_odds_free)
+        self._l_occ = float(cfg.log_odds_occupied)
+        self._l_min = float(cfg.log_odds_min)
+        self._l_max = float(cfg.log_odds_max)
+        self._l_unoccupied = _logit(cfg.unoccupied_probability)
+        self._l_occupied = _logit(cfg.occupied_probability)
+        if self._l_min >= self._l_unoccupied:
+            raise ValueError(
+                f"grid.log_odds_min = {self._l_min} cannot reach grid.unoccupied_probability = "
+                f"{cfg.unoccupied_probability} (log-odds {self._l_unoccupied:.3f}): no cell could ever become transient"
+            )
+        if self._l_max <= self._l_occupied:
+            raise ValueError(
+                f"grid.log_odds_max = {self._l_max} cannot reach grid.occupied_probability = "
+                f"{cfg.occupied_probability} (log-odds {self._l_occupied:.3f}): no cell could ever be occupied"
+            )
+        self._offset = (0, 0)  # absolute lattice (iy, ix) of array cell [0, 0]
+        self._scratch = np.zeros(0, dtype=np.int32)  # see _distinct
+        # cell -> entry index of the record scans are merged into (-1: none)
+        self._slot = np.zeros(0, dtype=np.int32)
+        self._slot_owner: _Record | None = None
+        self._logodds = np.zeros((0, 0), dtype=np.float64)
+        self._flags = np.zeros((0, 0), dtype=np.uint8)
+        self._records: dict[int, list[_Record]] = {}
+        self._seq = 0
+        self._counts = np.zeros(3, dtype=np.int64)  # cells with OBSERVED, WAS_FREE, TRANSIENT
+
+    # --------------------------------------------------------------- geometry
+    @property
+    def origin(self) -> tuple[float, float]:
+        """World (x, y) of the lower-left corner of cell [0, 0]."""
+        return (self._offset[1] * self.resolution, self._offset[0] * self.resolution)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self._logodds.shape
+
+    def world_to_cell(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) int64 of the cells containing world points (N, 2).
+
+        Indices may fall outside the array for points outside the mapped area."""
+        pts = _points("points", points)
+        lattice = np.floor(pts / self.resolution).astype(np.int64)
+        return lattice[:, 1] - self._offset[0], lattice[:, 0] - self._offset[1]
+
+    def _ensure(self, iy_lo: int, iy_hi: int, ix_lo: int, ix_hi: int) -> None:
+        """Grow the arrays so absolute lattice cells [iy_lo..iy_hi] × [ix_lo..ix_hi] fit."""
+        h, w = self._logodds.shape
+        oy, ox = self._offset
+        if h == 0:
+            pad = _GROW_MIN_CELLS // 2
+            new_oy, new_ox = iy_lo - pad, ix_lo - pad
+            new_h, new_w = iy_hi - iy_lo + 1 + 2 * pad, ix_hi - ix_lo + 1 + 2 * pad
+        else:
+            if iy_lo >= oy and iy_hi < oy + h and ix_lo >= ox and ix_hi < ox + w:
+                return
+            def grow(need: int, size: int) -> int:
+                return 0 if need <= 0 else need + max(_GROW_MIN_CELLS, size // 4)
+            down, up = grow(oy - iy_lo, h), grow(iy_hi - (oy + h - 1), h)
+            left, right = grow(ox - ix_lo, w), grow(ix_hi - (ox + w - 1), w)
+            new_oy, new_ox = oy - down, ox - left
+            new_h, new_w = h + down + up, w + left + right
+        logodds = np.zeros((new_h, new_w), dtype=np.float64)
+        flags = np.zeros((new_h, new_w), dtype=np.uint8)
+        if h:
+            r, c = oy - new_oy, ox - new_ox
+            logodds[r : r + h, c : c + w] = self._logodds
+            flags[r : r + h, c : c + w] = self._flags
+        self._logodds, self._flags, self._offset = logodds, flags, (new_oy, new_ox)
+        self._scratch = np.zeros(new_h * new_w, dtype=np.int32)
+        self._slot = np.full(new_h * new_w, -1, dtype=np.int32)
+        if self._slot_owner is not None:
+            self._slot[self._record_cells(self._slot_owner)] = np.arange(self._slot_owner.n, dtype=np.int32)
+
+    def _record_cells(self, rec: _Record) -> np.ndarray:
+        """Linear array indices of a record's cells (on its reference lattice)."""
+        return (rec.iy.astype(np.int64) - self._offset[0]) * self._logodds.shape[1] + (rec.ix - self._offset[1])
+
+    def _bind(self, rec: _Record) -> None:
+        """Make ``rec`` the record that new scans merge into.
+
+        ``_slot`` maps a cell to its entry in that record, so a scan merges in
+        O(cells it touched) with no sorting. Switching records costs
+        O(record) once, which only happens when a new submap starts."""
+        if self._slot_owner is rec:
+            return
+        if self._slot_owner is not None:
+            self._slot[self._record_cells(self._slot_owner)] = -1
+            self._slot_owner = None
+        if rec.n:
+            self._ensure(int(rec.iy.min()), int(rec.iy.max()), int(rec.ix.min()), int(rec.ix.max()))
+            self._slot[self._record_cells(rec)] = np.arange(rec.n, dtype=np.int32)
+        self._slot_owner = rec
+
+    def _distinct(self, cells: np.ndarray) -> np.ndarray:
+        """The distinct values of ``cells`` (linear indices), in O(n) without sorting.
+
+        Every entry writes its position into a grid-sized scratch array; for
+        a repeated cell only one write survives (whichever one), and exactly
+        that entry reads its own position back.
+        """
+        pos = np.arange(len(cells), dtype=np.int32)
+        self._scratch[cells] = pos
+        return cells[self._scratch[cells] == pos]
+
+    # ---------------------------------------------------------------- labels
+    def label_readings(self, endpoints) -> np.ndarray:
+        """int8 :class:`ReadingLabel` of world endpoints (N, 2): STATIC in a
+        permanent cell, DYNAMIC in a transient one, UNLABELLED in an unknown
+        or rim cell or outside the grid."""
+        rows, cols = self.world_to_cell(endpoints)
+        out = np.full(len(rows), ReadingLabel.UNLABELLED, dtype=np.int8)
+        h, w = self.shape
+        inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+        f = self._flags[rows[inside], cols[inside]]
+        lab = np.full(len(f), ReadingLabel.UNLABELLED, dtype=np.int8)
+        lab[(f & _OBSERVED).astype(bool) & ~(f & _WAS_FREE).astype(bool)] = ReadingLabel.STATIC
+        lab[(f & _TRANSIENT).astype(bool)] = ReadingLabel.DYNAMIC
+        out[inside] = lab
+        return out
+
+    def cell_labels(self) -> np.ndarray:
+        """(H, W) uint8 :class:`CellLabel` of every cell."""
+        f = self._flags
+        out = np.full(f.shape, CellLabel.UNKNOWN, dtype=np.uint8)
+        out[(f & _OBSERVED) != 0] = CellLabel.PERMANENT
+        out[(f & _WAS_FREE) != 0] = CellLabel.RIM
+        out[(f & _TRANSIENT) != 0] = CellLabel.TRANSIENT
+        return out
+
+    def observed(self) -> np.ndarray:
+        """(H, W) bool: touched by at least one beam."""
+        return (self._flags & _OBSERVED) != 0
+
+    def probability(self) -> np.ndarray:
+        """(H, W) float64 occupancy probability ``1 - 1/(1 + e^l)``; NaN where unknown
+        (an observed cell can sit at exactly 0.5, so 0.5 would be ambiguous)."""
+        p = 1.0 - 1.0 / (1.0 + np.exp(self._logodds))
+        p[~self.observed()] = np.nan
+        return p
+
+    def map_image(self) -> np.ndarray:
+        """uint8 (H, W) image for ROS map_server (trinary, negate = 0), row 0 = max y:
+        0 (black) where p > occupied_probability, 254 (white) where
+        p < unoccupied_probability, 205 elsewhere and where unknown. Use
+        :meth:`map_metadata` for the matching ``map.yaml``."""
+        p = self.probability()
+        img = np.full(p.shape, 205, dtype=np.uint8)
+        with np.errstate(invalid="ignore"):
+            img[p > self.cfg.occupied_probability] = 0
+            img[p < self.cfg.unoccupied_probability] = 254
+        return np.ascontiguousarray(img[::-1])
+
+    def map_metadata(self) -> MapMetadata:
+        return MapMetadata(
+            resolution=self.resolution,
+            origin=(*self.origin, 0.0),
+            occupied_thresh=float(self.cfg.occupied_probability),
+            free_thresh=float(min(self.cfg.unoccupied_probability, _MAP_FREE_THRESH_MAX)),
+        )
+
+    def stats(self) -> GridStats:
+        n_obs, n_free, n_trans = (int(c) for c in self._counts)
+        return GridStats(
+            shape=self.shape,
+            cells_observed=n_obs,
+            cells_transient=n_trans,
+            cells_permanent=n_obs - n_free,
+            cells_rim=n_free - n_trans,
+            submaps=len(self._records),
+            records=sum(len(recs) for recs in self._records.values()),
+            record_entries=sum(r.n for recs in self._records.values() for r in recs),
+        )
+
+    # ---------------------------------------------------------------- insert
+    def insert(
+        self,
+        submap: int,
+        anchor: Pose,
+        sensor_in_anchor: Pose,
+        points_sensor,
+        free_points_sensor,
+    ) -> None:
+        """Integrate one scan into the grid and into submap ``submap``'s record.
+
+        The sensor pose in the world is ``anchor ∘ sensor_in_anchor``.
+        ``points_sensor`` (N, 2) are endpoints of real returns (free along the
+        beam, occupied at the end); ``free_points_sensor`` (K, 2) are points
+        along no-return beams (free along the beam and at the end, no
+        obstacle), shortened to ``max_range_clear_m`` if farther. Cost is
+        proportional to the cells the beams cross.
+        """
+        if isinstance(submap, bool) or not isinstance(submap, (int, np.integer)):
+            raise TypeError(f"insert: submap must be an int, got {submap!r}")
+        for name, pose in (("anchor", anchor), ("sensor_in_anchor", sensor_in_anchor)):
+            if not isinstance(pose, Pose):
+                raise TypeError(f"insert: {name} must be a Pose, got {type(pose).__name__}")
+        pts = _points("points_sensor", points_sensor)
+        free = _points("free_points_sensor", free_points_sensor)
+        reach = np.hypot(free[:, 0], free[:, 1])
+        too_far = reach > self.cfg.max_range_clear_m
+        if too_far.any():
+            free = free.copy()
+            free[too_far] *= (self.cfg.max_range_clear_m / reach[too_far])[:, None]
+        if len(pts) + len(free) == 0:
+            return  # no beam, no evidence (not even for the sensor's own cell)
+        recs = self._records.setdefault(int(submap), [])
+        if not recs or _moved(recs[-1].ref, anchor, self.resolution):
+            # The anchor estimate moved since this record began: cells cast now
+            # sit on the lattice of the new anchor, so they start a new record.
+            recs.append(_Record(self._seq, anchor))
+            self._seq += 1
+        rec = recs[-1]
+        self._bind(rec)
+
+        sensor = anchor.compose(sensor_in_anchor)
+        pts_w = sensor.transform(pts) / self.resolution  # world, in cell units
+        free_w = sensor.transform(free) / self.resolution
+        su, sv = sensor.x / self.resolution, sensor.y / self.resolution
+
+        ends = np.concatenate((pts_w, free_w))
+        us = np.append(ends[:, 0], su)
+        vs = np.append(ends[:, 1], sv)
+        self._ensure(
+            math.floor(vs.min()) - _MARGIN_CELLS,
+            math.floor(vs.max()) + _MARGIN_CELLS,
+            math.floor(us.min()) - _MARGIN_CELLS,
+            math.floor(us.max()) + _MARGIN_CELLS,
+        )
+        oy, ox = self._offset
+        w = self._logodds.shape[1]
+        # Cells are found on the absolute lattice (floor(x / resolution), as in
+        # world_to_cell) and only then shifted by the integer offset: floor(a - o)
+        # can differ from floor(a) - o when a is within rounding of a cell edge.
+        rows, cols = traverse(su, sv, ends[:, 0], ends[:, 1])
+        hit = np.floor(pts_w).astype(np.int64)
+        occupied = self._distinct((hit[:, 1] - oy) * w + (hit[:, 0] - ox))
+        crossed = self._distinct((rows - oy) * w + (cols - ox))
+        # The hit wins over the crossing: drop crossed cells that are also hit.
+        self._scratch[crossed] = 1
+        self._scratch[occupied] = 0
+        crossed = crossed[self._scratch[crossed] == 1]
+        touched = np.concatenate((crossed, occupied))
+        increment = np.concatenate((np.full(len(crossed), self._l_free), np.full(len(occupied), self._l_occ)))
+
+        lo = self._logodds.reshape(-1)
+        fl = self._flags.reshape(-1)
+        before = lo[touched]
+        after = np.clip(before + increment, self._l_min, self._l_max)
+        lo[touched] = after
+        below = after < self._l_unoccupied
+        if self.cfg.neighbour_rule:
+            # Footnote 1: the cell and its 8 neighbours must all be below the
+            # threshold now. The margin keeps every neighbour inside the array.
+            cand = touched[below]
+            ok = np.ones(len(cand), dtype=bool)
+            for step in (-w - 1, -w, -w + 1, -1, 1, w - 1, w, w + 1):
+                ok &= lo[cand + step] < self._l_unoccupied
+            qualifies = np.zeros(len(touched), dtype=bool)
+            qualifies[below] = ok
+        else:
+            qualifies = below
+        seen = np.full(len(touched), _OBSERVED, dtype=np.uint8)
+        seen[below] |= _WAS_FREE
+        seen[qualifies] |= _TRANSIENT
+        old_flags = fl[touched]
+        new_flags = old_flags | seen
+        fl[touched] = new_flags
+        raised = new_flags & ~old_flags
+        self._counts += [np.count_nonzero(raised & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)]
+        # The record keeps the labels this scan *raised*, not every label it
+        # confirmed: when the grid is misaligned, a cell may be below the
+        # threshold here only through another submap's evidence, and
+        # attributing it to this submap would carry a transient flag onto
+        # this submap's walls once the misalignment is corrected.
+        recorded = _OBSERVED | raised
+
+        # Merge into the record: touched cells are distinct, so plain
+        # fancy-indexed updates are exact.
+        entry = self._slot[touched]
+        fresh = entry < 0
+        if fresh.any():
+            r, c = np.divmod(touched[fresh], w)
+            entry[fresh] = rec.add_cells(r + oy, c + ox)
+            self._slot[touched[fresh]] = entry[fresh]
+        rec.accumulate(entry, after - before, recorded)
+
+    # ------------------------------------------------------- follow the graph
+    def update_anchors(self, anchors: dict[int, Pose]) -> bool:
+        """Move submaps to newly optimized anchor poses (submap id -> pose).
+
+        If any submap's anchor moved by more than MOVE_TOLERANCE_CELLS cells
+        or MOVE_TOLERANCE_DEG degrees from where it is placed, the whole grid
+        is re-composed from the submap records with the new anchors (submaps
+        missing from ``anchors`` keep their placement; ids without a record are
+        ignored) and True is returned; otherwise nothing changes and False is
+        returned. No ray is re-cast: cost is proportional to the records.
+        """
+        for sub, pose in anchors.items():
+            if not isinstance(pose, Pose):
+                raise TypeError(f"update_anchors: anchor of submap {sub!r} must be a Pose, got {type(pose).__name__}")
+        recs = [(sub, r) for sub, lst in self._records.items() for r in lst]
+        if not any(sub in anchors and _moved(anchors[sub], r.placed, self.resolution) for sub, r in recs):
+            return False
+        for sub, r in recs:
+            if sub in anchors:
+                r.placed = anchors[sub]
+        self._recompose(sorted((r for _, r in recs), key=lambda r: r.seq))
+        return True
+
+    def _recompose(self, records: list[_Record]) -> None:
+        """Replay records in the order they were made: l ← clamp(l + Δ_record)."""
+        placements = [self._placement(rec) for rec in records if rec.n]
+        if not placements:
+            return
+        boxes = np.array([box for box, _ in placements])
+        self._ensure(
+            int(boxes[:, 0].min()) - _MARGIN_CELLS,
+            int(boxes[:, 1].max()) + _MARGIN_CELLS,
+            int(boxes[:, 2].min()) - _MARGIN_CELLS,
+            int(boxes[:, 3].max()) + _MARGIN_CELLS,
+        )
+        self._logodds[:] = 0.0
+        self._flags[:] = 0
+        oy, ox = self._offset
+        for (y0, y1, x0, x1), rec in placements:
+            entry = self._pull(rec, (y0, y1, x0, x1))
+            hit = entry >= 0
+            sl = (slice(y0 - oy, y1 - oy + 1), slice(x0 - ox, x1 - ox + 1))
+            lo, fl = self._logodds[sl], self._flags[sl]
+            lo[hit] = np.clip(lo[hit] + rec.delta[entry[hit]], self._l_min, self._l_max)
+            fl[hit] |= rec.flags[entry[hit]]
+        f = self._flags
+        self._counts[:] = [np.count_nonzero(f & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)]
+
+    def _placement(self, rec: _Record) -> tuple[tuple[int, int, int, int], _Record]:
+        """Destination box (iy0, iy1, ix0, ix1; absolute lattice, inclusive) of a
+        record moved by T = placed ∘ ref⁻¹."""
+        t = rec.placed.compose(rec.ref.inverse())
+        sy0, sy1, sx0, sx1 = int(rec.iy.min()), int(rec.iy.max()) + 1, int(rec.ix.min()), int(rec.ix.max()) + 1
+        corners = t.transform(np.array([[sx0, sy0], [sx1, sy0], [sx0, sy1], [sx1, sy1]], float) * self.resolution)
+        lo = np.floor(corners.min(axis=0) / self.resolution).astype(int) - 1
+        hi = np.floor(corners.max(axis=0) / self.resolution).astype(int) + 1
+        return (int(lo[1]), int(hi[1]), int(lo[0]), int(hi[0])), rec
+
+    def _pull(self, rec: _Record, box: tuple[int, int, int, int]) -> np.ndarray:
+        """For each cell of ``box``, the record entry nearest to T⁻¹(cell centre), or -1.
+
+        This is nearest-neighbour resampling of the record as an image: the
+        nearest record cell to a point is the one containing it, so the
+        entry is read from a dense raster of entry indices at floor(T⁻¹ p).
+        """
+        iy, ix = rec.iy, rec.ix
+        sy0, sx0 = int(iy.min()) - 1, int(ix.min()) - 1  # a one-cell border of -1
+        raster = np.full((int(iy.max()) - sy0 + 2, int(ix.max()) - sx0 + 2), -1, dtype=np.int64)
+        raster[iy - sy0, ix - sx0] = np.arange(rec.n)
+        inv = rec.ref.compose(rec.placed.inverse())  # T⁻¹
+        c, s = math.cos(inv.theta), math.sin(inv.theta)
+        y0, y1, x0, x1 = box
+        yd = (np.arange(y0, y1 + 1) + 0.5)[:, None]  # destination centres, cell units
+        xd = (np.arange(x0, x1 + 1) + 0.5)[None, :]
+        xs = c * xd - s * yd + inv.x / self.resolution
+        ys = s * xd + c * yd + inv.y / self.resolution
+        rows = np.clip(np.floor(ys).astype(np.int64) - sy0, 0, raster.shape[0] - 1)
+        cols = np.clip(np.floor(xs).astype(np.int64) - sx0, 0, raster.shape[1] - 1)
+        return raster[rows, cols]
