@@ -12,7 +12,7 @@ slam:
   matcher:
     name: correlative        # correlative (multi-resolution search + ICP) | icp
     search_xy_m: 0.3
-    search_theta_deg: 10.0
+    search_theta_deg: 25.0   # odometry heading can be off by 15° while turning (MIT CSAIL)
     coarse_resolution_m: 0.1
     fine_resolution_m: 0.025
     angle_step_deg: 0.5
@@ -23,8 +23,8 @@ slam:
     voxel_m: 0.05
     local_map_keyframes: 12
   keyframes:
-    distance_m: 0.25
-    rotation_deg: 10.0
+    distance_m: 0.4
+    rotation_deg: 15.0
     interval_s: 5.0
   motion:
     odom_xy_sigma_m: 0.05    # per metre travelled
@@ -92,6 +92,7 @@ objects:
     entropy_bins_m: 0.05
   categorization:
     delta_C: 0.33            # δ_C (§Categorization)
+    incomplete_min_buckets: 3  # an incomplete model may join (never found) a category once it fills this many buckets
 
 output:
   map: true

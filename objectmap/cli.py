@@ -10,6 +10,7 @@ from pathlib import Path
 from objectmap.config import ConfigError, load_config
 from objectmap.io import FORMATS, open_log
 from objectmap.io.errors import LogError
+from objectmap.objects.categorization import LibraryFileError
 
 EXIT_BAD_INPUT = 2
 
@@ -118,7 +119,11 @@ def _run(args, log_path: str, out: str, fmt: str | None) -> int:
         from objectmap.objects.categorization import CategoryLibrary
 
         path = Path(args.categories)
-        categories = CategoryLibrary.load(path) if path.exists() else CategoryLibrary(cfg.objects.categorization)
+        eps = cfg.objects.shape.epsilon_m
+        if path.exists():
+            categories = CategoryLibrary.load(path, cfg.objects.categorization, eps)
+        else:
+            categories = CategoryLibrary(cfg.objects.categorization, epsilon_m=eps)
     pipe = Pipeline(cfg, categories=categories)
     reader = open_log(
         log_path,
@@ -135,7 +140,7 @@ def _run(args, log_path: str, out: str, fmt: str | None) -> int:
     finally:
         if bar is not None:
             bar.close()
-    if categories is not None or getattr(args, "categories", None):
+    if categories is not None and pipe.objects is not None:
         pipe.objects.library.save(args.categories)
     skipped = getattr(reader, "skipped", 0)
     if skipped:
@@ -217,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
             args.profile = False
             return _run(args, str(demo_log()), args.out, "carmen")
         return _run(args, args.log, args.out, args.format)
-    except (ConfigError, LogError) as exc:
+    except (ConfigError, LogError, LibraryFileError) as exc:
         print(f"objectmap: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

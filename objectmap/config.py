@@ -46,7 +46,7 @@ class MatcherConfig(_Section):
         "'icp': point-to-line ICP from the prior alone.",
     )
     search_xy_m: float = Field(0.3, gt=0.0, description="Half-width of the correlative search window.")
-    search_theta_deg: float = Field(10.0, gt=0.0, le=180.0, description="Half-width of the rotation search.")
+    search_theta_deg: float = Field(25.0, gt=0.0, le=180.0, description="Half-width of the rotation search.")
     coarse_resolution_m: float = Field(0.1, gt=0.0, description="Cell size of the coarse correlative level.")
     fine_resolution_m: float = Field(0.025, gt=0.0, description="Cell size of the fine correlative level.")
     angle_step_deg: float = Field(0.5, gt=0.0, description="Rotation step of the correlative search.")
@@ -59,8 +59,8 @@ class MatcherConfig(_Section):
 
 
 class KeyframeConfig(_Section):
-    distance_m: float = Field(0.25, gt=0.0)
-    rotation_deg: float = Field(10.0, gt=0.0)
+    distance_m: float = Field(0.4, gt=0.0)
+    rotation_deg: float = Field(15.0, gt=0.0)
     interval_s: float = Field(5.0, gt=0.0)
 
 
@@ -170,6 +170,9 @@ class ShapeConfig(_Section):
 
 class CategorizationConfig(_Section):
     delta_C: float = Field(0.33, ge=0.0, le=1.0, description="δ_C: category distance threshold (paper §Categorization).")
+    incomplete_min_buckets: int = Field(
+        3, ge=1, description="An incomplete model is compared with known categories once it fills this many bearing buckets (never founds one)."
+    )
 
 
 class ObjectsConfig(_Section):

@@ -46,7 +46,12 @@ class Pipeline:
         if self.config.objects.enabled:
             from objectmap.objects import ObjectDiscovery
 
-            self.objects = ObjectDiscovery(self.config.objects, poses=self.slam, categories=categories)
+            self.objects = ObjectDiscovery(
+                self.config.objects,
+                poses=self.slam,
+                categories=categories,
+                no_return_free_m=self.config.grid.max_range_clear_m,
+            )
         self.stage_seconds: dict[str, float] = {"slam": 0.0, "objects": 0.0}
         self.scans = 0
 

@@ -1065,6 +1065,13 @@ class ImageDescription:
         elif status == "uncertain":
             tr.uncertain = True
 
+    def category_of(self, track_id: int) -> int | None:
+        """The category a tracker was classified as (kept after it ends), else None."""
+        tr = self._tracks.get(track_id)
+        if tr is not None:
+            return tr.category
+        return self.retained_categories.get(track_id)
+
     def model(self, track_id: int) -> ShapeModel | None:
         """The live (or retained classified) shape model of a tracker."""
         tr = self._tracks.get(track_id)

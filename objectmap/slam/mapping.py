@@ -110,6 +110,7 @@ class Slam:
         self._keyframes: deque[_Keyframe] = deque(maxlen=self.cfg.matcher.local_map_keyframes)
         self._anchors: dict[int, int] = {}  # submap id -> anchor keyframe key
         self._reference = None
+        self._last_match = None
         self._last_pose: Pose | None = None
         self._last_odom: Pose | None = None
         self._last_stamp: float | None = None
@@ -121,8 +122,7 @@ class Slam:
     def step(self, scan: Scan) -> LocalizedScan:
         points = scan.points()
         thinned = voxel_downsample(points, self.cfg.matcher.voxel_m) if len(points) else points
-        guess = self._predict(scan)
-        pose, score = self._register(thinned, guess)
+        pose, score = self._register(thinned, self._predict(scan))
         loop_closed = False
         is_keyframe = self._needs_keyframe(pose, scan.stamp)
         if is_keyframe:
@@ -137,30 +137,43 @@ class Slam:
         self.counts.scans += 1
         return self._localize(scan, points, kf, relative, pose, is_keyframe, score, loop_closed)
 
-    def _predict(self, scan: Scan) -> Pose:
-        """The initial guess: odometry motion when the log has it, else the motion prior."""
+    def _predict(self, scan: Scan) -> list[Pose]:
+        """Initial guesses, best first: odometry motion when the log has it,
+        then the motion prior (odometry stalls and jumps; the prior does not)."""
         if self._last_pose is None:
-            return Pose()
+            return [Pose()]
+        guesses = []
         odom = scan.sensor_odometry() if self.cfg.use_odometry else None
         if odom is not None and self._last_odom is not None:
-            return self._last_pose.compose(self._last_odom.between(odom))
+            guesses.append(self._last_pose.compose(self._last_odom.between(odom)))
         if self.cfg.motion.model == "stationary" or self._last_stamp is None:
-            return self._last_pose
-        dt = max(0.0, scan.stamp - self._last_stamp)
-        v = self._velocity
-        return self._last_pose.compose(Pose(v.x * dt, v.y * dt, v.theta * dt))
+            guesses.append(self._last_pose)
+        else:
+            dt = max(0.0, scan.stamp - self._last_stamp)
+            v = self._velocity
+            guesses.append(self._last_pose.compose(Pose(v.x * dt, v.y * dt, v.theta * dt)))
+        return guesses
 
-    def _register(self, thinned: np.ndarray, guess: Pose) -> tuple[Pose, float]:
+    def _register(self, thinned: np.ndarray, guesses: list[Pose]) -> tuple[Pose, float]:
         if self._reference is None:
-            return guess, float("nan")
+            self._last_match = None
+            return guesses[0], float("nan")
         t0 = time.perf_counter()
-        match = self.matcher.match(thinned, self._reference, guess)
+        match = self.matcher.match(thinned, self._reference, guesses[0])
+        for guess in guesses[1:]:
+            if match.success:
+                break
+            retry = self.matcher.match(thinned, self._reference, guess)
+            if retry.success or retry.score > match.score:
+                match = retry
         self.times.matching += time.perf_counter() - t0
         self._last_match = match
-        if not match.success:
-            self.counts.matches_failed += 1
-            return guess, match.score
-        return match.pose, match.score
+        if match.success or match.degenerate:
+            # A degenerate match (a corridor) is still right across it; its
+            # covariance is wide along it, where the guess keeps the pose.
+            return match.pose, match.score
+        self.counts.matches_failed += 1
+        return guesses[0], match.score
 
     def _needs_keyframe(self, pose: Pose, stamp: float) -> bool:
         if not self._keyframes:
@@ -185,18 +198,23 @@ class Slam:
             prev_pose = self.graph.pose(prev.key)
             measured = prev_pose.between(pose)
             self.graph.add_keyframe(key, pose)
-            match = getattr(self, "_last_match", None)
-            matched = match is not None and match.success
-            if matched:
+            match = self._last_match
+            usable = match is not None and (match.success or match.degenerate)
+            if usable:
+                # Odometry only seeded this match; adding it as a factor too would
+                # count it twice, and wheel odometry with its timing jitter pulls
+                # a good match off by degrees while turning.
                 cov = _to_local_covariance(_floored(match.covariance), pose.theta)
                 self.graph.add_between(prev.key, key, measured, cov, "match")
-            if odom is not None and self._kf_odom is not None:
-                odelta = self._kf_odom.between(odom)
-                self.graph.add_between(prev.key, key, odelta, _odometry_covariance(odelta, self.cfg.motion), "odometry")
-            elif not matched:
-                # Neither a match nor odometry: a weak motion prior keeps the graph connected.
-                cov = _odometry_covariance(measured, self.cfg.motion) * 25.0
-                self.graph.add_between(prev.key, key, measured, cov, "odometry")
+            if not usable or match.degenerate:
+                if odom is not None and self._kf_odom is not None:
+                    # Odometry pins what a failed or degenerate match cannot.
+                    odelta = self._kf_odom.between(odom)
+                    self.graph.add_between(prev.key, key, odelta, _odometry_covariance(odelta, self.cfg.motion), "odometry")
+                elif not usable:
+                    # Neither a match nor odometry: a weak motion prior keeps the graph connected.
+                    cov = _odometry_covariance(measured, self.cfg.motion) * 25.0
+                    self.graph.add_between(prev.key, key, measured, cov, "odometry")
         self.graph.update()
         self.times.graph += time.perf_counter() - t0
         self._kf_odom = odom

@@ -130,6 +130,7 @@ class MatchResult:
     success: bool
     iterations: int
     reason: str = ""
+    degenerate: bool = False  # aligned (score passed) but some direction is unconstrained
 
     def __post_init__(self) -> None:
         cov = np.array(self.covariance, dtype=np.float64).reshape(3, 3)
@@ -631,7 +632,8 @@ class _MatcherBase:
                 f"degenerate geometry: the weakest direction is pinned by {weakest:.1f} equivalent points "
                 f"(need {MIN_INFORMATION:g}), as for a single wall, a corridor or a featureless map"
             )
-        return MatchResult(pose, cov, score, not reasons, fit.iterations, "; ".join(reasons))
+        degenerate = weakest < MIN_INFORMATION and score >= self.cfg.min_score
+        return MatchResult(pose, cov, score, not reasons, fit.iterations, "; ".join(reasons), degenerate)
 
 
 class IcpMatcher(_MatcherBase):

@@ -1,0 +1,174 @@
+"""The object stages of the paper, in order, for one scan.
+
+individuation → tracking → image description → categorization, then the
+world description. Each stage is its own module; this one only says what
+happens to a scan and keeps the per-stage timings.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+
+from objectmap.config import ObjectsConfig
+from objectmap.objects.categorization import CategoryLibrary
+from objectmap.objects.image import standard_shape_image
+from objectmap.objects.individuation import Individuation
+from objectmap.objects.scene import TrackHistory, build_scene, categories_json, objects_json
+from objectmap.objects.shape import ImageDescription, ModelStatus, PoseLookup
+from objectmap.objects.tracking import make_tracking
+from objectmap.types import LocalizedScan, Snapshot, TrackingStep, TrackStatus
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectsStep:
+    """What the object stages made of one scan."""
+
+    snapshots: tuple[Snapshot, ...]
+    tracking: TrackingStep
+    models: dict[int, ModelStatus]
+    tracks: tuple[TrackStatus, ...]
+
+
+class ObjectDiscovery:
+    """The paper's four stages behind one ``step(localized_scan)``."""
+
+    def __init__(
+        self,
+        cfg: ObjectsConfig | None = None,
+        *,
+        poses: PoseLookup | None = None,
+        categories: CategoryLibrary | None = None,
+        no_return_free_m: float = 8.0,
+    ) -> None:
+        self.cfg = cfg or ObjectsConfig()
+        self.individuation = Individuation(self.cfg.individuation)
+        self.tracking = make_tracking(self.cfg.tracking)
+        self.description = ImageDescription(
+            self.cfg.shape, poses if self.cfg.shape.align_with_slam else None, no_return_free_m=no_return_free_m
+        )
+        self.library = categories or CategoryLibrary(self.cfg.categorization, epsilon_m=self.cfg.shape.epsilon_m)
+        self.history = TrackHistory()
+        self.times: dict[str, float] = defaultdict(float)
+        self._classifications: dict[str, int] = defaultdict(int)
+        self._snapshots = 0
+        self._last: LocalizedScan | None = None
+
+    def step(self, scan: LocalizedScan) -> ObjectsStep:
+        t0 = time.perf_counter()
+        snapshots = self.individuation.step(scan)
+        t1 = time.perf_counter()
+        tracking = self.tracking.step(snapshots, scan.scan.stamp, scan.scan.index)
+        t2 = time.perf_counter()
+        models = self.description.step(tracking, scan)
+        t3 = time.perf_counter()
+        self._categorize(models)
+        t4 = time.perf_counter()
+        self.history.update(tracking, self._current(models))
+        tracks = self._statuses(tracking, models)
+        t5 = time.perf_counter()
+        for name, a, b in (
+            ("individuation", t0, t1),
+            ("tracking", t1, t2),
+            ("shape", t2, t3),
+            ("categorization", t3, t4),
+            ("scene", t4, t5),
+        ):
+            self.times[name] += b - a
+        self._snapshots += len(snapshots)
+        self._last = scan
+        return ObjectsStep(snapshots, tracking, models, tracks)
+
+    def _categorize(self, models: dict[int, ModelStatus]) -> None:
+        """A complete model founds or joins a category; an incomplete one that
+        already covers enough bearings may join one (d' of a subset is 0), but
+        never founds one (paper §Categorization)."""
+        need = self.cfg.categorization.incomplete_min_buckets
+        for tid, m in models.items():
+            if m.category is not None or not m.changed or not m.snapshots:
+                continue
+            if not m.complete and m.buckets_filled < need:
+                continue
+            image = standard_shape_image(list(m.snapshots), self.cfg.shape.entropy_bins_m)
+            result = self.library.classify(image, m.complete, member=tid)
+            self._classifications[result.status] += 1
+            self.description.apply_classification(tid, result.status, result.category)
+
+    def _current(self, models: dict[int, ModelStatus]) -> dict[int, ModelStatus]:
+        # A classification made this frame is not in the status computed before it.
+        out = {}
+        for tid, m in models.items():
+            category = self.description.category_of(tid)
+            out[tid] = m if category == m.category else _with_category(m, category)
+        return out
+
+    def _statuses(self, tracking: TrackingStep, models: dict[int, ModelStatus]) -> tuple[TrackStatus, ...]:
+        out = []
+        for obs in tracking.observations:
+            if obs.track_id in tracking.ended:
+                continue
+            m = models.get(obs.track_id)
+            snap = obs.snapshot
+            category = self.description.category_of(obs.track_id)
+            state = "classified" if category is not None else (m.state if m is not None else "tracking")
+            velocity = obs.velocity
+            out.append(
+                TrackStatus(
+                    id=obs.track_id,
+                    x=float(obs.position[0]),
+                    y=float(obs.position[1]),
+                    radius=float(snap.radius) if snap is not None else float("nan"),
+                    moving=bool(obs.moving),
+                    state=state,
+                    category=category,
+                    vx=None if velocity is None else float(velocity[0]),
+                    vy=None if velocity is None else float(velocity[1]),
+                    age=obs.age,
+                    missed=obs.missed,
+                )
+            )
+        return tuple(out)
+
+    def finish(self) -> None:
+        t0 = time.perf_counter()
+        ended = self.tracking.close()
+        if ended and self._last is not None:
+            final = TrackingStep(self._last.scan.stamp, self._last.scan.index, (), tuple(ended))
+            self.history.update(final, {})
+            self.description.step(final, self._last)
+        self.times["tracking"] += time.perf_counter() - t0
+
+    # ---------------------------------------------------------- outputs
+    def counts(self) -> dict[str, int]:
+        finished = self.tracking.finished()
+        return {
+            "snapshots": self._snapshots,
+            "trackers": len(self.history.records()),
+            "trackers_finished": len(finished),
+            "categories": len(self.library.categories),
+            **{f"classifications_{k}": v for k, v in sorted(self._classifications.items())},
+        }
+
+    def outputs(self, slam) -> dict[str, dict]:
+        """``scene.json``, ``objects.json`` and ``categories.json`` contents."""
+        records = self.history.records()
+        grid = slam.grid
+        stamps, poses = slam.poses()
+        from objectmap.types import Pose
+
+        robot = Pose.from_array(poses[-1]) if len(poses) else Pose()
+        scene = build_scene(
+            grid.cell_labels(), grid.origin, grid.resolution, robot, records, float(stamps[-1]) if len(stamps) else None
+        )
+        return {
+            "scene.json": scene.to_json(),
+            "objects.json": objects_json(records),
+            "categories.json": categories_json(self.library),
+        }
+
+
+def _with_category(m: ModelStatus, category: int | None) -> ModelStatus:
+    from dataclasses import replace
+
+    return replace(m, category=category, state="classified" if category is not None else m.state)
