@@ -1,0 +1,107 @@
+"""End to end on the vendored MIT CSAIL excerpt (tests/data/README.md)."""
+
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from objectmap import Pipeline, load_config, open_log
+from objectmap.eval import read_relations, relation_errors
+from objectmap.eval.relations import Relations
+from objectmap.io.tum import read_tum
+from objectmap.run import execute
+from objectmap.types import ReadingLabel
+
+DATA = Path(__file__).parent / "data"
+LOG = DATA / "mit-csail-head.clf.gz"
+N_SCANS = 150
+
+
+def _scans(n=N_SCANS):
+    with open_log(LOG) as log:
+        return list(itertools.islice(log, n))
+
+
+@pytest.fixture(scope="module")
+def slam_run():
+    pipe = Pipeline(load_config(overrides=["objects.enabled=false"]))
+    results = [pipe.step(s) for s in _scans()]
+    pipe.finish()
+    return pipe, results
+
+
+def test_relation_error_on_real_excerpt_beats_odometry(slam_run):
+    pipe, _ = slam_run
+    stamps, poses = pipe.slam.poses()
+    rel = read_relations(DATA / "mit-csail-head.relations")
+    inside = rel.t2 <= stamps[-1] + 1e-3
+    rel = Relations(rel.t1[inside], rel.t2[inside], rel.deltas[inside], rel.source)
+    ours = relation_errors(rel, stamps, poses)
+    odom = np.array([s.sensor_odometry().as_array() for s in _scans()])
+    raw = relation_errors(rel, stamps, odom)
+    assert ours.count == raw.count >= 50
+    # Measured 0.02 m / 0.4°; raw odometry scores ~0.05 m / 4° on this excerpt.
+    assert ours.trans_mean_m < 0.04
+    assert ours.rot_mean_deg < 1.0
+    assert ours.rot_mean_deg < raw.rot_mean_deg / 3
+
+
+def test_every_scan_has_a_pose_and_labels(slam_run):
+    pipe, results = slam_run
+    stamps, poses = pipe.slam.poses()
+    assert len(stamps) == len(results) == N_SCANS
+    assert np.all(np.diff(stamps) > 0)
+    for r in results:
+        assert len(r.localized.labels) == int(r.localized.scan.valid.sum())
+    labels = np.concatenate([r.localized.labels for r in results[20:]])
+    static = np.mean(labels == ReadingLabel.STATIC)
+    assert static > 0.5, "walls of an office corridor must come out static"
+    assert pipe.slam.counts.keyframes < N_SCANS
+
+
+def test_run_outputs_contract(tmp_path):
+    pipe = Pipeline(load_config(overrides=["slam.loop_closure.enabled=false"]))
+    summary = execute(pipe, _scans(60), tmp_path, input_path=str(LOG))
+    for name in ("trajectory.tum", "map.pgm", "map.yaml", "graph.g2o", "tracks.jsonl", "scene.json",
+                 "objects.json", "categories.json", "config.yaml", "run.json"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    stamps, poses = read_tum(tmp_path / "trajectory.tum")
+    assert len(stamps) == 60 == summary.scans
+    line = (tmp_path / "trajectory.tum").read_text().splitlines()[0].split()
+    assert len(line) == 8 and len(line[0].split(".")[1]) >= 6
+    records = [json.loads(x) for x in (tmp_path / "tracks.jsonl").read_text().splitlines()]
+    assert len(records) == 60
+    np.testing.assert_allclose([r["stamp"] for r in records], stamps, atol=1e-6)
+    for r in records:
+        assert set(r) == {"stamp", "pose", "tracks"} and len(r["pose"]) == 3
+        for t in r["tracks"]:
+            assert {"id", "x", "y", "radius", "moving", "state", "category"} <= set(t)
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["status"] == "ok" and run["counts"]["scans"] == 60
+    assert len(run["input"]["sha256"]) == 64 and run["versions"]["gtsam"] != "not installed"
+    assert {"slam.matching", "slam.grid", "objects.tracking"} <= set(run["stage_seconds"])
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "no temporary files left"
+
+
+def test_failed_run_keeps_no_partial_outputs(tmp_path):
+    def scans():
+        yield from _scans(5)
+        raise RuntimeError("sensor unplugged")
+
+    with pytest.raises(RuntimeError):
+        execute(Pipeline(), scans(), tmp_path)
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["status"] == "error" and "sensor unplugged" in run["error"]
+    assert not (tmp_path / "tracks.jsonl").exists() and not (tmp_path / "trajectory.tum").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_same_config_twice_gives_identical_outputs(tmp_path):
+    outs = []
+    for k in range(2):
+        pipe = Pipeline(load_config(overrides=["slam.loop_closure.enabled=false"]))
+        execute(pipe, _scans(40), tmp_path / str(k))
+        outs.append([(tmp_path / str(k) / n).read_bytes() for n in ("tracks.jsonl", "trajectory.tum", "objects.json", "map.pgm")])
+    assert outs[0] == outs[1]
