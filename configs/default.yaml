@@ -61,7 +61,8 @@ grid:
   occupied_probability: 0.65   # map.pgm occupied threshold
   max_range_clear_m: 8.0       # no-return beams clear free space up to this
   neighbour_rule: true         # footnote 1: transient only if the 8 neighbours are unoccupied too
-  submap_keyframes: 20
+  submap_keyframes: 20         # the grid is re-composed from per-submap records after loop closures
+  recompose_every_keyframes: 10  # ... at most once per this many keyframes, and at the end
 
 objects:
   enabled: true

@@ -120,6 +120,9 @@ class GridConfig(_Section):
         True, description="Footnote 1: a cell turns transient only if its 8 neighbours are unoccupied too."
     )
     submap_keyframes: int = Field(20, ge=1, description="Keyframes per submap; the grid is re-composed from them.")
+    recompose_every_keyframes: int = Field(
+        10, ge=1, description="After loop closures, re-compose the grid at most once per this many keyframes (and at the end)."
+    )
 
 
 class SlamConfig(_Section):

@@ -19,10 +19,11 @@ positive ``t`` over all segments it meets.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from objectmap.types import Pose, Scan
+from objectmap.types import Pose, Scan, wrap_angle
 
 __all__ = [
     "box_segments",
@@ -162,3 +163,166 @@ def local_map(
     rng = rng if rng is not None else np.random.default_rng(0)
     clouds = [p.transform(simulate_scan(segments, p, rng=rng, **scan_kwargs).points()) for p in poses]
     return np.concatenate(clouds) if clouds else np.empty((0, 2))
+
+
+# ------------------------------------------------------------ changing worlds
+# The helpers below build worlds that change over time (objects appearing,
+# people walking through), drive a robot along a path in them, and report for
+# every beam which object it hit, so a test can score labels against truth.
+
+def circle_segments(cx: float, cy: float, radius: float, sides: int = 12) -> np.ndarray:
+    """A regular ``sides``-gon inscribed in the circle of ``radius`` about (cx, cy):
+    a round bin, a pillar or a person's outline as line segments."""
+    if sides < 3:
+        raise ValueError(f"a circle needs at least 3 sides, got {sides}")
+    if not radius > 0:
+        raise ValueError(f"radius must be > 0, got {radius}")
+    return _circle_segments(cx, cy, radius, sides)
+
+
+def raycast_hits(segments: np.ndarray, origin, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`raycast` plus, per ray, the index of the segment it hit first
+    (−1 where it hit nothing). The same ``t`` test, so the ranges agree exactly."""
+    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    angles = np.asarray(angles, dtype=np.float64)
+    if len(seg) == 0:
+        return np.full(len(angles), np.inf), np.full(len(angles), -1, dtype=np.int64)
+    o = np.asarray(origin, dtype=np.float64)
+    d = np.column_stack((np.cos(angles), np.sin(angles)))
+    a = seg[:, :2]
+    e = seg[:, 2:] - a
+    ao = a - o
+    denom = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]
+    ao_x_e = ao[:, 0] * e[:, 1] - ao[:, 1] * e[:, 0]
+    ao_x_d = ao[None, :, 0] * d[:, None, 1] - ao[None, :, 1] * d[:, None, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = ao_x_e[None, :] / denom
+        u = ao_x_d / denom
+    hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (u >= 0.0) & (u <= 1.0)
+    t = np.where(hit, t, np.inf)
+    first = np.argmin(t, axis=1)
+    ranges = t[np.arange(len(angles)), first]
+    return ranges, np.where(np.isfinite(ranges), first, -1)
+
+
+@dataclass(frozen=True, eq=False)
+class Prop:
+    """One thing in a changing world: ``segments`` (world frame, as placed at
+    time ``on_s``, or at time 0 if it is always there), present for
+    ``on_s ≤ t < off_s`` and translating at ``velocity_mps`` meanwhile."""
+
+    name: str
+    segments: np.ndarray
+    on_s: float = -math.inf
+    off_s: float = math.inf
+    velocity_mps: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        seg = np.asarray(self.segments, dtype=np.float64)
+        if seg.ndim != 2 or seg.shape[1] != 4 or len(seg) == 0:
+            raise ValueError(f"Prop {self.name!r}: segments must be a non-empty (S, 4) array, got {seg.shape}")
+        if not self.on_s < self.off_s:
+            raise ValueError(f"Prop {self.name!r}: on_s {self.on_s} must be before off_s {self.off_s}")
+        object.__setattr__(self, "segments", seg)
+
+    def at(self, t: float) -> np.ndarray | None:
+        """The segments at time ``t``, or None when the prop is absent."""
+        if not self.on_s <= t < self.off_s:
+            return None
+        dt = t - (self.on_s if math.isfinite(self.on_s) else 0.0)
+        shift = np.array(self.velocity_mps, dtype=np.float64) * dt
+        return self.segments + np.concatenate((shift, shift))
+
+
+def world_at(props: list[Prop], t: float) -> tuple[np.ndarray, np.ndarray]:
+    """All segments present at time ``t`` and, per segment, the index of its prop."""
+    segs, owner = [], []
+    for k, p in enumerate(props):
+        s = p.at(t)
+        if s is not None:
+            segs.append(s)
+            owner.append(np.full(len(s), k, dtype=np.int64))
+    if not segs:
+        return np.empty((0, 4)), np.empty(0, dtype=np.int64)
+    return np.vstack(segs), np.concatenate(owner)
+
+
+@dataclass(frozen=True, eq=False)
+class SimFrame:
+    """One simulated scan with its ground truth: the true sensor ``pose`` and,
+    per beam, the index of the prop the beam hit (−1: nothing, a no-return)."""
+
+    scan: Scan
+    pose: Pose
+    hit: np.ndarray
+
+
+def line_path(start, end, step_m: float) -> list[Pose]:
+    """Poses from ``start`` to ``end`` (both included) about ``step_m`` apart,
+    heading along the line."""
+    a, b = np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
+    length = float(np.hypot(*(b - a)))
+    if not step_m > 0 or length == 0.0:
+        raise ValueError(f"line_path: need step_m > 0 and distinct ends, got step {step_m}, length {length}")
+    n = max(1, math.ceil(length / step_m))
+    heading = math.atan2(b[1] - a[1], b[0] - a[0])
+    return [Pose(*(a + (b - a) * k / n), heading) for k in range(n + 1)]
+
+
+def arc_path(centre, radius_m: float, start_deg: float, sweep_deg: float, step_deg: float) -> list[Pose]:
+    """Poses on a circle of ``radius_m`` about ``centre``, from bearing
+    ``start_deg`` through ``sweep_deg`` (counter-clockwise if positive) in steps
+    of ``step_deg``, heading along the circle (the object stays abeam)."""
+    if not radius_m > 0 or not step_deg > 0 or sweep_deg == 0:
+        raise ValueError(f"arc_path: need radius_m > 0, step_deg > 0, sweep_deg ≠ 0; got {radius_m}, {step_deg}, {sweep_deg}")
+    n = max(1, round(abs(sweep_deg) / step_deg))
+    direction = math.copysign(1.0, sweep_deg)
+    out = []
+    for k in range(n + 1):
+        b = math.radians(start_deg + sweep_deg * k / n)
+        x, y = centre[0] + radius_m * math.cos(b), centre[1] + radius_m * math.sin(b)
+        out.append(Pose(x, y, float(wrap_angle(b + direction * math.pi / 2.0))))
+    return out
+
+
+def simulate_run(
+    props: list[Prop],
+    poses: list[Pose],
+    *,
+    dt_s: float = 0.2,
+    start_stamp: float = 0.0,
+    odom_sigma_xy_m: float = 0.0,
+    odom_sigma_theta_deg: float = 0.0,
+    seed: int = 0,
+    **scan_kwargs,
+) -> list[SimFrame]:
+    """Drive the sensor through ``poses`` (one scan every ``dt_s``) in the
+    changing world of ``props``.
+
+    Each scan carries ``index`` k, ``stamp`` = start + k·dt and, as
+    ``odometry``, the true motion integrated with seeded Gaussian noise per
+    step (σ = ``odom_sigma_xy_m`` per axis and ``odom_sigma_theta_deg``), so
+    odometry drifts the way wheel odometry does while each step stays close
+    to the truth. ``scan_kwargs`` go to :func:`simulate_scan`.
+    """
+    if not dt_s > 0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s}")
+    rng = np.random.default_rng(seed)
+    frames: list[SimFrame] = []
+    odom = poses[0] if poses else Pose()
+    sigma = np.array([odom_sigma_xy_m, odom_sigma_xy_m, math.radians(odom_sigma_theta_deg)])
+    for k, pose in enumerate(poses):
+        if k:
+            step = poses[k - 1].between(pose)
+            odom = odom.compose(Pose.from_array(step.as_array() + sigma * rng.standard_normal(3)))
+        stamp = start_stamp + k * dt_s
+        segments, owner = world_at(props, stamp)
+        scan = simulate_scan(segments, pose, rng=rng, stamp=stamp, index=k, **scan_kwargs)
+        _, first = raycast_hits(segments, (pose.x, pose.y), scan.angles + pose.theta)
+        hit = np.where(first >= 0, owner[np.maximum(first, 0)] if len(owner) else -1, -1)
+        hit = np.where(scan.no_return, -1, hit)
+        frames.append(SimFrame(replace(scan, odometry=odom), pose, hit))
+    return frames
+
+
+__all__ += ["Prop", "SimFrame", "arc_path", "circle_segments", "line_path", "raycast_hits", "simulate_run", "world_at"]

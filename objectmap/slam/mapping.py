@@ -117,6 +117,8 @@ class Slam:
         self._velocity = Pose()  # per second, for logs without odometry
         self._kf_odom: Pose | None = None
         self._finished = False
+        self._grid_stale = False
+        self._recomposed_at = 0
 
     # ------------------------------------------------------------ one scan
     def step(self, scan: Scan) -> LocalizedScan:
@@ -242,11 +244,16 @@ class Slam:
             self.graph.update()
             self.counts.loop_closures = sum(1 for c in self.graph.closures() if getattr(c, "active", True))
         self.times.loop_closure += time.perf_counter() - t0
-        if closed:
+        self._grid_stale = self._grid_stale or closed
+        # Re-composing costs time in proportion to the whole map, and closures
+        # come in bursts while revisiting: follow them at a bounded rate.
+        if self._grid_stale and key - self._recomposed_at >= self.grid_cfg.recompose_every_keyframes:
             self._recompose_grid()
         return closed
 
     def _recompose_grid(self) -> None:
+        self._grid_stale = False
+        self._recomposed_at = self.counts.keyframes
         t0 = time.perf_counter()
         anchors = {sub: self.graph.pose(key) for sub, key in self._anchors.items()}
         if self.grid.update_anchors(anchors):
