@@ -59,7 +59,8 @@ grid:
   log_odds_max: 4.0
   unoccupied_probability: 0.2  # "unoccupied" (§Individuation leaves it open): below it a cell is transient for good
   occupied_probability: 0.65   # map.pgm occupied threshold
-  max_range_clear_m: 8.0       # no-return beams clear free space up to this
+  max_range_clear_m: 0.0       # no-return beams clear free space up to this; 0: not at all (they carve glass and dark walls)
+  free_margin_m: 0.1           # a beam's free part stops this short of its return (endpoint jitter)
   neighbour_rule: true         # footnote 1: transient only if the 8 neighbours are unoccupied too
   submap_keyframes: 20         # the grid is re-composed from per-submap records after loop closures
   recompose_every_keyframes: 10  # ... at most once per this many keyframes, and at the end

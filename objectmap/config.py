@@ -115,7 +115,16 @@ class GridConfig(_Section):
         "§Individuation leaves it open); it becomes transient for good."
     )
     occupied_probability: float = Field(0.65, gt=0.5, lt=1.0, description="map.pgm 'occupied' threshold.")
-    max_range_clear_m: float = Field(8.0, gt=0.0, description="No-return beams clear free space up to this.")
+    max_range_clear_m: float = Field(
+        0.0,
+        ge=0.0,
+        description="No-return beams clear free space up to this (0: they clear nothing). Off by default: glass, dark "
+        "surfaces and drivers that report invalid beams as +inf make no-return beams carve real walls, which then "
+        "turn transient (measured: 20% of MIT CSAIL readings dynamic with 8 m, 3% with 0).",
+    )
+    free_margin_m: float = Field(
+        0.1, ge=0.0, description="The free part of a beam stops this short of its return, so endpoint jitter does not carve walls."
+    )
     neighbour_rule: bool = Field(
         True, description="Footnote 1: a cell turns transient only if its 8 neighbours are unoccupied too."
     )

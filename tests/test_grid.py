@@ -23,6 +23,10 @@ def sigmoid(l: float) -> float:
 
 
 def make(**kw) -> OccupancyGrid:
+    # Hand-checked cell indices assume beams free every crossed cell up to the
+    # hit and that no-return beams clear: the margin and the limit are tested apart.
+    kw.setdefault("free_margin_m", 0.0)
+    kw.setdefault("max_range_clear_m", 8.0)
     return OccupancyGrid(GridConfig(resolution_m=kw.pop("resolution_m", 0.1), **kw))
 
 
@@ -438,3 +442,23 @@ def test_empty_grid_answers():
     assert g.shape == (0, 0) and g.cell_labels().shape == (0, 0) and g.map_image().shape == (0, 0)
     assert (g.label_readings(np.array([[0.0, 0.0]])) == ReadingLabel.UNLABELLED).all()
     assert g.update_anchors({0: Pose(1.0, 0.0, 0.0)}) is False
+
+
+def test_free_margin_stops_the_free_ray_short_of_the_return():
+    g = make(free_margin_m=0.22)
+    g.insert(0, Pose(), Pose(), np.array([[2.05, 0.05]]), np.empty((0, 2)))
+    rows, cols = g.world_to_cell(np.array([[x + 0.05, 0.05] for x in np.arange(0, 2.0, 0.1)]))
+    p = g.probability()[rows, cols]
+    # The free part ends at 1.83 m: cells up to [1.8, 1.9) are freed, the one
+    # before the hit gets nothing, the hit is occupied.
+    assert np.all(p[:19] < 0.5)
+    assert np.isnan(p[19])
+    r, c = g.world_to_cell(np.array([[2.05, 0.05]]))
+    assert g.probability()[r[0], c[0]] > 0.5
+
+
+def test_no_return_beams_clear_nothing_with_a_zero_limit():
+    g = make(max_range_clear_m=0.0)
+    assert g.cfg.max_range_clear_m == 0.0
+    g.insert(0, Pose(), Pose(), np.empty((0, 2)), np.array([[5.0, 0.0]]))
+    assert g.stats().cells_observed <= 1

@@ -131,11 +131,18 @@ class ObjectDiscovery:
         return tuple(out)
 
     def finish(self) -> None:
+        """End of the log: close every live tracker and release its model
+        (classified models are retained).
+
+        The world description is *not* told that these trackers ended: the
+        log stopped, their objects did not, and ``scene.json`` (written after
+        this) describes the world at the last scan — the pedestrian of
+        Figure 5(d) with its trajectory, still objects not yet classified.
+        """
         t0 = time.perf_counter()
         ended = self.tracking.close()
         if ended and self._last is not None:
             final = TrackingStep(self._last.scan.stamp, self._last.scan.index, (), tuple(ended))
-            self.history.update(final, {})
             self.description.step(final, self._last)
         self.times["tracking"] += time.perf_counter() - t0
 

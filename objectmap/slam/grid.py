@@ -501,10 +501,19 @@ class OccupancyGrid:
         pts_w = sensor.transform(pts) / self.resolution  # world, in cell units
         free_w = sensor.transform(free) / self.resolution
         su, sv = sensor.x / self.resolution, sensor.y / self.resolution
+        # A return's own range noise and the pose error scatter its endpoint
+        # around the surface: the free part of the beam stops short of it by
+        # free_margin_m, so a wall is not carved (and made transient) by the
+        # very beams that see it.
+        rng = np.hypot(pts[:, 0], pts[:, 1])
+        keep = np.clip(1.0 - self.cfg.free_margin_m / np.maximum(rng, 1e-9), 0.0, 1.0)
+        short_w = sensor.transform(pts * keep[:, None]) / self.resolution
 
-        ends = np.concatenate((pts_w, free_w))
+        ends = np.concatenate((short_w, free_w))
         us = np.append(ends[:, 0], su)
         vs = np.append(ends[:, 1], sv)
+        us = np.append(us, pts_w[:, 0])
+        vs = np.append(vs, pts_w[:, 1])
         self._ensure(
             math.floor(vs.min()) - _MARGIN_CELLS,
             math.floor(vs.max()) + _MARGIN_CELLS,

@@ -76,6 +76,11 @@ _SUBMAP_MOVE_TOL_RAD = math.radians(0.2)
 _SUBMAP_CACHE_SIZE = 32
 # Joint marginals (relative windows) computed per wanted candidate at most.
 _RELATIVE_CHECKS_PER_CANDIDATE = 3
+# After a failed match, the region of that candidate (± half a submap) is
+# not tried again for this many keyframes: the next scan, a few decimetres
+# on, would most likely fail the same way, and a failing wide match is the
+# most expensive thing the loop closer does.
+RETRY_AFTER_KEYFRAMES = 4
 
 
 # ------------------------------------------------------------------ results
@@ -148,6 +153,7 @@ class LoopCloserStats:
     expired: int = 0
     index_rebuilds: int = 0
     submaps_built: int = 0
+    skipped_after_failure: int = 0
 
 
 # ------------------------------------------------------------------ spatial hash
@@ -240,6 +246,7 @@ class LoopCloser:
         self._index_revision: int | None = None
         self._submaps: OrderedDict[int, _Submap] = OrderedDict()
         self._pool: list[_Held] = []
+        self._failed: dict[int, int] = {}  # candidate ordinal -> ordinal of the j whose match failed
 
     # ------------------------------------------------------------ input
     def add_keyframe(self, key: int, points_sensor: np.ndarray) -> None:
@@ -299,11 +306,16 @@ class LoopCloser:
         picked: list[int] = []
         windows: list[float] = []
         checks = 0
+        self._failed = {i: f for i, f in self._failed.items() if j_ord - f < RETRY_AFTER_KEYFRAMES}
+        half = self.cfg.submap_keyframes // 2
         for k in within:
             if len(picked) == self.cfg.max_candidates or checks == _RELATIVE_CHECKS_PER_CANDIDATE * self.cfg.max_candidates:
                 break
             # Candidates whose submaps would mostly overlap add no evidence.
             if any(abs(self._ordinal[k] - self._ordinal[p]) <= self.cfg.submap_keyframes for p in picked):
+                continue
+            if any(abs(self._ordinal[k] - f) <= half for f in self._failed):
+                self.stats.skipped_after_failure += 1
                 continue
             checks += 1
             window = self.search_radius(key, graph, relative_to=k)
@@ -370,6 +382,7 @@ class LoopCloser:
             self._clouds[key], submap.reference, initial, search_xy_m=radius, search_theta_deg=SEARCH_THETA_DEG
         )
         if not result.success or result.score < self.cfg.min_score:
+            self._failed[self._ordinal[i]] = j_ord
             return None
         self.stats.accepted += 1
         return LoopCandidate(i, key, result.pose, _closure_covariance(result.covariance_local()), result.score, initial)

@@ -281,7 +281,8 @@ class Slam:
         t1 = time.perf_counter()
         anchor_key = self._anchors[kf.submap]
         anchor = self.graph.pose(anchor_key)
-        free = scan.free_points(self.grid_cfg.max_range_clear_m)
+        limit = self.grid_cfg.max_range_clear_m
+        free = scan.free_points(limit) if limit > 0 else np.empty((0, 2))
         self.grid.insert(kf.submap, anchor, anchor.between(pose), points, free)
         t2 = time.perf_counter()
         self.times.labelling += t1 - t0
