@@ -233,6 +233,12 @@ class Prop:
         shift = np.array(self.velocity_mps, dtype=np.float64) * dt
         return self.segments + np.concatenate((shift, shift))
 
+    def centre(self, t: float) -> np.ndarray | None:
+        """Mean of the segments' start points at time ``t`` (the centre of a
+        box or regular polygon), or None when absent."""
+        s = self.at(t)
+        return None if s is None else s[:, :2].mean(axis=0)
+
 
 def world_at(props: list[Prop], t: float) -> tuple[np.ndarray, np.ndarray]:
     """All segments present at time ``t`` and, per segment, the index of its prop."""
