@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import gtsam
@@ -24,7 +25,7 @@ LOOP_COV = np.diag([LOOP_XY_SIGMA_M**2, LOOP_XY_SIGMA_M**2, LOOP_THETA_SIGMA_RAD
 
 def square_path(laps: int, side_m: float = 6.0, step_m: float = 0.5) -> list[Pose]:
     """Ground-truth keyframe poses driving ``laps`` times round a square."""
-    per_side = int(round(side_m / step_m))
+    per_side = round(side_m / step_m)
     poses, p = [], Pose()
     for _ in range(4 * laps):
         for k in range(per_side):
@@ -53,7 +54,7 @@ class World:
 def make_world(laps: int, seed: int) -> World:
     rng = np.random.default_rng(seed)
     truth = square_path(laps)
-    odo = [noisy(a.between(b), rng, ODOM_XY_SIGMA_M, ODOM_THETA_SIGMA_RAD) for a, b in zip(truth[:-1], truth[1:])]
+    odo = [noisy(a.between(b), rng, ODOM_XY_SIGMA_M, ODOM_THETA_SIGMA_RAD) for a, b in itertools.pairwise(truth)]
     return World(truth, odo, rng)
 
 

@@ -3,6 +3,7 @@ end-to-end loop in a synthetic room with the real matcher."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from objectmap.config import GraphConfig, LoopClosureConfig, MatcherConfig
 from objectmap.slam.graph import PoseGraph
 from objectmap.slam.loop_closure import (
+    RETRY_AFTER_KEYFRAMES,
     GridIndex,
     LoopCandidate,
     LoopCloser,
@@ -40,7 +42,9 @@ class FakeMatcher:
         return len(self.prepared) - 1
 
     def match(self, points, reference, initial, *, search_xy_m=None, search_theta_deg=None):
-        self.calls.append(dict(reference=reference, initial=initial, search_xy_m=search_xy_m, search_theta_deg=search_theta_deg))
+        self.calls.append(
+            {"reference": reference, "initial": initial, "search_xy_m": search_xy_m, "search_theta_deg": search_theta_deg}
+        )
         return self.script(points, initial)
 
 
@@ -105,7 +109,7 @@ def test_candidate_search_finds_the_window_and_visits_nothing_else():
     expected_radius = min(max(cfg.search_sigma * sigma, cfg.min_search_radius_m), cfg.max_search_radius_m)
     assert search.radius_m == pytest.approx(expected_radius)
     here = g.pose(j)
-    eligible = range(0, j - cfg.min_keyframe_gap + 1)
+    eligible = range(j - cfg.min_keyframe_gap + 1)
     brute = {k for k in eligible if g.pose(k).between(here).translation_norm() <= search.radius_m}
     assert set(search.within) == brute and brute
     dists = [g.pose(k).between(here).translation_norm() for k in search.within]
@@ -142,7 +146,7 @@ def test_recent_keyframes_are_never_candidates():
     for k in range(len(truth)):
         closer.add_keyframe(k, some_points())
     search = closer.find_candidates(59, g)
-    assert set(search.within) == set(range(0, 30))
+    assert set(search.within) == set(range(30))
     assert search.visited == 30
 
 
@@ -182,6 +186,27 @@ def test_detect_matches_at_most_max_candidates_and_keeps_only_good_matches():
     assert len(fake.prepared[0]) == 40 * len(range(max(0, i_ord - 3), i_ord + 4))
 
 
+def test_a_region_that_failed_is_not_retried_at_once():
+    truth = lawnmower(rows=2, per_row=30)
+    g = chain_graph(truth)
+    fake = FakeMatcher(lambda points, initial: MatchResult(initial, LOOP_COV, 0.1, False, 1, "score too low"))
+    cfg = LoopClosureConfig(
+        min_keyframe_gap=10, max_candidates=1, submap_keyframes=4, verification="none", min_search_radius_m=2.2
+    )
+    closer = LoopCloser(cfg, fake)
+    for k in range(len(truth)):
+        closer.add_keyframe(k, some_points())
+    assert closer.find_candidates(41, g).candidates  # there is something to try ...
+    assert closer.detect(40, g) == [] and len(fake.calls) == 1
+    # ... but one keyframe on, the nearest candidate is beside the one that failed: skipped
+    assert closer.find_candidates(41, g).candidates == ()
+    closer.detect(41, g)
+    assert len(fake.calls) == 1 and closer.stats.skipped_after_failure >= 1
+    # after RETRY_AFTER_KEYFRAMES the region is tried again
+    closer.detect(40 + RETRY_AFTER_KEYFRAMES, g)
+    assert len(fake.calls) == 2
+
+
 # ----------------------------------------------------------------- verification
 def revisit_world():
     """Two passes along the same 20 m line: keyframes 0–39 out, 40–79 along it again."""
@@ -190,8 +215,8 @@ def revisit_world():
     return first + second
 
 
-def candidate(truth, i, j, offset=Pose()):
-    z = truth[i].between(truth[j]).compose(offset)
+def candidate(truth, i, j, offset: Pose | None = None):
+    z = truth[i].between(truth[j]).compose(offset or Pose())
     return LoopCandidate(i, j, z, LOOP_COV, 0.9, z)
 
 
@@ -261,7 +286,7 @@ def test_drift_does_not_spoil_verification():
     truth = revisit_world()
     rng = np.random.default_rng(4)
     odo = []
-    for a, b in zip(truth[:-1], truth[1:]):
+    for a, b in itertools.pairwise(truth):
         z = a.between(b)
         odo.append(Pose(z.x * 1.03, z.y + 0.002, z.theta + math.radians(0.3) + rng.normal(0, 1e-4)))
     g = chain_graph(truth, odo)
@@ -293,7 +318,7 @@ def test_end_to_end_loop_in_a_synthetic_room_with_the_real_matcher():
     lap = []
     for a, b in zip(corners, corners[1:] + corners[:1]):
         a, b = np.array(a), np.array(b)
-        n = int(round(np.linalg.norm(b - a) / 0.5))
+        n = round(float(np.linalg.norm(b - a)) / 0.5)
         heading = math.atan2(*(b - a)[::-1])
         lap += [Pose(*(a + (b - a) * k / n), heading) for k in range(n)]
     truth = lap + lap[:12]  # once round the room, and on past the start
@@ -304,7 +329,7 @@ def test_end_to_end_loop_in_a_synthetic_room_with_the_real_matcher():
     # Odometry that drifts: a bias on top of its noise.
     odometry = [
         a.between(b).compose(Pose(rng.normal(0, sxy) + 0.02, rng.normal(0, sxy), rng.normal(0, sth) + math.radians(0.3)))
-        for a, b in zip(truth[:-1], truth[1:])
+        for a, b in itertools.pairwise(truth)
     ]
 
     cfg = LoopClosureConfig(min_keyframe_gap=15, submap_keyframes=3, max_candidates=2, max_search_radius_m=3.0)

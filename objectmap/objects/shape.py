@@ -79,8 +79,11 @@ ICP_GATE_CHI2 = 11.34
 # Each snapshot is paired with this many bearing neighbours on either side.
 ALIGN_NEIGHBOURS = 2
 # A SLAM pose that moved less than this is treated as unchanged.
-POSE_EPS_M = 1e-4
-POSE_EPS_RAD = 1e-5
+# iSAM2 nudges every keyframe by fractions of a millimetre on each update;
+# re-projecting (and re-aligning) a model for that would redo its ICP pairs
+# every frame. Below these a snapshot moves less than the range noise.
+POSE_EPS_M = 5e-3
+POSE_EPS_RAD = 1e-3
 
 
 class PoseLookup(Protocol):

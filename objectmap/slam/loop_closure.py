@@ -191,7 +191,7 @@ class GridIndex:
         """Keys whose indexed position lies within ``radius_m`` of (x, y), and
         the number of keys inspected."""
         cx, cy = self._cell(x, y)
-        reach = int(math.ceil(radius_m / self.cell_m))
+        reach = math.ceil(radius_m / self.cell_m)
         keys: list[int] = []
         for ix in range(cx - reach, cx + reach + 1):
             for iy in range(cy - reach, cy + reach + 1):
@@ -271,7 +271,7 @@ class LoopCloser:
         self._clouds[key] = pts
 
     # ------------------------------------------------------------ search
-    def search_radius(self, key: int, graph: "PoseGraph", relative_to: int | None = None) -> float:
+    def search_radius(self, key: int, graph: PoseGraph, relative_to: int | None = None) -> float:
         """``clamp(search_sigma · √λ_max(Σ_xy), min, max)`` with Σ the marginal
         covariance of ``key`` — or, with ``relative_to=i``, the covariance of
         ``key``'s pose relative to keyframe ``i`` (a joint marginal)."""
@@ -283,7 +283,7 @@ class LoopCloser:
         r = self.cfg.search_sigma * math.sqrt(max(lam, 0.0))
         return float(min(max(r, self.cfg.min_search_radius_m), self.cfg.max_search_radius_m))
 
-    def find_candidates(self, key: int, graph: "PoseGraph") -> CandidateSearch:
+    def find_candidates(self, key: int, graph: PoseGraph) -> CandidateSearch:
         """Eligible older keyframes inside ``key``'s search window (step 1).
 
         The hash is queried with the disc of ``key``'s own marginal — wide
@@ -326,7 +326,7 @@ class LoopCloser:
         self.stats.visited += visited
         return CandidateSearch(key, radius, tuple(within), tuple(picked), tuple(windows), visited)
 
-    def _refresh_index(self, j_ord: int, graph: "PoseGraph") -> None:
+    def _refresh_index(self, j_ord: int, graph: PoseGraph) -> None:
         if self._index_revision != graph.revision:
             # The graph applied a closure: old positions may be metres off.
             self._index.clear()
@@ -345,7 +345,7 @@ class LoopCloser:
             self._indexed += 1
 
     # ------------------------------------------------------------ matching
-    def _submap(self, i: int, j_ord: int, graph: "PoseGraph") -> _Submap | None:
+    def _submap(self, i: int, j_ord: int, graph: PoseGraph) -> _Submap | None:
         """Keyframes ``i ± submap_keyframes`` (none within ``min_keyframe_gap``
         of ``j``) in ``i``'s frame, prepared for the matcher; cached."""
         i_ord = self._ordinal[i]
@@ -372,7 +372,7 @@ class LoopCloser:
         self.stats.submaps_built += 1
         return submap
 
-    def _match(self, i: int, key: int, j_ord: int, radius: float, graph: "PoseGraph") -> LoopCandidate | None:
+    def _match(self, i: int, key: int, j_ord: int, radius: float, graph: PoseGraph) -> LoopCandidate | None:
         submap = self._submap(i, j_ord, graph)
         if submap is None:
             return None
@@ -388,7 +388,7 @@ class LoopCloser:
         return LoopCandidate(i, key, result.pose, _closure_covariance(result.covariance_local()), result.score, initial)
 
     # ------------------------------------------------------------ detection
-    def detect(self, key: int, graph: "PoseGraph") -> list[LoopConstraint]:
+    def detect(self, key: int, graph: PoseGraph) -> list[LoopConstraint]:
         """Search, match and verify for keyframe ``key`` (already in ``graph``
         and updated); returns the closures released now, oldest first."""
         j_ord = self._require(key)
@@ -406,7 +406,7 @@ class LoopCloser:
             released.extend(self.verify(c, graph))
         return released
 
-    def verify(self, candidate: LoopCandidate, graph: "PoseGraph") -> list[LoopConstraint]:
+    def verify(self, candidate: LoopCandidate, graph: PoseGraph) -> list[LoopConstraint]:
         """Step 3 for one accepted match: pool it, and release it (with any
         partner still held) if some pooled closure closes the cycle with it."""
         new = _Held(candidate, self._require(candidate.i), self._require(candidate.j))
@@ -431,7 +431,7 @@ class LoopCloser:
         out.sort(key=lambda c: (self._ordinal[c.j], self._ordinal[c.i]))
         return out
 
-    def consistent(self, a: LoopCandidate, b: LoopCandidate, graph: "PoseGraph") -> bool:
+    def consistent(self, a: LoopCandidate, b: LoopCandidate, graph: PoseGraph) -> bool:
         """Does the cycle i₁ →Z₁→ j₁ → j₂ →Z₂⁻¹→ i₂ → i₁ close (see the module docstring)?"""
         err = cycle_error(a, b, graph)
         return err.translation_norm() <= self.cfg.consistency_xy_m and abs(err.theta) <= math.radians(
@@ -464,7 +464,7 @@ class LoopCloser:
 
 
 # ------------------------------------------------------------------ helpers
-def cycle_error(a: LoopCandidate, b: LoopCandidate, graph: "PoseGraph") -> Pose:
+def cycle_error(a: LoopCandidate, b: LoopCandidate, graph: PoseGraph) -> Pose:
     """``Z_a ∘ (X(j_a)⁻¹ X(j_b)) ∘ Z_b⁻¹ ∘ (X(i_b)⁻¹ X(i_a))``: identity when
     closures ``a`` and ``b`` agree with each other and with the graph's
     local chains."""
