@@ -153,7 +153,7 @@ def test_missing_or_empty_relations_file(tmp_path):
     with pytest.raises(FormatError, match="cannot read relations"):
         read_relations(tmp_path / "absent.relations")
     (tmp_path / "empty.relations").write_text("# nothing\n\n")
-    with pytest.raises(FormatError, match="no relations"):
+    with pytest.raises(FormatError, match="holds no data lines"):
         read_relations(tmp_path / "empty.relations")
 
 
@@ -199,7 +199,7 @@ def test_tum_reads_yaw_of_a_general_quaternion(tmp_path):
 @pytest.mark.parametrize(
     "line, message",
     [("1.0 0 0 0 0 0 0", "expected 8 fields"), ("1.0 0 0 0 0 0 x 1", "'x' is not a number"),
-     ("1.0 0 0 0 0 0 0 0", "zero norm"), ("1.0 inf 0 0 0 0 0 1", "non-finite")],
+     ("1.0 0 0 0 0 0 0 0", "zero norm"), ("1.0 inf 0 0 0 0 0 1", "tx is .inf., not a finite number")],
 )
 def test_malformed_tum_line_names_file_and_line(tmp_path, line, message):
     f = tmp_path / "bad.tum"

@@ -35,8 +35,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from objectmap.eval.trajectory import _as_poses, _as_stamps, _readonly, nearest_stamps, read_tum, relative_poses
-from objectmap.io.errors import FormatError, LineError
+from objectmap.eval.trajectory import (
+    _as_poses,
+    _as_stamps,
+    _readonly,
+    nearest_stamps,
+    read_tum,
+    relative_poses,
+)
+from objectmap.io.table import number_rows
 from objectmap.types import wrap_angle
 
 __all__ = ["RelationErrors", "Relations", "evaluate_relations", "read_relations", "relation_errors"]
@@ -71,34 +78,8 @@ def read_relations(path: str | os.PathLike) -> Relations:
     planar. A malformed line raises :class:`LineError` naming ``file:line``.
     """
     path = str(path)
-    try:
-        fh = open(path, encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise FormatError(path, f"cannot read relations: {exc.strerror or exc}") from None
-    rows: list[tuple[float, float, float, float, float]] = []
-    with fh:
-        for lineno, line in enumerate(fh, start=1):
-            text = line.strip()
-            if not text or text.startswith("#"):
-                continue
-            fields = text.split()
-            if len(fields) != 8:
-                raise LineError(
-                    path, f"expected 8 fields 't1 t2 x y z roll pitch yaw', got {len(fields)}", where=str(lineno)
-                )
-            vals = []
-            for name, field in zip(("t1", "t2", "x", "y", "z", "roll", "pitch", "yaw"), fields):
-                try:
-                    v = float(field)
-                except ValueError:
-                    raise LineError(path, f"{name} {field!r} is not a number", where=str(lineno)) from None
-                if not math.isfinite(v):
-                    raise LineError(path, f"{name} is {field!r}, not a finite number", where=str(lineno))
-                vals.append(v)
-            t1, t2, x, y, _z, _roll, _pitch, yaw = vals
-            rows.append((t1, t2, x, y, yaw))
-    if not rows:
-        raise FormatError(path, "relations file holds no relations")
+    names = ("t1", "t2", "x", "y", "z", "roll", "pitch", "yaw")
+    rows = [(t1, t2, x, y, yaw) for _, (t1, t2, x, y, _z, _r, _p, yaw) in number_rows(path, names, "relations file")]
     a = np.array(rows)
     return Relations(a[:, 0], a[:, 1], a[:, 2:5], source=path)
 

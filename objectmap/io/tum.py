@@ -10,7 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from objectmap.io.atomic import atomic_open
-from objectmap.io.errors import FormatError, LineError
+from objectmap.io.errors import LineError
+from objectmap.io.table import number_rows
+
+_TUM_FIELDS = ("stamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
 from objectmap.types import wrap_angle
 
 
@@ -50,47 +53,16 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     ``file:line``; an unreadable or pose-less file a :class:`FormatError`.
     """
     path = str(path)
-    try:
-        fh = open(path, encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise FormatError(path, f"cannot read TUM trajectory: {exc.strerror or exc}") from None
     stamps: list[float] = []
     poses: list[tuple[float, float, float]] = []
-    with fh:
-        for lineno, line in enumerate(fh, start=1):
-            text = line.strip()
-            if not text or text.startswith("#"):
-                continue
-            fields = text.split()
-            if len(fields) != 8:
-                raise LineError(
-                    path, f"expected 8 fields 'stamp tx ty tz qx qy qz qw', got {len(fields)}", where=str(lineno)
-                )
-            try:
-                vals = [float(f) for f in fields]
-            except ValueError:
-                bad = next(f for f in fields if not _is_float(f))
-                raise LineError(path, f"field {bad!r} is not a number", where=str(lineno)) from None
-            if not all(math.isfinite(v) for v in vals):
-                raise LineError(path, "non-finite value (nan/inf)", where=str(lineno))
-            stamp, tx, ty, _tz, qx, qy, qz, qw = vals
-            norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-            if norm < 1e-9:
-                raise LineError(path, "quaternion (qx qy qz qw) has zero norm", where=str(lineno))
-            qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
-            stamps.append(stamp)
-            poses.append((tx, ty, _yaw_from_quaternion(qx, qy, qz, qw)))
-    if not stamps:
-        raise FormatError(path, "TUM trajectory holds no poses")
+    for lineno, (stamp, tx, ty, _tz, qx, qy, qz, qw) in number_rows(path, _TUM_FIELDS, "TUM trajectory"):
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if norm < 1e-9:
+            raise LineError(path, "quaternion (qx qy qz qw) has zero norm", where=str(lineno))
+        qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+        stamps.append(stamp)
+        poses.append((tx, ty, _yaw_from_quaternion(qx, qy, qz, qw)))
     return np.array(stamps), np.array(poses)
-
-
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def write_tum(path: str | os.PathLike, stamps: np.ndarray, poses: np.ndarray) -> None:
