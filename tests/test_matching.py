@@ -336,3 +336,22 @@ def test_match_result_is_frozen_and_read_only(correlative):
     # the reference is reusable: matching again gives the same answer
     again = m.match(room_scan(TRUTHS[0]), ref, TRUTHS[0])
     assert again.pose == r.pose and again.score == r.score
+
+
+def test_hopeless_window_fails_fast_with_a_reason():
+    """Nothing of the map lies in the window: the search floor prunes it at
+    the coarse levels and the match says why it failed."""
+    from objectmap.config import MatcherConfig
+    from objectmap.slam.matching import CorrelativeMatcher
+    from synthetic import room_segments, simulate_scan
+
+    rng = np.random.default_rng(3)
+    scan = simulate_scan(room_segments(), Pose(1.0, 1.0, 0.2), rng=rng)
+    far_map = simulate_scan(room_segments(), Pose(1.0, 1.0, 0.2), rng=rng).points() + np.array([40.0, 0.0])
+    m = CorrelativeMatcher(MatcherConfig())
+    ref = m.prepare(far_map)
+    result = m.match(scan.points(), ref, Pose(1.0, 1.0, 0.2), search_xy_m=2.0, search_theta_deg=30.0)
+    assert not result.success
+    assert "no pose in the search window" in result.reason
+    found = m.search(scan.points(), ref, Pose(1.0, 1.0, 0.2), search_xy_m=2.0, search_theta_deg=30.0)
+    assert found.score == 0.0 and found.runner_up is None

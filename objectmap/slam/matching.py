@@ -95,6 +95,9 @@ MAX_GRID_CELLS = 64_000_000
 """Refuse to rasterise references whose bounding box would need more cells
 (e.g. 200 m × 200 m at 2.5 cm): that is a caller passing a whole map."""
 
+# A pose whose likelihood-field score is below this fraction of a perfect fit
+# (every point on a wall) is never a match: min_score needs far more.
+_SEARCH_FLOOR_FRACTION = 0.15
 _QUANT = 255  # likelihood tables are uint8: 4× less memory and cache than float32
 _FIELD_CUTOFF_SIGMAS = 3.0  # beyond 3σ the field is 0 (exp(−4.5) ≈ 1 %)
 _NORMAL_NEIGHBOURS = 8  # PCA over the nearest 8 reference points …
@@ -708,6 +711,9 @@ class CorrelativeMatcher(_MatcherBase):
         if failed is not None:
             return failed
         found = self._search(pts, ref, initial, window)
+        if found is None:
+            reason = f"no pose in the search window puts {_SEARCH_FLOOR_FRACTION:.0%} of the scan on the map"
+            return MatchResult(initial, np.linalg.inv(window.prior_information()), 0.0, False, 0, reason)
         spread = _mixture_spread(found)
         # The discrete optimum is within a cell and half a rotation step of the
         # answer, so ICP starts at the tightest gate: only points beyond
@@ -743,11 +749,12 @@ class CorrelativeMatcher(_MatcherBase):
         window = self._window(search_xy_m, search_theta_deg)
         ref = _require_grid(reference)
         pts = voxel_downsample(_as_points(points, "scan points"), self.cfg.voxel_m)
-        if len(pts) == 0 or ref.size == 0:
-            return CorrelativeSearch(initial, 0.0, None, 0.0, len(pts), 0)
-        return self._search(pts, ref, initial, window)
+        found = self._search(pts, ref, initial, window) if len(pts) and ref.size else None
+        return found if found is not None else CorrelativeSearch(initial, 0.0, None, 0.0, len(pts), 0)
 
-    def _search(self, pts: np.ndarray, ref: CorrelativeReference, initial: Pose, window: _Window) -> CorrelativeSearch:
+    def _search(
+        self, pts: np.ndarray, ref: CorrelativeReference, initial: Pose, window: _Window
+    ) -> CorrelativeSearch | None:
         res = ref.resolution_m
         step = math.radians(self.cfg.angle_step_deg)
         n_rot = math.floor(window.theta_rad / step + 1e-9)
@@ -766,8 +773,14 @@ class CorrelativeMatcher(_MatcherBase):
         starts = np.arange(-w_cells, w_cells + 1, ref.block(level))
         top = tuple(a.ravel() for a in np.meshgrid(np.arange(len(angles)), starts, starts, indexing="ij"))
         top_bound = scorer(level, *top).astype(np.float64)
-        best, best_score = _branch_and_bound(scorer, level, top, top_bound, w_cells, -1.0, None)
         n = len(pts)
+        # Only poses that put a fair share of the scan on walls are worth
+        # finding: the floor prunes a hopeless window (nothing matches) at
+        # the coarse levels instead of exploring all of it.
+        floor = _SEARCH_FLOOR_FRACTION * n * _QUANT
+        best, best_score = _branch_and_bound(scorer, level, top, top_bound, w_cells, floor, None)
+        if best is None:
+            return None
 
         # Runner-up: the best pose outside the peak (±2°, ±2 coarse cells),
         # searched only down to where its mixture weight would be negligible.
