@@ -21,6 +21,7 @@ slam:
     point_sigma_m: 0.03      # range noise behind the match covariance
     min_score: 0.35          # inlier fraction below which a match failed
     voxel_m: 0.05
+    max_point_range_m: 30.0  # farther returns are not matched (raster area, angular error)
     local_map_keyframes: 12
   keyframes:
     distance_m: 0.4

@@ -55,6 +55,9 @@ class MatcherConfig(_Section):
     point_sigma_m: float = Field(0.03, gt=0.0, description="Range noise used for the match covariance.")
     min_score: float = Field(0.35, ge=0.0, le=1.0, description="Below this inlier fraction a match failed.")
     voxel_m: float = Field(0.05, gt=0.0, description="Scan points are thinned to one per voxel before matching.")
+    max_point_range_m: float = Field(
+        30.0, gt=0.0, description="Returns farther than this are not matched: they cost raster area and carry the most angular error."
+    )
     local_map_keyframes: int = Field(12, ge=1, description="Keyframes that make the local map matched against.")
 
 

@@ -13,14 +13,13 @@ import json
 import os
 import platform
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
 from objectmap.config import Config
-from objectmap.io.atomic import write_json, write_text
+from objectmap.io.atomic import temp_sibling, write_json, write_text
 from objectmap.io.mapfile import write_map
 from objectmap.io.tum import write_tum
 from objectmap.pipeline import Pipeline, StepResult
@@ -55,7 +54,7 @@ class _JsonLines:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        fd, self._tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        fd, self._tmp = temp_sibling(path)
         self._fh = os.fdopen(fd, "w")
 
     def write(self, result: StepResult) -> None:

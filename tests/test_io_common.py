@@ -66,3 +66,16 @@ def test_guess_format(tmp_path):
     assert guess_format(tmp_path) == "rosbag"
     with pytest.raises(FormatError, match="no such file"):
         guess_format(tmp_path / "nothing")
+
+
+def test_atomic_outputs_get_normal_permissions(tmp_path):
+    import os
+
+    mask = os.umask(0o022)
+    try:
+        write_json(tmp_path / "a.json", {"a": 1})
+        plain = tmp_path / "b.txt"
+        plain.write_text("x")
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == plain.stat().st_mode & 0o777

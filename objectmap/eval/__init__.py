@@ -9,7 +9,13 @@
 """
 
 from objectmap.eval.perturb import perturb_odometry
-from objectmap.eval.relations import RelationErrors, Relations, evaluate_relations, read_relations, relation_errors
+from objectmap.eval.relations import (
+    RelationErrors,
+    Relations,
+    evaluate_relations,
+    read_relations,
+    relation_errors,
+)
 from objectmap.eval.trajectory import (
     ATEResult,
     RPEResult,

@@ -34,8 +34,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -43,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from objectmap.config import CategorizationConfig
+from objectmap.io.atomic import write_json
 from objectmap.objects.image import StandardImage
 from objectmap.objects.shape import PointGroups, d_D_table, d_D_to_union
 
@@ -240,18 +239,7 @@ class CategoryLibrary:
     def save(self, path: str | Path) -> None:
         """Write the library as JSON, atomically (temp file + os.replace)."""
         path = Path(path)
-        text = json.dumps(self.to_json(), separators=(",", ":"))
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_json(path, self.to_json(), indent=None)
 
     @classmethod
     def load(cls, path: str | Path, cfg: CategorizationConfig | None = None,

@@ -15,7 +15,12 @@ from objectmap.config import ObjectsConfig
 from objectmap.objects.categorization import CategoryLibrary
 from objectmap.objects.image import standard_shape_image
 from objectmap.objects.individuation import Individuation
-from objectmap.objects.scene import TrackHistory, build_scene, categories_json, objects_json
+from objectmap.objects.scene import (
+    TrackHistory,
+    build_scene,
+    categories_json,
+    objects_json,
+)
 from objectmap.objects.shape import ImageDescription, ModelStatus, PoseLookup
 from objectmap.objects.tracking import make_tracking
 from objectmap.types import LocalizedScan, Snapshot, TrackingStep, TrackStatus

@@ -57,7 +57,14 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from objectmap.config import ShapeConfig
 from objectmap.objects.image import as_points, minimum_enclosing_circle
-from objectmap.types import LocalizedScan, Pose, Snapshot, TrackerState, TrackingStep, wrap_angle
+from objectmap.types import (
+    LocalizedScan,
+    Pose,
+    Snapshot,
+    TrackerState,
+    TrackingStep,
+    wrap_angle,
+)
 
 # Prior on a snapshot pose when SLAM gives no marginal covariance.
 FALLBACK_SIGMA_XY_M = 0.05

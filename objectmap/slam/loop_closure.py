@@ -73,7 +73,7 @@ MIN_THETA_SIGMA_RAD = math.radians(0.5)
 # the candidate, by more than this (a fraction of a fine correlative cell).
 _SUBMAP_MOVE_TOL_M = 0.01
 _SUBMAP_MOVE_TOL_RAD = math.radians(0.2)
-_SUBMAP_CACHE_SIZE = 32
+_SUBMAP_CACHE_SIZE = 8
 # Joint marginals (relative windows) computed per wanted candidate at most.
 _RELATIVE_CHECKS_PER_CANDIDATE = 3
 # After a failed match, the region of that candidate (± half a submap) is

@@ -123,7 +123,8 @@ class Slam:
     # ------------------------------------------------------------ one scan
     def step(self, scan: Scan) -> LocalizedScan:
         points = scan.points()
-        thinned = voxel_downsample(points, self.cfg.matcher.voxel_m) if len(points) else points
+        near = points[np.einsum("ij,ij->i", points, points) <= self.cfg.matcher.max_point_range_m**2]
+        thinned = voxel_downsample(near, self.cfg.matcher.voxel_m) if len(near) else near
         pose, score = self._register(thinned, self._predict(scan))
         loop_closed = False
         is_keyframe = self._needs_keyframe(pose, scan.stamp)
