@@ -95,3 +95,16 @@ def test_eval_relations(tmp_path, capsys):
                  "--json", str(tmp_path / "e.json")]) == 0
     assert "| translation (m) | 0.0000" in capsys.readouterr().out
     assert json.loads((tmp_path / "e.json").read_text())["count"] == 1
+
+
+def test_category_library_persists_across_runs(tmp_path, capsys):
+    from objectmap.objects.categorization import CategoryLibrary
+
+    log, _ = _head(tmp_path, 20)
+    lib = tmp_path / "categories.json"
+    args = ["run", str(log), "--quiet", "--categories", str(lib), "--set", "slam.loop_closure.enabled=false"]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert CategoryLibrary.load(lib).categories == ()  # a corridor excerpt founds no category, but the file exists
+    lib.write_text('{"version": 1, "categories": "nope"}')
+    assert main(args + ["--out", str(tmp_path / "b")]) == 2
+    assert "categories.json" in capsys.readouterr().err

@@ -105,3 +105,19 @@ def test_same_config_twice_gives_identical_outputs(tmp_path):
         execute(pipe, _scans(40), tmp_path / str(k))
         outs.append([(tmp_path / str(k) / n).read_bytes() for n in ("tracks.jsonl", "trajectory.tum", "objects.json", "map.pgm")])
     assert outs[0] == outs[1]
+
+
+def test_slam_without_odometry_on_a_stationary_laser():
+    """The leg_tracker demo laser never moves and the bag has no odometry:
+    the motion prior and the matcher must keep every pose at the origin."""
+    pipe = Pipeline(load_config(overrides=["objects.enabled=false"]))
+    with open_log(DATA / "leg_tracker_stationary_head.bag") as log:
+        scans = list(log)
+    assert all(s.odometry is None for s in scans)
+    for s in scans:
+        pipe.step(s)
+    pipe.finish()
+    _, poses = pipe.slam.poses()
+    assert len(poses) == len(scans) == 101
+    assert np.abs(poses[:, :2]).max() < 0.05 and np.abs(poses[:, 2]).max() < np.radians(1.0)
+    assert pipe.slam.counts.keyframes <= 5  # only the time threshold makes keyframes
