@@ -21,7 +21,7 @@ slam:
     point_sigma_m: 0.03      # range noise behind the match covariance
     min_score: 0.35          # inlier fraction below which a match failed
     voxel_m: 0.05
-    max_point_range_m: 30.0  # farther returns are not matched (raster area, angular error)
+    max_point_range_m: 60.0  # farther returns are not matched (raster area); ACES corridors need 60
     local_map_keyframes: 12
   keyframes:
     distance_m: 0.4

@@ -56,7 +56,10 @@ class MatcherConfig(_Section):
     min_score: float = Field(0.35, ge=0.0, le=1.0, description="Below this inlier fraction a match failed.")
     voxel_m: float = Field(0.05, gt=0.0, description="Scan points are thinned to one per voxel before matching.")
     max_point_range_m: float = Field(
-        30.0, gt=0.0, description="Returns farther than this are not matched: they cost raster area and carry the most angular error."
+        60.0,
+        gt=0.0,
+        description="Returns farther than this are not matched: they cost raster area (time, memory). Long corridors "
+        "need them: ACES with 30 m gave 1.28 m ATE, with 60 m 0.098 m.",
     )
     local_map_keyframes: int = Field(12, ge=1, description="Keyframes that make the local map matched against.")
 
