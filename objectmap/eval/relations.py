@@ -178,16 +178,10 @@ def relation_errors(
         rot_sq_mean_deg2=float(r2.mean()),
         rot_sq_std_deg2=float(r2.std()),
         rot_max_deg=float(r.max()),
-        used=_readonly_int(used),
+        used=_readonly(used, np.int64),
         trans_errors_m=_readonly(t),
         rot_errors_deg=_readonly(r),
     )
-
-
-def _readonly_int(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.int64)
-    a.flags.writeable = False
-    return a
 
 
 def evaluate_relations(

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from objectmap.config import ObjectsConfig
 from objectmap.objects.categorization import CategoryLibrary
@@ -23,7 +23,7 @@ from objectmap.objects.scene import (
 )
 from objectmap.objects.shape import ImageDescription, ModelStatus, PoseLookup
 from objectmap.objects.tracking import make_tracking
-from objectmap.types import LocalizedScan, Snapshot, TrackingStep, TrackStatus
+from objectmap.types import LocalizedScan, Pose, Snapshot, TrackingStep, TrackStatus
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,8 +167,6 @@ class ObjectDiscovery:
         records = self.history.records()
         grid = slam.grid
         stamps, poses = slam.poses()
-        from objectmap.types import Pose
-
         robot = Pose.from_array(poses[-1]) if len(poses) else Pose()
         scene = build_scene(
             grid.cell_labels(), grid.origin, grid.resolution, robot, records, float(stamps[-1]) if len(stamps) else None
@@ -181,6 +179,4 @@ class ObjectDiscovery:
 
 
 def _with_category(m: ModelStatus, category: int | None) -> ModelStatus:
-    from dataclasses import replace
-
     return replace(m, category=category, state="classified" if category is not None else m.state)

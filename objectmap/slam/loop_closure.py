@@ -65,7 +65,6 @@ SEARCH_THETA_DEG = 30.0
 # A submap is placed with estimated poses whose relative errors the match's
 # Laplace covariance knows nothing about; like the front end, trust a
 # closure less than the fit's curvature alone would say.
-COVARIANCE_INFLATION = 4.0
 MIN_XY_SIGMA_M = 0.02
 MIN_THETA_SIGMA_RAD = math.radians(0.5)
 
@@ -385,7 +384,7 @@ class LoopCloser:
             self._failed[self._ordinal[i]] = j_ord
             return None
         self.stats.accepted += 1
-        return LoopCandidate(i, key, result.pose, _closure_covariance(result.covariance_local()), result.score, initial)
+        return LoopCandidate(i, key, result.pose, result.graph_covariance(MIN_XY_SIGMA_M, MIN_THETA_SIGMA_RAD), result.score, initial)
 
     # ------------------------------------------------------------ detection
     def detect(self, key: int, graph: PoseGraph) -> list[LoopConstraint]:
@@ -471,11 +470,6 @@ def cycle_error(a: LoopCandidate, b: LoopCandidate, graph: PoseGraph) -> Pose:
     chain_j = graph.pose(a.j).between(graph.pose(b.j))
     chain_i = graph.pose(b.i).between(graph.pose(a.i))
     return a.measured.compose(chain_j).compose(b.measured.inverse()).compose(chain_i)
-
-
-def _closure_covariance(cov_local: np.ndarray) -> np.ndarray:
-    cov = 0.5 * (cov_local + cov_local.T) * COVARIANCE_INFLATION
-    return cov + np.diag([MIN_XY_SIGMA_M**2, MIN_XY_SIGMA_M**2, MIN_THETA_SIGMA_RAD**2])
 
 
 def _constraint(c: LoopCandidate, partner: LoopCandidate) -> LoopConstraint:

@@ -26,12 +26,9 @@ from objectmap.slam.loop_closure import LoopCloser
 from objectmap.slam.matching import make_matcher, voxel_downsample
 from objectmap.types import LocalizedScan, Pose, Scan
 
-# A scan matcher's covariance comes from the curvature of one fit and is
-# optimistic (correlated range errors, discretised maps); these keep the
-# graph from trusting it more than the sensor deserves.
+# Floors of a sequential match factor (MatchResult.graph_covariance).
 _MIN_XY_SIGMA_M = 0.01
 _MIN_THETA_SIGMA_RAD = math.radians(0.25)
-_MATCH_COVARIANCE_INFLATION = 4.0
 
 
 @dataclass
@@ -78,20 +75,6 @@ def _odometry_covariance(delta: Pose, cfg) -> np.ndarray:
     sxy = 0.01 + cfg.odom_xy_sigma_m * delta.translation_norm()
     sth = math.radians(0.5) + math.radians(cfg.odom_theta_sigma_deg) * abs(delta.theta)
     return np.diag([sxy**2, sxy**2, sth**2])
-
-
-def _to_local_covariance(cov_world: np.ndarray, theta: float) -> np.ndarray:
-    """Rotate an (x, y, θ) covariance from map axes into the pose's own axes,
-    which is where GTSAM's Pose2 noise models live."""
-    c, s = math.cos(theta), math.sin(theta)
-    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-    return rot @ cov_world @ rot.T
-
-
-def _floored(cov: np.ndarray) -> np.ndarray:
-    cov = 0.5 * (cov + cov.T) * _MATCH_COVARIANCE_INFLATION
-    floor = np.diag([_MIN_XY_SIGMA_M**2, _MIN_XY_SIGMA_M**2, _MIN_THETA_SIGMA_RAD**2])
-    return cov + floor
 
 
 class Slam:
@@ -207,7 +190,7 @@ class Slam:
                 # Odometry only seeded this match; adding it as a factor too would
                 # count it twice, and wheel odometry with its timing jitter pulls
                 # a good match off by degrees while turning.
-                cov = _to_local_covariance(_floored(match.covariance), pose.theta)
+                cov = match.graph_covariance(_MIN_XY_SIGMA_M, _MIN_THETA_SIGMA_RAD)
                 self.graph.add_between(prev.key, key, measured, cov, "match")
             if not usable or match.degenerate:
                 if odom is not None and self._kf_odom is not None:

@@ -98,6 +98,7 @@ MAX_GRID_CELLS = 64_000_000
 # A pose whose likelihood-field score is below this fraction of a perfect fit
 # (every point on a wall) is never a match: min_score needs far more.
 _SEARCH_FLOOR_FRACTION = 0.15
+COVARIANCE_INFLATION = 4.0  # MatchResult.graph_covariance: fit covariances are optimistic
 _QUANT = 255  # likelihood tables are uint8: 4× less memory and cache than float32
 _FIELD_CUTOFF_SIGMAS = 3.0  # beyond 3σ the field is 0 (exp(−4.5) ≈ 1 %)
 _NORMAL_NEIGHBOURS = 8  # PCA over the nearest 8 reference points …
@@ -147,6 +148,15 @@ class MatchResult:
         c, s = math.cos(self.pose.theta), math.sin(self.pose.theta)
         a = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
         return a @ self.covariance @ a.T
+
+    def graph_covariance(self, min_xy_sigma_m: float, min_theta_sigma_rad: float) -> np.ndarray:
+        """The covariance a pose-graph factor should carry: in the pose's own
+        axes, inflated by :data:`COVARIANCE_INFLATION` and floored. A fit's
+        curvature is optimistic (thinned points are correlated, maps are
+        discretised), so the graph must not trust it more than the sensor."""
+        cov = self.covariance_local()
+        cov = 0.5 * (cov + cov.T) * COVARIANCE_INFLATION
+        return cov + np.diag([min_xy_sigma_m**2, min_xy_sigma_m**2, min_theta_sigma_rad**2])
 
 
 @dataclass(frozen=True)
