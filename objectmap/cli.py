@@ -39,12 +39,11 @@ def _add_config_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _add_run_options(p: argparse.ArgumentParser, *, log: bool) -> None:
-    if log:
-        p.add_argument("log", help="CARMEN log (.clf/.log, optionally .gz) or ROS bag (.bag, ROS 2 folder, .mcap)")
-        p.add_argument("--format", choices=FORMATS, help="override the format guessed from the path")
-        p.add_argument("--scan-topic", help="bags: the LaserScan topic when there are several")
-        p.add_argument("--odom-topic", help="bags: the Odometry topic when there are several")
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", help="CARMEN log (.clf/.log, optionally .gz) or ROS bag (.bag, ROS 2 folder, .mcap)")
+    p.add_argument("--format", choices=FORMATS, help="override the format guessed from the path")
+    p.add_argument("--scan-topic", help="bags: the LaserScan topic when there are several")
+    p.add_argument("--odom-topic", help="bags: the Odometry topic when there are several")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; existing outputs are replaced atomically)")
     _add_config_options(p)
     p.add_argument("--skip-bad-lines", action="store_true", help="count malformed lines as warnings instead of stopping")
@@ -72,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
 
     p = command("run", "process a log: trajectory, map, graph, tracks and discovered objects")
-    _add_run_options(p, log=True)
+    _add_run_options(p)
     p = command("demo", "run on the built-in default log (needs nothing outside the package)")
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default out/demo)")
     _add_config_options(p)
