@@ -8,7 +8,15 @@ description and categorization of the objects in it.
 
 from objectmap.config import Config, ConfigError, load_config
 from objectmap.io import open_log
-from objectmap.types import CellLabel, LocalizedScan, Pose, ReadingLabel, Scan, Snapshot, TrackStatus
+from objectmap.types import (
+    CellLabel,
+    LocalizedScan,
+    Pose,
+    ReadingLabel,
+    Scan,
+    Snapshot,
+    TrackStatus,
+)
 
 __version__ = "0.1.0"
 

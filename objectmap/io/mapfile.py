@@ -30,7 +30,8 @@ def write_map(
     meta = {
         "image": pgm.name,
         "resolution": float(resolution),
-        "origin": [float(origin[0]), float(origin[1]), 0.0],
+        # The origin is a whole number of cells; round off the float noise of that product.
+        "origin": [round(float(origin[0]), 9), round(float(origin[1]), 9), 0.0],
         "negate": 0,
         "occupied_thresh": float(occupied_thresh),
         "free_thresh": float(free_thresh),

@@ -68,7 +68,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -79,6 +78,7 @@ from gtsam.symbol_shorthand import X
 from scipy.special import gammaincinv
 
 from objectmap.config import GraphConfig, LoopClosureConfig
+from objectmap.io.atomic import write_text
 from objectmap.types import Pose
 
 FactorKind = Literal["prior", "odometry", "match", "loop"]
@@ -676,16 +676,7 @@ class PoseGraph:
                 numbers = " ".join(f"{v:.9g}" for v in (z.x, z.y, z.theta, *tri))
                 lines.append(f"EDGE_SE2 {f.i} {f.j} {numbers}")
         lines.extend(fixed)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                fh.write("\n".join(lines) + "\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_text(path, "\n".join(lines) + "\n")
 
     @property
     def num_keyframes(self) -> int:
