@@ -58,6 +58,8 @@ def test_every_scan_has_a_pose_and_labels(slam_run):
     labels = np.concatenate([r.localized.labels for r in results[20:]])
     static = np.mean(labels == ReadingLabel.STATIC)
     assert static > 0.5, "walls of an office corridor must come out static"
+    c = pipe.slam.counts
+    assert c.readings_static + c.readings_dynamic + c.readings_unlabelled == sum(len(r.localized.labels) for r in results)
     assert pipe.slam.counts.keyframes < N_SCANS
 
 

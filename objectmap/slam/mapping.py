@@ -52,6 +52,9 @@ class SlamCounts:
     matches_failed: int = 0
     loop_closures: int = 0
     grid_recompositions: int = 0
+    readings_static: int = 0
+    readings_dynamic: int = 0
+    readings_unlabelled: int = 0
 
 
 @dataclass
@@ -262,6 +265,10 @@ class Slam:
         endpoints = pose.transform(points)
         t0 = time.perf_counter()
         labels = self.grid.label_readings(endpoints)
+        static, dynamic, unlabelled = np.bincount(labels, minlength=3)[:3]
+        self.counts.readings_static += int(static)
+        self.counts.readings_dynamic += int(dynamic)
+        self.counts.readings_unlabelled += int(unlabelled)
         t1 = time.perf_counter()
         anchor_key = self._anchors[kf.submap]
         anchor = self.graph.pose(anchor_key)
