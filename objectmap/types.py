@@ -216,6 +216,17 @@ class ReadingLabel(enum.IntEnum):
     UNLABELLED = 2  # endpoint in an unknown cell or the footnote-1 rim
 
 
+class PoseQuality(enum.IntEnum):
+    """How well SLAM pinned one scan's pose (``LocalizedScan.pose_quality``).
+
+    The object stages read it to refuse evidence that rests on a bad pose: a
+    reading that lands on free space because the pose is off is not motion."""
+
+    CONSTRAINED = 0  # the match pinned every direction (or the first scan: the map starts there)
+    DEGENERATE = 1  # aligned across the structure, but a direction (a corridor's axis) came from the prior
+    FAILED = 2  # no match: the pose is the prior (odometry or motion model) alone
+
+
 class CellLabel(enum.IntEnum):
     """The paper's label of one grid cell (section Individuation)."""
 
@@ -247,6 +258,7 @@ class LocalizedScan:
     is_keyframe: bool = False
     match_score: float = float("nan")
     loop_closed: bool = False
+    pose_quality: PoseQuality = PoseQuality.CONSTRAINED
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "endpoints", _frozen(self.endpoints))

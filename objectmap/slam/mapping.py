@@ -24,7 +24,7 @@ from objectmap.slam.graph import PoseGraph
 from objectmap.slam.grid import OccupancyGrid
 from objectmap.slam.loop_closure import LoopCloser
 from objectmap.slam.matching import make_matcher, voxel_downsample
-from objectmap.types import LocalizedScan, Pose, Scan
+from objectmap.types import LocalizedScan, Pose, PoseQuality, Scan
 
 # Floors of a sequential match factor (MatchResult.graph_covariance).
 _MIN_XY_SIGMA_M = 0.01
@@ -54,6 +54,8 @@ class SlamCounts:
     scans: int = 0
     keyframes: int = 0
     matches_failed: int = 0
+    matches_degenerate: int = 0
+    grid_updates_skipped: int = 0  # scans not inserted into the grid: their match failed
     loop_closures: int = 0
     grid_recompositions: int = 0
     readings_static: int = 0
@@ -116,7 +118,7 @@ class Slam:
         points = scan.points()
         near = points[np.einsum("ij,ij->i", points, points) <= self.cfg.matcher.max_point_range_m**2]
         thinned = voxel_downsample(near, self.cfg.matcher.voxel_m) if len(near) else near
-        pose, score = self._register(thinned, self._predict(scan))
+        pose, score, quality = self._register(thinned, self._predict(scan))
         loop_closed = False
         is_keyframe = self._needs_keyframe(pose, scan.stamp)
         if is_keyframe:
@@ -129,7 +131,7 @@ class Slam:
         self.trajectory.keys.append(kf.key)
         self.trajectory.relative.append((relative.x, relative.y, relative.theta))
         self.counts.scans += 1
-        return self._localize(scan, points, kf, relative, pose, is_keyframe, score, loop_closed)
+        return self._localize(scan, points, kf, relative, pose, is_keyframe, score, loop_closed, quality)
 
     def _predict(self, scan: Scan) -> list[Pose]:
         """Initial guesses, best first: odometry motion when the log has it,
@@ -148,10 +150,10 @@ class Slam:
             guesses.append(self._last_pose.compose(Pose(v.x * dt, v.y * dt, v.theta * dt)))
         return guesses
 
-    def _register(self, thinned: np.ndarray, guesses: list[Pose]) -> tuple[Pose, float]:
+    def _register(self, thinned: np.ndarray, guesses: list[Pose]) -> tuple[Pose, float, PoseQuality]:
         if self._reference is None:
             self._last_match = None
-            return guesses[0], float("nan")
+            return guesses[0], float("nan"), PoseQuality.CONSTRAINED
         t0 = time.perf_counter()
         match = self.matcher.match(thinned, self._reference, guesses[0])
         for guess in guesses[1:]:
@@ -162,12 +164,15 @@ class Slam:
                 match = retry
         self.times.matching += time.perf_counter() - t0
         self._last_match = match
-        if match.success or match.degenerate:
+        if match.success:
+            return match.pose, match.score, PoseQuality.CONSTRAINED
+        if match.degenerate:
             # A degenerate match (a corridor) is still right across it; its
             # covariance is wide along it, where the guess keeps the pose.
-            return match.pose, match.score
+            self.counts.matches_degenerate += 1
+            return match.pose, match.score, PoseQuality.DEGENERATE
         self.counts.matches_failed += 1
-        return guesses[0], match.score
+        return guesses[0], match.score, PoseQuality.FAILED
 
     def _needs_keyframe(self, pose: Pose, stamp: float) -> bool:
         if not self._keyframes:
@@ -283,7 +288,7 @@ class Slam:
         self._last_stamp = scan.stamp
         self._last_odom = scan.sensor_odometry() if self.cfg.use_odometry else None
 
-    def _localize(self, scan, points, kf, relative, pose, is_keyframe, score, loop_closed) -> LocalizedScan:
+    def _localize(self, scan, points, kf, relative, pose, is_keyframe, score, loop_closed, quality) -> LocalizedScan:
         endpoints = pose.transform(points)
         t0 = time.perf_counter()
         labels = self.grid.label_readings(endpoints)
@@ -292,14 +297,19 @@ class Slam:
         self.counts.readings_dynamic += int(dynamic)
         self.counts.readings_unlabelled += int(unlabelled)
         t1 = time.perf_counter()
-        anchor_key = self._anchors[kf.submap]
-        anchor = self.graph.pose(anchor_key)
-        limit = self.grid_cfg.max_range_clear_m
-        free = scan.free_points(limit) if limit > 0 else np.empty((0, 2))
-        # No-return beams between two returns are free up to a bound their
-        # neighbours give (Scan.flanked_free_points), whatever max_range_clear_m.
-        bounded = scan.flanked_free_points(self.grid_cfg.free_margin_m) if self.grid_cfg.clear_flanked_no_returns else None
-        self.grid.insert(kf.submap, anchor, anchor.between(pose), points, free, bounded)
+        if quality is PoseQuality.FAILED:
+            # A scan cast from a pose nobody matched would carve free space
+            # through walls and turn them transient for good.
+            self.counts.grid_updates_skipped += 1
+        else:
+            anchor_key = self._anchors[kf.submap]
+            anchor = self.graph.pose(anchor_key)
+            limit = self.grid_cfg.max_range_clear_m
+            free = scan.free_points(limit) if limit > 0 else np.empty((0, 2))
+            # No-return beams between two returns are free up to a bound their
+            # neighbours give (Scan.flanked_free_points), whatever max_range_clear_m.
+            bounded = scan.flanked_free_points(self.grid_cfg.free_margin_m) if self.grid_cfg.clear_flanked_no_returns else None
+            self.grid.insert(kf.submap, anchor, anchor.between(pose), points, free, bounded)
         t2 = time.perf_counter()
         self.times.labelling += t1 - t0
         self.times.grid += t2 - t1
@@ -314,6 +324,7 @@ class Slam:
             is_keyframe=is_keyframe,
             match_score=score,
             loop_closed=loop_closed,
+            pose_quality=quality,
         )
 
     # -------------------------------------------------- the objects' view
