@@ -473,6 +473,10 @@ CORRECTED = (
 
 
 def with_synthetic_odometry(scans: Sequence[Scan], seed: int) -> tuple[list[Scan], np.ndarray, np.ndarray]:
+    return with_synthetic_odometry_kw(scans, seed)
+
+
+def with_synthetic_odometry_kw(scans: Sequence[Scan], seed: int, **strength) -> tuple[list[Scan], np.ndarray, np.ndarray]:
     """Scans whose odometry is perturbed truth, the true sensor poses, and the
     perturbed sensor poses.
 
@@ -481,7 +485,7 @@ def with_synthetic_odometry(scans: Sequence[Scan], seed: int) -> tuple[list[Scan
     there, and carried back through the same offset for scoring."""
     truth = np.array([s.logged_pose.as_array() for s in scans])
     base = np.array([s.logged_pose.compose(s.sensor_offset.inverse()).as_array() for s in scans])
-    noisy = perturb_odometry(base, seed=seed)
+    noisy = perturb_odometry(base, seed=seed, **strength)
     out, sensor = [], np.empty_like(noisy)
     for k, s in enumerate(scans):
         odom = Pose.from_array(noisy[k])

@@ -64,6 +64,19 @@ class MatcherConfig(_Section):
         "need them: ACES with 30 m gave 1.28 m ATE, with 60 m 0.098 m.",
     )
     local_map_keyframes: int = Field(12, ge=1, description="Keyframes that make the local map matched against.")
+    prior_window_sigmas: float = Field(
+        3.0, gt=0.0, description="The window around an odometry guess is this many σ of the step's odometry "
+        "noise (slam.motion), never narrower than search_xy_m: sparse logs move metres between scans."
+    )
+    wide_search_xy_m: float = Field(
+        2.5, gt=0.0, description="When no guess matches, or the best pose lies on the edge of its window, the "
+        "search is repeated from the best guess this wide (branch and bound keeps it affordable)."
+    )
+    wide_search_theta_deg: float = Field(45.0, gt=0.0, le=180.0, description="Rotation half-width of the wide search.")
+    max_search_nodes: int = Field(
+        400_000, ge=1000, description="Branch-and-bound nodes one search may score; beyond it the best pose found so "
+        "far stands (a deterministic bound on one scan's cost, whatever the machine)."
+    )
 
 
 class KeyframeConfig(_Section):

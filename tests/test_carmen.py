@@ -319,14 +319,18 @@ def test_non_numeric_field_names_position_and_text(tmp_path):
         list(CarmenReader(p))
 
 
-def test_backwards_stamps(tmp_path):
-    lines = [flaser([1.0], stamp=2.0), flaser([1.0], stamp=2.0005), flaser([1.0], stamp=1.5)]
+def test_backwards_stamps_are_clamped_not_fatal(tmp_path):
+    # Corrected logs carry garbage stamps (infinite-corridor: negative, then a
+    # uint32 wrap-around); the scans are good and keep their place in the file.
+    lines = [flaser([1.0], stamp=2.0), flaser([1.0], stamp=2.0005), flaser([1.0], stamp=1.5), flaser([2.0], stamp=3.0)]
     p = write(tmp_path, "\n".join(lines) + "\n")
-    with pytest.raises(CarmenLineError, match=r":3: FLASER timestamp 1.500000 is 0.500500 s earlier"):
-        list(CarmenReader(p))
-    reader = CarmenReader(p, skip_bad_lines=True)
-    assert [s.stamp for s in reader] == [2.0, 2.0005] and reader.skipped == 1
-
+    reader = CarmenReader(p)
+    scans = list(reader)
+    assert [s.stamp for s in scans] == [2.0, 2.0005, 2.0005, 3.0]
+    assert [s.ranges[0] for s in scans] == [1.0, 1.0, 1.0, 2.0]
+    assert reader.stamps_clamped == 1 and reader.skipped == 0
+    assert any(":3: FLASER timestamp 1.500000 is 0.500500 s earlier" in n for n in reader.notes)
+    assert reader.summary().messages["FLASER (stamp before the previous scan's, clamped)"] == 1
 
 def test_truncated_last_line(tmp_path):
     good = flaser([1.0, 2.0], stamp=1.0)

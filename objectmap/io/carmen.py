@@ -80,8 +80,12 @@ streamed: the first pose-carrying kind (FLASER or ROBOTLASER1) of that laser
 in the file, else RAWLASER1. The others are counted and ignored.
 
 *Stamps.* A message's time is its ``ipc_timestamp`` (third-from-last field).
-Scans must come in time order: a scan more than 1 ms earlier than the one
-before is a bad line. ODOM messages out of time order (corrected logs
+Scans are streamed in time order: a scan more than 1 ms earlier than the one
+before keeps its place in the file and is stamped with the previous scan's
+stamp, and counted (:attr:`CarmenReader.stamps_clamped`, with the first few
+lines in :attr:`CarmenReader.notes`). Corrected logs often carry stamps that
+are zero, repeated or garbage (uint32 wrap-around); the scans themselves are
+good, and SLAM does not depend on stamps. ODOM messages out of time order (corrected logs
 interleave echoes of the corrected pose stamped 0) are dropped from the
 interpolation and counted (:attr:`CarmenReader.odom_out_of_order`). PARAM
 stamps are not checked (loggers stamp them in another time base).
@@ -98,6 +102,8 @@ a broken gzip stream, or a file without laser messages raises
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import codecs
 import contextlib
@@ -369,6 +375,7 @@ class _Pass:
         self.pending: deque[_LaserRecord] = deque()
         self.messages: dict[str, int] = {}
         self.odom_out_of_order = 0
+        self.stamps_clamped = 0
         self.skipped = 0
         self.warnings: list[str] = []
         self.notes: list[str] = []
@@ -634,10 +641,13 @@ class _Pass:
         else:
             rec = self.parse_new(name, tokens, with_poses=style == "robot")
         if self.last_stamp is not None and rec.stamp < self.last_stamp - STAMP_TOLERANCE_S:
-            raise self.err(
-                f"{name} timestamp {rec.stamp:.6f} is {self.last_stamp - rec.stamp:.6f} s earlier than the "
-                f"previous scan's {self.last_stamp:.6f}; expected scans in time order"
-            )
+            self.stamps_clamped += 1
+            if self.stamps_clamped <= MAX_WARNINGS:
+                self.notes.append(
+                    f"{self.src}:{self.lineno}: {name} timestamp {rec.stamp:.6f} is {self.last_stamp - rec.stamp:.6f} s "
+                    f"earlier than the previous scan's {self.last_stamp:.6f}; stamped {self.last_stamp:.6f} instead"
+                )
+            rec = dataclasses.replace(rec, stamp=self.last_stamp)
         self.last_stamp = rec.stamp if self.last_stamp is None else max(self.last_stamp, rec.stamp)
         return self.queue_raw(rec) if style == "raw" else [rec]
 
@@ -791,6 +801,11 @@ class CarmenReader:
         return list(self._pass.notes) if self._pass else []
 
     @property
+    def stamps_clamped(self) -> int:
+        """Scans stamped earlier than the scan before them, re-stamped with its stamp."""
+        return self._pass.stamps_clamped if self._pass else 0
+
+    @property
     def odom_out_of_order(self) -> int:
         """ODOM messages dropped from the interpolation for being out of time order."""
         return self._pass.odom_out_of_order if self._pass else 0
@@ -829,6 +844,8 @@ class CarmenReader:
         out.messages = dict(state.messages)
         if state.odom_out_of_order:
             out.messages["ODOM (out of order, ignored)"] = state.odom_out_of_order
+        if state.stamps_clamped:
+            out.messages[f"{state.stream_kind} (stamp before the previous scan's, clamped)"] = state.stamps_clamped
         return out
 
     def close(self) -> None:

@@ -33,6 +33,8 @@ _MIN_THETA_SIGMA_RAD = math.radians(0.25)
 
 #: The shortest stretch of time a constant-velocity estimate is taken over (s).
 VELOCITY_BASELINE_S = 0.1
+#: Stamps closer than this say nothing about time (zero, repeated or clamped stamps).
+_MIN_STAMP_STEP_S = 1e-6
 
 
 @dataclass
@@ -55,6 +57,7 @@ class SlamCounts:
     keyframes: int = 0
     matches_failed: int = 0
     matches_degenerate: int = 0
+    wide_searches: int = 0  # scans whose guesses all failed and were searched wide
     grid_updates_skipped: int = 0  # scans not inserted into the grid: their match failed
     loop_closures: int = 0
     grid_recompositions: int = 0
@@ -80,10 +83,60 @@ class _Trajectory:
     relative: list[tuple[float, float, float]] = field(default_factory=list)
 
 
+#: A later guess's match replaces an earlier one of the same kind only if it
+#: explains this much more of the scan: guesses come best first.
+_SCORE_MARGIN = 0.05
+
+
+def _better(a, b) -> bool:
+    """Is match ``a`` better than ``b``, found from an earlier guess? Success
+    first, then an aligned but degenerate match, then clearly more inliers."""
+    ra, rb = (a.success, a.degenerate), (b.success, b.degenerate)
+    return ra > rb or (ra == rb and a.score > b.score + _SCORE_MARGIN)
+
+
+def _settled(match) -> bool:
+    """Nothing to gain from other guesses or a wider window: a match that
+    aligned the scan, pinned or blind along some axis, with its optimum
+    inside the window. A degenerate match on the window's edge is as often
+    a wrong one (part of the scan on part of the map) as a corridor."""
+    return (match.success or match.degenerate) and not match.at_window_edge
+
+
 def _odometry_covariance(delta: Pose, cfg) -> np.ndarray:
     sxy = 0.01 + cfg.odom_xy_sigma_m * delta.translation_norm()
     sth = math.radians(0.5) + math.radians(cfg.odom_theta_sigma_deg) * abs(delta.theta)
     return np.diag([sxy**2, sxy**2, sth**2])
+
+
+# A motion-model guess (no odometry) is off by up to its own size: a robot
+# that moved 1 m last step may stop or turn. Floors keep a still robot's
+# window as wide as the configured one.
+_MOTION_MODEL_FRACTION = 0.5
+_MOTION_MODEL_FLOOR_XY_M = 0.1
+_MOTION_MODEL_FLOOR_THETA_RAD = math.radians(5.0)
+
+
+@dataclass(frozen=True)
+class _Guess:
+    """Where the scan probably is, how far off that may be (covariance in
+    map axes) and who said so."""
+
+    pose: Pose
+    covariance: np.ndarray
+    source: str  # "odometry", "motion" or "stationary"
+
+
+def _motion_covariance(step: Pose) -> np.ndarray:
+    sxy = _MOTION_MODEL_FLOOR_XY_M + _MOTION_MODEL_FRACTION * step.translation_norm()
+    sth = _MOTION_MODEL_FLOOR_THETA_RAD + _MOTION_MODEL_FRACTION * abs(step.theta)
+    return np.diag([sxy**2, sxy**2, sth**2])
+
+
+def _in_map_axes(cov_local: np.ndarray, heading: float) -> np.ndarray:
+    c, s = math.cos(heading), math.sin(heading)
+    r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return r @ cov_local @ r.T
 
 
 class Slam:
@@ -107,6 +160,9 @@ class Slam:
         self._last_odom: Pose | None = None
         self._last_stamp: float | None = None
         self._velocity = Pose()  # per second, for logs without odometry
+        self._velocity_valid = False  # False while the stamps cannot tell a velocity (zero, equal, backwards)
+        self._last_step = Pose()  # the last scan-to-scan motion, the motion model where stamps say nothing
+        self._last_guess: _Guess | None = None
         self._recent: deque[tuple[float, Pose]] = deque()  # (stamp, pose) over the last VELOCITY_BASELINE_S
         self._kf_odom: Pose | None = None
         self._finished = False
@@ -133,46 +189,96 @@ class Slam:
         self.counts.scans += 1
         return self._localize(scan, points, kf, relative, pose, is_keyframe, score, loop_closed, quality)
 
-    def _predict(self, scan: Scan) -> list[Pose]:
-        """Initial guesses, best first: odometry motion when the log has it,
-        then the motion prior (odometry stalls and jumps; the prior does not)."""
+    def _predict(self, scan: Scan) -> list[_Guess]:
+        """Initial guesses, best first: odometry when the log has it, then
+        the motion model, then "where it was" (odometry stalls and jumps;
+        the models do not).
+
+        The motion model is constant velocity when the stamps can say how
+        long the step took, and otherwise the last step repeated: corrected
+        logs carry zero, equal or garbage stamps, and a rate nobody can
+        assume, so nothing here divides by a time that may be zero."""
         if self._last_pose is None:
-            return [Pose()]
+            return [_Guess(Pose(), np.diag([1e-4, 1e-4, 1e-4]), "stationary")]
         guesses = []
         odom = scan.sensor_odometry() if self.cfg.use_odometry else None
         if odom is not None and self._last_odom is not None:
-            guesses.append(self._last_pose.compose(self._last_odom.between(odom)))
-        if self.cfg.motion.model == "stationary" or self._last_stamp is None:
-            guesses.append(self._last_pose)
-        else:
-            dt = max(0.0, scan.stamp - self._last_stamp)
-            v = self._velocity
-            guesses.append(self._last_pose.compose(Pose(v.x * dt, v.y * dt, v.theta * dt)))
+            step = self._last_odom.between(odom)
+            pose = self._last_pose.compose(step)
+            cov = _in_map_axes(_odometry_covariance(step, self.cfg.motion), self._last_pose.theta)
+            guesses.append(_Guess(pose, cov, "odometry"))
+        if self.cfg.motion.model == "constant_velocity":
+            step = self._motion_step(scan.stamp)
+            if step is not None:
+                pose = self._last_pose.compose(step)
+                guesses.append(_Guess(pose, _in_map_axes(_motion_covariance(step), self._last_pose.theta), "motion"))
+        guesses.append(_Guess(self._last_pose, _motion_covariance(self._last_step), "stationary"))
         return guesses
 
-    def _register(self, thinned: np.ndarray, guesses: list[Pose]) -> tuple[Pose, float, PoseQuality]:
+    def _motion_step(self, stamp: float) -> Pose | None:
+        """The constant-velocity step to ``stamp``: velocity × Δt with usable
+        stamps, else the last step again; None for a robot that stood still."""
+        dt = stamp - self._last_stamp if self._last_stamp is not None else 0.0
+        if self._velocity_valid and dt > _MIN_STAMP_STEP_S:
+            v = self._velocity
+            step = Pose(v.x * dt, v.y * dt, v.theta * dt)
+        else:
+            step = self._last_step
+        if step.translation_norm() < 1e-4 and abs(step.theta) < 1e-4:
+            return None
+        return step
+
+    def _register(self, thinned: np.ndarray, guesses: list[_Guess]) -> tuple[Pose, float, PoseQuality]:
         if self._reference is None:
             self._last_match = None
-            return guesses[0], float("nan"), PoseQuality.CONSTRAINED
+            return guesses[0].pose, float("nan"), PoseQuality.CONSTRAINED
         t0 = time.perf_counter()
-        match = self.matcher.match(thinned, self._reference, guesses[0])
-        for guess in guesses[1:]:
-            if match.success:
+        m = self.cfg.matcher
+        match, used = None, guesses[0]
+        for guess in guesses:
+            xy_m, theta_deg = self._window(guess)
+            trial = self.matcher.match(thinned, self._reference, guess.pose, search_xy_m=xy_m, search_theta_deg=theta_deg)
+            if match is None or _better(trial, match):
+                match, used = trial, guess
+            if _settled(match):
                 break
-            retry = self.matcher.match(thinned, self._reference, guess)
-            if retry.success or retry.score > match.score:
-                match = retry
+        else:
+            # No guess matched inside its window, or the best pose sat on the
+            # window's edge: the robot went farther than the prior allows
+            # (a long step between sparse scans, a slipping wheel). Search wide
+            # before giving up rather than mapping from a wrong pose.
+            xy_m, theta_deg = self._window(used)
+            if m.wide_search_xy_m > xy_m or m.wide_search_theta_deg > theta_deg:
+                self.counts.wide_searches += 1
+                trial = self.matcher.match(
+                    thinned, self._reference, used.pose,
+                    search_xy_m=max(xy_m, m.wide_search_xy_m), search_theta_deg=max(theta_deg, m.wide_search_theta_deg),
+                )  # fmt: skip
+                if _better(trial, match):
+                    match = trial
         self.times.matching += time.perf_counter() - t0
         self._last_match = match
+        self._last_guess = used
         if match.success:
             return match.pose, match.score, PoseQuality.CONSTRAINED
         if match.degenerate:
-            # A degenerate match (a corridor) is still right across it; its
-            # covariance is wide along it, where the guess keeps the pose.
+            # Right across the corridor, blind along it: the prior keeps what
+            # the scan cannot see.
             self.counts.matches_degenerate += 1
-            return match.pose, match.score, PoseQuality.DEGENERATE
+            return match.fused_with(used.pose, used.covariance), match.score, PoseQuality.DEGENERATE
         self.counts.matches_failed += 1
-        return guesses[0], match.score, PoseQuality.FAILED
+        return guesses[0].pose, match.score, PoseQuality.FAILED
+
+    def _window(self, guess: _Guess) -> tuple[float, float]:
+        """Search half-widths for a guess: as many σ of its uncertainty as
+        configured, never narrower than the configured window."""
+        m = self.cfg.matcher
+        k = m.prior_window_sigmas
+        sxy = math.sqrt(max(float(np.linalg.eigvalsh(guess.covariance[:2, :2])[-1]), 0.0))
+        sth = math.degrees(math.sqrt(max(float(guess.covariance[2, 2]), 0.0)))
+        xy = min(max(m.search_xy_m, k * sxy), max(m.search_xy_m, m.wide_search_xy_m))
+        th = min(max(m.search_theta_deg, k * sth), max(m.search_theta_deg, m.wide_search_theta_deg), 180.0)
+        return xy, th
 
     def _needs_keyframe(self, pose: Pose, stamp: float) -> bool:
         if not self._keyframes:
@@ -277,12 +383,16 @@ class Slam:
         # by a tiny dt, and the prior it feeds predicts the robot metres away.
         while len(self._recent) > 1 and scan.stamp - self._recent[1][0] >= VELOCITY_BASELINE_S:
             self._recent.popleft()
+        self._velocity_valid = False
         if self._recent:
             t_old, p_old = self._recent[0]
             dt = scan.stamp - t_old
-            if dt > 1e-6:
+            if dt > _MIN_STAMP_STEP_S:
                 d = p_old.between(pose)
                 self._velocity = Pose(d.x / dt, d.y / dt, d.theta / dt)
+                self._velocity_valid = True
+        if self._last_pose is not None:
+            self._last_step = self._last_pose.between(pose)
         self._recent.append((scan.stamp, pose))
         self._last_pose = pose
         self._last_stamp = scan.stamp

@@ -58,6 +58,7 @@ keyframes; ``match`` is O(N · nodes explored). Neither grows with the log.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import ClassVar, Protocol, runtime_checkable
@@ -135,11 +136,33 @@ class MatchResult:
     iterations: int
     reason: str = ""
     degenerate: bool = False  # aligned (score passed) but some direction is unconstrained
+    information: np.ndarray | None = None  # JᵀWJ of the fit alone (map axes, no window prior), for fusing with a prior
+    at_window_edge: bool = False  # the search's optimum lay on the window's border: the truth may lie beyond it
 
     def __post_init__(self) -> None:
         cov = np.array(self.covariance, dtype=np.float64).reshape(3, 3)
         cov.flags.writeable = False
         object.__setattr__(self, "covariance", cov)
+        if self.information is not None:
+            info = np.array(self.information, dtype=np.float64).reshape(3, 3)
+            info.flags.writeable = False
+            object.__setattr__(self, "information", info)
+
+    def fused_with(self, prior: Pose, prior_covariance: np.ndarray) -> Pose:
+        """The pose that weighs this match against a prior by their
+        information: ``x = g + (I_m + Σ_g⁻¹)⁻¹ I_m (m − g)``.
+
+        Along directions the scan pins, the match wins; along those it
+        cannot see (a corridor's axis, open space) the prior keeps the pose,
+        instead of wherever the search window happened to let it slide."""
+        if self.information is None:
+            return self.pose
+        g = prior.as_array()
+        d = self.pose.as_array() - g
+        d[2] = float(wrap_angle(d[2]))
+        gain = np.linalg.solve(self.information + np.linalg.inv(prior_covariance), self.information)
+        x = g + gain @ d
+        return Pose(float(x[0]), float(x[1]), float(wrap_angle(x[2])))
 
     def covariance_local(self) -> np.ndarray:
         """The covariance in the pose's own axes: ``A Σ Aᵀ`` with
@@ -646,7 +669,7 @@ class _MatcherBase:
                 f"(need {MIN_INFORMATION:g}), as for a single wall, a corridor or a featureless map"
             )
         degenerate = weakest < MIN_INFORMATION and score >= self.cfg.min_score
-        return MatchResult(pose, cov, score, not reasons, fit.iterations, "; ".join(reasons), degenerate)
+        return MatchResult(pose, cov, score, not reasons, fit.iterations, "; ".join(reasons), degenerate, fit.information)
 
 
 class IcpMatcher(_MatcherBase):
@@ -724,6 +747,13 @@ class CorrelativeMatcher(_MatcherBase):
         if found is None:
             reason = f"no pose in the search window puts {_SEARCH_FLOOR_FRACTION:.0%} of the scan on the map"
             return MatchResult(initial, np.linalg.inv(window.prior_information()), 0.0, False, 0, reason)
+        edge = _on_window_edge(found, initial, window, ref.resolution_m, math.radians(self.cfg.angle_step_deg))
+        result = self._refine(pts, ref, initial, window, found)
+        return dataclasses.replace(result, at_window_edge=bool(edge.any()))
+
+    def _refine(
+        self, pts: np.ndarray, ref: CorrelativeReference, initial: Pose, window: _Window, found: CorrelativeSearch
+    ) -> MatchResult:
         spread = _mixture_spread(found)
         # The discrete optimum is within a cell and half a rotation step of the
         # answer, so ICP starts at the tightest gate: only points beyond
@@ -788,7 +818,8 @@ class CorrelativeMatcher(_MatcherBase):
         # finding: the floor prunes a hopeless window (nothing matches) at
         # the coarse levels instead of exploring all of it.
         floor = _SEARCH_FLOOR_FRACTION * n * _QUANT
-        best, best_score = _branch_and_bound(scorer, level, top, top_bound, w_cells, floor, None)
+        budget = self.cfg.max_search_nodes
+        best, best_score = _branch_and_bound(scorer, level, top, top_bound, w_cells, floor, None, budget)
         if best is None:
             return None
 
@@ -800,7 +831,9 @@ class CorrelativeMatcher(_MatcherBase):
             max(2, math.ceil(2.0 * self.cfg.coarse_resolution_m / res - 1e-9)),
         )
         floor_score = best_score - _MAX_RUNNER_UP_WEIGHT_LOG * _RUNNER_UP_TEMPERATURE * n * _QUANT
-        second, second_score = _branch_and_bound(scorer, level, top, top_bound, w_cells, floor_score, zone)
+        second, second_score = _branch_and_bound(
+            scorer, level, top, top_bound, w_cells, floor_score, zone, scorer.nodes + budget // 4
+        )
 
         def pose_of(node: tuple[int, int, int]) -> Pose:
             r, dx, dy = node
@@ -810,6 +843,16 @@ class CorrelativeMatcher(_MatcherBase):
         return CorrelativeSearch(
             pose_of(best), best_score / _QUANT, runner, second_score / _QUANT if runner else 0.0, n, scorer.nodes
         )
+
+
+def _on_window_edge(found: CorrelativeSearch, initial: Pose, window: _Window, res: float, step: float) -> np.ndarray:
+    """Per axis (x, y, θ): did the search's optimum land within a cell (or a
+    rotation step) of its window's border? Then the score may still have been
+    rising towards the outside."""
+    d = found.pose.as_array() - initial.as_array()
+    d[2] = float(wrap_angle(d[2]))
+    limit = np.array([window.xy_m - 1.5 * res, window.xy_m - 1.5 * res, window.theta_rad - 1.5 * step])
+    return np.abs(d) >= limit
 
 
 def _require_grid(reference: ReferenceMap) -> CorrelativeReference:
@@ -889,6 +932,7 @@ def _branch_and_bound(
     w_cells: int,
     floor_score: float,
     zone: tuple[tuple[int, int, int], int, int] | None,
+    max_nodes: int | None = None,
 ) -> tuple[tuple[int, int, int] | None, float]:
     """Best-first branch and bound over (rotation, translation block) nodes.
 
@@ -926,6 +970,11 @@ def _branch_and_bound(
     pool = pool[(pool[:, B] > floor_score) & ~in_zone(pool, ref.block(top_level))]
     best, best_score = None, floor_score
     while len(pool) and pool[:, B].max() > best_score:
+        if max_nodes is not None and scorer.nodes >= max_nodes and best is not None:
+            # Out of budget (a featureless or aliased window): the best leaf so
+            # far stands. The count, not the clock, decides, so every machine
+            # gives the same answer.
+            break
         if len(pool) > _BNB_BATCH:
             take = np.zeros(len(pool), dtype=bool)
             take[np.argpartition(-pool[:, B], _BNB_BATCH - 1)[:_BNB_BATCH]] = True

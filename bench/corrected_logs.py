@@ -1,0 +1,116 @@
+"""SLAM on the corrected building logs under strong synthetic odometry drift.
+
+Every ``*-corrected.log.gz`` under ``--data`` (default ../shared/data/carmen) is
+read with the default reader options; its GMapping-corrected poses are the
+reference, and the odometry fed to SLAM is those poses perturbed by
+:func:`objectmap.eval.perturb_odometry` at the given strength and seeds. One
+row per (log, seed): ATE of odometry and of objectmap, failed and degenerate
+matches, closures, latency. Objects are disabled (this measures SLAM).
+
+    python bench/corrected_logs.py --seeds 1 2 3 --jobs 2 --json out/corrected.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+STRENGTHS = {
+    # name: perturb_odometry keyword arguments
+    "default": {},
+    "strong": {"scale_bias": 0.05, "yaw_bias_deg_per_m": 3.0},
+}
+
+
+def one(args):
+    path, seed, strength, overrides, limit = args
+    from objectmap import load_config
+    from objectmap.eval.trajectory import absolute_trajectory_error
+    from objectmap.pipeline import Pipeline
+    from run import read_scans, with_synthetic_odometry_kw
+
+    raw, total = read_scans(Path(path), limit)
+    scans, truth, odom = with_synthetic_odometry_kw(raw, seed, **STRENGTHS[strength])
+    pipe = Pipeline(load_config(overrides=["objects.enabled=false", *overrides]))
+    lat = np.empty(len(scans))
+    t_all = time.perf_counter()
+    for i, s in enumerate(scans):
+        t0 = time.perf_counter()
+        pipe.step(s)
+        lat[i] = time.perf_counter() - t0
+    pipe.finish()
+    wall = time.perf_counter() - t_all
+    stamps = np.array([s.stamp for s in scans])
+    st, est = pipe.slam.poses()
+    a_odom = absolute_trajectory_error(stamps, truth, stamps, odom)
+    a_slam = absolute_trajectory_error(stamps, truth, st, est)
+    c = pipe.slam.counts
+    return {
+        "log": Path(path).name.replace("-corrected.log.gz", ""),
+        "scans": len(scans),
+        "seed": seed,
+        "strength": strength,
+        "odom_ate_m": a_odom.rmse_m,
+        "ate_m": a_slam.rmse_m,
+        "ate_max_m": a_slam.max_m,
+        "failed": c.matches_failed,
+        "degenerate": c.matches_degenerate,
+        "keyframes": c.keyframes,
+        "closures": c.loop_closures,
+        "p50_ms": 1e3 * float(np.median(lat)),
+        "p99_ms": 1e3 * float(np.percentile(lat, 99)),
+        "max_ms": 1e3 * float(lat.max()),
+        "wall_s": wall,
+        "times_ms_per_scan": {k: 1e3 * v / len(scans) for k, v in pipe.slam.times.as_dict().items()},
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared/data/carmen")
+    ap.add_argument("--logs", nargs="*", help="log names (e.g. aces edmonton); default all")
+    ap.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
+    ap.add_argument("--strength", choices=sorted(STRENGTHS), default="strong")
+    ap.add_argument("--set", dest="overrides", action="append", default=[])
+    ap.add_argument("--limit", type=int, default=None, help="first N scans of each log")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--json", type=Path)
+    a = ap.parse_args(argv)
+    logs = sorted(a.data.glob("*-corrected.log.gz"))
+    if a.logs:
+        logs = [p for p in logs if p.name.replace("-corrected.log.gz", "") in a.logs]
+    tasks = [(str(p), s, a.strength, tuple(a.overrides), a.limit) for p in logs for s in a.seeds]
+    rows = []
+    with mp.get_context("spawn").Pool(a.jobs) as pool:
+        for r in pool.imap_unordered(one, tasks):
+            rows.append(r)
+            print(
+                f"{r['log']:>18} seed {r['seed']}: odom {r['odom_ate_m']:.3f} m -> {r['ate_m']:.3f} m "
+                f"(max {r['ate_max_m']:.2f}) failed {r['failed']} degen {r['degenerate']} closures {r['closures']} "
+                f"p99 {r['p99_ms']:.0f} ms max {r['max_ms']:.0f} ms wall {r['wall_s']:.0f} s",
+                flush=True,
+            )
+    rows.sort(key=lambda r: (r["log"], r["seed"]))
+    by = {}
+    for r in rows:
+        by.setdefault(r["log"], []).append(r["ate_m"])
+    print("\nlog: ATE mean ± std (max) over seeds")
+    for k, v in by.items():
+        print(f"  {k:>18}: {np.mean(v):.3f} ± {np.std(v):.3f} (max {max(v):.3f})")
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
