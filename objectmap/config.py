@@ -121,6 +121,17 @@ class LoopClosureConfig(_Section):
     consistency_xy_m: float = Field(0.3, gt=0.0)
     consistency_theta_deg: float = Field(3.0, gt=0.0)
     every_n_keyframes: int = Field(1, ge=1, description="Search for closures at every n-th keyframe.")
+    matches_per_keyframe: int = Field(
+        3, ge=1, description="Budget: candidate matches run per keyframe. Candidates beyond it wait in a queue for "
+        "the next keyframes (oldest first), so no scan pays for a burst; with max_search_nodes per match this bounds "
+        "a scan's loop-closing cost by a count, the same on every machine."
+    )
+    informative_sigma_m: float = Field(
+        0.05, ge=0.0, description="A candidate whose pose relative to the keyframe the graph already knows to within "
+        "this (√λ_max of the joint marginal) and informative_sigma_deg is not matched: a closure would add nothing "
+        "(repeated laps), and matching it would only cost time."
+    )
+    informative_sigma_deg: float = Field(1.0, ge=0.0)
 
 
 class GridConfig(_Section):

@@ -382,3 +382,90 @@ def test_end_to_end_loop_in_a_synthetic_room_with_the_real_matcher():
         open_err = dead_reckoning[c.i].between(dead_reckoning[c.j]).between(true_rel).translation_norm()
         closed_err = graph.pose(c.i).between(graph.pose(c.j)).between(true_rel).translation_norm()
         assert closed_err < 0.05 and closed_err < 0.2 * open_err
+
+
+# ----------------------------------------------------------------- the budget
+def test_matches_beyond_the_budget_wait_for_later_keyframes_oldest_first():
+    truth = lawnmower(rows=4, per_row=30)
+    g = chain_graph(truth)
+    fake = FakeMatcher(lambda points, initial: MatchResult(initial, LOOP_COV, 0.1, False, 1, "no"))
+    cfg = LoopClosureConfig(
+        min_keyframe_gap=10, max_candidates=3, submap_keyframes=8, verification="none", min_search_radius_m=6.0,
+        max_search_radius_m=6.0, matches_per_keyframe=1, informative_sigma_m=0.0,
+    )  # fmt: skip
+    closer = LoopCloser(cfg, fake)
+    for k in range(len(truth)):
+        closer.add_keyframe(k, some_points())
+    wanted = closer.find_candidates(100, g).candidates
+    assert len(wanted) == 3
+    closer = LoopCloser(cfg, fake)
+    for k in range(len(truth)):
+        closer.add_keyframe(k, some_points())
+    closer.detect(100, g)
+    assert len(fake.calls) == 1 and closer.queued == 2
+    # the next keyframes pay for the rest first, in the order they were found
+    closer.detect(101, g)
+    closer.detect(102, g)
+    first = [g.pose(i).between(g.pose(100)) for i in wanted]
+    assert [c["initial"] for c in fake.calls[:3]] == first
+    # matches whose keyframe is older than a submap are dropped, not run late
+    closer = LoopCloser(cfg, fake)
+    for k in range(len(truth)):
+        closer.add_keyframe(k, some_points())
+    closer.detect(100, g)
+    assert closer.queued == 2 and closer.stats.deferred == 2
+    fake.calls.clear()
+    closer.detect(100 + cfg.submap_keyframes + 1, g)
+    assert closer.stats.dropped_stale == 2
+    assert len(fake.calls) == 1  # this keyframe's own first candidate: the budget, spent on fresh work
+    assert fake.calls[0]["initial"] not in first
+
+
+def test_candidates_the_graph_already_knows_are_not_matched():
+    truth = lawnmower(rows=2, per_row=30)
+    g = chain_graph(truth)
+    fake = FakeMatcher()
+    base = dict(min_keyframe_gap=10, max_candidates=2, submap_keyframes=3, verification="none", min_search_radius_m=3.5)
+    closer = LoopCloser(LoopClosureConfig(**base, informative_sigma_m=0.0), fake)
+    for k in range(len(truth)):
+        closer.add_keyframe(k, some_points())
+    assert closer.detect(45, g) and fake.calls
+    # with every relative pose known better than the threshold, nothing is matched
+    fake.calls.clear()
+    closer = LoopCloser(LoopClosureConfig(**base, informative_sigma_m=100.0, informative_sigma_deg=360.0), fake)
+    for k in range(len(truth)):
+        closer.add_keyframe(k, some_points())
+    assert closer.detect(45, g) == [] and fake.calls == []
+    assert closer.stats.uninformative > 0
+
+
+def test_loop_closing_under_the_budget_is_deterministic():
+    from synthetic import room_segments, simulate_scan
+
+    from objectmap.config import load_config
+    from objectmap.slam.mapping import Slam
+
+    world = room_segments()
+    lap = [Pose(-4.0 + 0.4 * k, -2.5, 0.0) for k in range(20)] + [Pose(3.6 - 0.4 * k, 1.5, math.pi) for k in range(20)]
+    truth = lap + lap
+    rng = np.random.default_rng(2)
+    scans = []
+    for k, p in enumerate(truth):
+        s = simulate_scan(world, p, n_beams=181, max_range=12.0, rng=rng, stamp=float(k), index=k)
+        scans.append(s)
+    cfg = load_config(
+        overrides=["slam.loop_closure.min_keyframe_gap=15", "slam.loop_closure.matches_per_keyframe=1",
+                   "slam.matcher.max_search_nodes=5000"]
+    )  # fmt: skip
+
+    def run():
+        slam = Slam(cfg.slam, cfg.grid)
+        for s in scans:
+            slam.step(s)
+        slam.finish()
+        return slam
+
+    a, b = run(), run()
+    assert a.counts.loop_matches > 0
+    assert a.counts.__dict__ == b.counts.__dict__
+    np.testing.assert_array_equal(a.poses()[1], b.poses()[1])

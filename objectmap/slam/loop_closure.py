@@ -14,12 +14,24 @@ For each new keyframe ``j`` the loop closer
    else; a keyframe enters the hash only once it is ``min_keyframe_gap``
    keyframes old, and the hash is rebuilt from fresh estimates only after
    the graph has moved (a closure was applied: ``PoseGraph.revision``).
+   A candidate whose relative pose the graph already knows to within
+   ``informative_sigma_m`` / ``informative_sigma_deg`` is skipped: on a
+   repeated lap the previous closures pin it, another would add nothing
+   but cost, and skipping it keeps the per-scan cost flat over many laps.
 2. **matches** ``j``'s cloud against the submap of each candidate — the
    clouds of keyframes ``i ± submap_keyframes`` placed with their current
-   estimates, in ``i``'s frame — with a window as wide as ``i``'s search
-   radius and ±30°, starting from the graph's current estimate of ``j`` in ``i``'s
-   frame. Prepared submaps are cached and rebuilt only when the estimates
-   they were placed with have moved.
+   estimates, in ``i``'s frame, cropped to the box the scan can reach from
+   the window (a long-range laser's submap spans 100 m; the raster must
+   not) — with a window as wide as ``i``'s search radius and ±30°, starting
+   from the graph's current estimate of ``j`` in ``i``'s frame. Prepared
+   submaps are cached and rebuilt only when the estimates they were placed
+   with have moved or the scan reaches beyond their crop.
+
+   *Budget.* At most ``matches_per_keyframe`` matches run per keyframe, each
+   bounded by the matcher's ``max_search_nodes``; candidates beyond it wait
+   in a queue, oldest first, and are dropped once their keyframe is too old
+   to be verified. The budget is a count, not a clock, so the same log gives
+   the same closures on a fast machine and a loaded one.
 3. **verifies** (``verification == "consistency"``). One match can be
    fooled by a place that merely looks the same (perceptual aliasing); two
    independent matches that agree are much harder to fool. An accepted
@@ -153,6 +165,9 @@ class LoopCloserStats:
     index_rebuilds: int = 0
     submaps_built: int = 0
     skipped_after_failure: int = 0
+    uninformative: int = 0  # candidates the graph already knew well enough (informative_sigma_*)
+    deferred: int = 0  # candidate matches carried over to a later keyframe (matches_per_keyframe)
+    dropped_stale: int = 0  # carried-over matches whose keyframe grew too old to verify
 
 
 # ------------------------------------------------------------------ spatial hash
@@ -220,6 +235,23 @@ class _Submap:
     reference: ReferenceMap
     members: tuple[int, ...]
     relative: np.ndarray  # (len(members), 3): member poses in the candidate's frame
+    box: np.ndarray  # (xmin, ymin, xmax, ymax) in the candidate's frame: the submap's points are cropped to it
+
+
+@dataclass(frozen=True)
+class _Task:
+    """A candidate match waiting for its turn (matches_per_keyframe)."""
+
+    i: int
+    j: int
+    j_ord: int
+    window_m: float
+
+
+# A cropped submap is built this much wider than the scan needs, so the
+# next keyframes (a little farther on) can use it too.
+_CROP_SLACK_M = 5.0
+_CROP_MARGIN_M = 1.0
 
 
 class LoopCloser:
@@ -246,6 +278,7 @@ class LoopCloser:
         self._submaps: OrderedDict[int, _Submap] = OrderedDict()
         self._pool: list[_Held] = []
         self._failed: dict[int, int] = {}  # candidate ordinal -> ordinal of the j whose match failed
+        self._queue: list[_Task] = []  # candidate matches carried over, oldest first
 
     # ------------------------------------------------------------ input
     def add_keyframe(self, key: int, points_sensor: np.ndarray) -> None:
@@ -278,9 +311,18 @@ class LoopCloser:
             cov = graph.marginal_covariance(key)
         else:
             cov = graph.relative_covariance(relative_to, key)
+        return self._radius(cov)
+
+    def _radius(self, cov: np.ndarray) -> float:
         lam = float(np.linalg.eigvalsh(cov[:2, :2])[-1])
         r = self.cfg.search_sigma * math.sqrt(max(lam, 0.0))
         return float(min(max(r, self.cfg.min_search_radius_m), self.cfg.max_search_radius_m))
+
+    def _known(self, cov: np.ndarray) -> bool:
+        """Does the graph already pin this relative pose as well as a closure would?"""
+        sxy = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
+        sth = math.degrees(math.sqrt(max(float(cov[2, 2]), 0.0)))
+        return sxy < self.cfg.informative_sigma_m and sth < self.cfg.informative_sigma_deg
 
     def find_candidates(self, key: int, graph: PoseGraph) -> CandidateSearch:
         """Eligible older keyframes inside ``key``'s search window (step 1).
@@ -317,7 +359,11 @@ class LoopCloser:
                 self.stats.skipped_after_failure += 1
                 continue
             checks += 1
-            window = self.search_radius(key, graph, relative_to=k)
+            cov = graph.relative_covariance(k, key)
+            if self._known(cov):
+                self.stats.uninformative += 1
+                continue
+            window = self._radius(cov)
             if dist[k] <= window:
                 picked.append(k)
                 windows.append(window)
@@ -344,9 +390,14 @@ class LoopCloser:
             self._indexed += 1
 
     # ------------------------------------------------------------ matching
-    def _submap(self, i: int, j_ord: int, graph: PoseGraph) -> _Submap | None:
+    def _submap(self, i: int, j_ord: int, graph: PoseGraph, need: np.ndarray) -> _Submap | None:
         """Keyframes ``i ± submap_keyframes`` (none within ``min_keyframe_gap``
-        of ``j``) in ``i``'s frame, prepared for the matcher; cached."""
+        of ``j``) in ``i``'s frame, cropped to the box ``need`` (xmin, ymin,
+        xmax, ymax) that the scan can reach, prepared for the matcher; cached.
+
+        Cropping bounds the raster by what one scan and its window can touch:
+        a long-range laser's submap spans 100 m, and rasterising all of it
+        per candidate was the slowest thing SLAM did."""
         i_ord = self._ordinal[i]
         s = self.cfg.submap_keyframes
         hi = min(i_ord + s, j_ord - self.cfg.min_keyframe_gap)
@@ -354,7 +405,7 @@ class LoopCloser:
         anchor = graph.pose(i)
         relative = np.array([anchor.between(graph.pose(k)).as_array() for k in members])
         cached = self._submaps.get(i)
-        if cached is not None and cached.members == members:
+        if cached is not None and cached.members == members and _contains(cached.box, need):
             d = relative - cached.relative
             d[:, 2] = wrap_angle(d[:, 2])
             if np.all(np.hypot(d[:, 0], d[:, 1]) <= _SUBMAP_MOVE_TOL_M) and np.all(np.abs(d[:, 2]) <= _SUBMAP_MOVE_TOL_RAD):
@@ -363,7 +414,14 @@ class LoopCloser:
         clouds = [Pose.from_array(rel).transform(self._clouds[k]) for k, rel in zip(members, relative) if len(self._clouds[k])]
         if not clouds:
             return None
-        submap = _Submap(self.matcher.prepare(np.concatenate(clouds)), members, relative)
+        box = need + np.array([-_CROP_SLACK_M, -_CROP_SLACK_M, _CROP_SLACK_M, _CROP_SLACK_M])
+        points = np.concatenate(clouds)
+        points = points[
+            (points[:, 0] >= box[0]) & (points[:, 1] >= box[1]) & (points[:, 0] <= box[2]) & (points[:, 1] <= box[3])
+        ]
+        if not len(points):
+            return None
+        submap = _Submap(self.matcher.prepare(points), members, relative, box)
         self._submaps[i] = submap
         self._submaps.move_to_end(i)
         while len(self._submaps) > _SUBMAP_CACHE_SIZE:
@@ -372,10 +430,13 @@ class LoopCloser:
         return submap
 
     def _match(self, i: int, key: int, j_ord: int, radius: float, graph: PoseGraph) -> LoopCandidate | None:
-        submap = self._submap(i, j_ord, graph)
+        initial = graph.pose(i).between(graph.pose(key))
+        reach = initial.transform(self._clouds[key])
+        pad = radius + _CROP_MARGIN_M
+        need = np.concatenate((reach.min(axis=0) - pad, reach.max(axis=0) + pad))
+        submap = self._submap(i, j_ord, graph, need)
         if submap is None:
             return None
-        initial = graph.pose(i).between(graph.pose(key))
         self.stats.matches += 1
         result = self.matcher.match(
             self._clouds[key], submap.reference, initial, search_xy_m=radius, search_theta_deg=SEARCH_THETA_DEG
@@ -395,8 +456,8 @@ class LoopCloser:
         if not len(self._clouds[key]):
             return []
         search = self.find_candidates(key, graph)
-        matched = (self._match(i, key, j_ord, w, graph) for i, w in zip(search.candidates, search.windows_m))
-        accepted = [c for c in matched if c is not None]
+        self._queue.extend(_Task(i, key, j_ord, w) for i, w in zip(search.candidates, search.windows_m))
+        accepted = [c for c in (self._match(t.i, t.j, t.j_ord, t.window_m, graph) for t in self._due(j_ord)) if c is not None]
         if self.cfg.verification == "none":
             self.stats.released += len(accepted)
             return [LoopConstraint(c.i, c.j, c.measured, c.covariance, c.score) for c in accepted]
@@ -404,6 +465,22 @@ class LoopCloser:
         for c in accepted:
             released.extend(self.verify(c, graph))
         return released
+
+    def _due(self, j_ord: int) -> list[_Task]:
+        """The queued matches this keyframe's budget pays for, oldest first.
+        A match whose keyframe is older than a submap can no longer be
+        verified against a partner (its pool entry would expire): dropped."""
+        fresh = [t for t in self._queue if j_ord - t.j_ord <= self.cfg.submap_keyframes]
+        self.stats.dropped_stale += len(self._queue) - len(fresh)
+        n = self.cfg.matches_per_keyframe
+        due, self._queue = fresh[:n], fresh[n:]
+        self.stats.deferred += sum(1 for t in self._queue if t.j_ord == j_ord)  # each task counted once
+        return due
+
+    @property
+    def queued(self) -> int:
+        """Candidate matches waiting for a later keyframe's budget."""
+        return len(self._queue)
 
     def verify(self, candidate: LoopCandidate, graph: PoseGraph) -> list[LoopConstraint]:
         """Step 3 for one accepted match: pool it, and release it (with any
@@ -463,6 +540,10 @@ class LoopCloser:
 
 
 # ------------------------------------------------------------------ helpers
+def _contains(outer: np.ndarray, inner: np.ndarray) -> bool:
+    return bool(outer[0] <= inner[0] and outer[1] <= inner[1] and outer[2] >= inner[2] and outer[3] >= inner[3])
+
+
 def cycle_error(a: LoopCandidate, b: LoopCandidate, graph: PoseGraph) -> Pose:
     """``Z_a ∘ (X(j_a)⁻¹ X(j_b)) ∘ Z_b⁻¹ ∘ (X(i_b)⁻¹ X(i_a))``: identity when
     closures ``a`` and ``b`` agree with each other and with the graph's

@@ -58,6 +58,9 @@ class SlamCounts:
     matches_failed: int = 0
     matches_degenerate: int = 0
     wide_searches: int = 0  # scans whose guesses all failed and were searched wide
+    loop_matches: int = 0
+    loop_candidates_uninformative: int = 0  # skipped: the graph already knew the pair (informative_sigma_*)
+    loop_matches_deferred: int = 0  # candidate matches carried over to a later keyframe's budget
     grid_updates_skipped: int = 0  # scans not inserted into the grid: their match failed
     loop_closures: int = 0
     grid_recompositions: int = 0
@@ -343,6 +346,10 @@ class Slam:
             for c in self.loops.detect(key, self.graph):
                 self.graph.add_loop(c.i, c.j, c.measured, c.covariance)
                 closed = True
+            st = self.loops.stats
+            self.counts.loop_matches = st.matches
+            self.counts.loop_candidates_uninformative = st.uninformative
+            self.counts.loop_matches_deferred = st.deferred
         if closed:
             self.graph.update()
             self.counts.loop_closures = sum(1 for c in self.graph.closures() if getattr(c, "active", True))
@@ -443,9 +450,14 @@ class Slam:
         return self.graph.pose(key)
 
     def keyframe_covariance(self, key: int) -> np.ndarray | None:
+        """The marginal of a keyframe, or None when GTSAM cannot give one: an
+        indeterminate linear system (gtsam's IndeterminantLinearSystemException,
+        which its Python binding raises as RuntimeError). A marginal refines
+        the object stages; it is never a reason to stop. Asking for a keyframe
+        that does not exist is a caller's bug and raises."""
         try:
             return self.graph.marginal_covariance(key)
-        except Exception:  # noqa: BLE001 - a marginal is a refinement, never a reason to stop
+        except RuntimeError:
             return None
 
     # ------------------------------------------------------------ the end
