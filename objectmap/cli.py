@@ -202,6 +202,9 @@ def _demo(args) -> int:
 def _info(args) -> int:
     with open_log(args.log, args.format) as reader:
         s = reader.summary()
+        for _ in reader:  # a second pass finds no-return sentinels (objectmap.io.sentinels)
+            pass
+        sentinels = reader.no_return_sentinels
     beams = ", ".join(str(b) for b in sorted(s.beams)) or "-"
     lines = [
         f"log:           {s.path}",
@@ -213,7 +216,10 @@ def _info(args) -> int:
         f"field of view: {'-' if s.field_of_view_deg is None else f'{s.field_of_view_deg:.1f}°'}",
         f"max range:     {'-' if s.max_range_m is None else f'{s.max_range_m:.2f} m'}",
         f"odometry:      {'yes' if s.has_odometry else 'no'}",
-    ]
+        "no-return sentinels: "
+        + (", ".join(f"{v:g} m" for v in sentinels["values_m"]) + f" ({sentinels['beams']} beams read as no-return)"
+           if sentinels["values_m"] else "none"),
+    ]  # fmt: skip
     if s.messages:
         lines.append("messages:")
         lines += [f"  {k}: {v}" for k, v in sorted(s.messages.items())]

@@ -259,6 +259,10 @@ def execute(
         if reader is not None:
             info["skipped_lines"] = reader.skipped
             info["warnings"] = list(reader.warnings)[:20]
+            if hasattr(reader, "no_return_sentinels"):
+                info["no_return_sentinels"] = reader.no_return_sentinels
+            if getattr(reader, "stamps_clamped", 0):
+                info["stamps_clamped"] = reader.stamps_clamped
         info["outputs"] = summary.files + ["config.yaml", "run.json"]
         write_json(out / "run.json", info)
     return summary

@@ -60,16 +60,27 @@ def open_log(path: str | Path, format: str | None = None, *, skip_bad_lines: boo
 
 
 class _Closing(contextlib.AbstractContextManager):
-    """Makes any reader a context manager while passing everything through."""
+    """Makes any reader a context manager while passing everything through,
+    and turns no-return sentinels into no-return beams on the way
+    (:mod:`objectmap.io.sentinels`)."""
 
     def __init__(self, reader) -> None:
+        from objectmap.io.sentinels import SentinelFilter
+
         self._reader = reader
+        self._filter = SentinelFilter(reader)
 
     def __getattr__(self, name):
         return getattr(self._reader, name)
 
     def __iter__(self):
-        return iter(self._reader)
+        self._filter = type(self._filter)(self._reader)  # each pass detects afresh
+        return iter(self._filter)
+
+    @property
+    def no_return_sentinels(self) -> dict:
+        """Sentinel ranges found in the latest pass and the beams they turned into no-returns."""
+        return self._filter.detector.report()
 
     def __exit__(self, *exc) -> None:
         self._reader.close()
