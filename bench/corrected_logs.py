@@ -42,11 +42,17 @@ def one(args):
     scans, truth, odom = with_synthetic_odometry_kw(raw, seed, **STRENGTHS[strength])
     pipe = Pipeline(load_config(overrides=["objects.enabled=false", *overrides]))
     lat = np.empty(len(scans))
+    slowest: list[tuple[float, int, dict]] = []  # the slowest scans and where their time went
     t_all = time.perf_counter()
     for i, s in enumerate(scans):
+        before = pipe.slam.times.as_dict()
         t0 = time.perf_counter()
         pipe.step(s)
         lat[i] = time.perf_counter() - t0
+        if len(slowest) < 3 or lat[i] > slowest[-1][0]:
+            after = pipe.slam.times.as_dict()
+            parts = {k: round(1e3 * (after[k] - before[k]), 1) for k in after if after[k] - before[k] > 1e-3}
+            slowest = sorted(slowest + [(float(lat[i]), i, parts)], key=lambda t: -t[0])[:3]
     pipe.finish()
     wall = time.perf_counter() - t_all
     stamps = np.array([s.stamp for s in scans])
@@ -71,6 +77,8 @@ def one(args):
         "max_ms": 1e3 * float(lat.max()),
         "wall_s": wall,
         "times_ms_per_scan": {k: 1e3 * v / len(scans) for k, v in pipe.slam.times.as_dict().items()},
+        "slowest_scans": [{"scan": i, "ms": round(1e3 * t, 1), "stages_ms": p} for t, i, p in slowest],
+        "counts": dict(c.__dict__),
     }
 
 
@@ -96,7 +104,8 @@ def main(argv=None) -> int:
             print(
                 f"{r['log']:>18} seed {r['seed']}: odom {r['odom_ate_m']:.3f} m -> {r['ate_m']:.3f} m "
                 f"(max {r['ate_max_m']:.2f}) failed {r['failed']} degen {r['degenerate']} closures {r['closures']} "
-                f"p99 {r['p99_ms']:.0f} ms max {r['max_ms']:.0f} ms wall {r['wall_s']:.0f} s",
+                f"p99 {r['p99_ms']:.0f} ms max {r['max_ms']:.0f} ms wall {r['wall_s']:.0f} s; "
+                f"slowest {r['slowest_scans'][0] if r['slowest_scans'] else '-'}",
                 flush=True,
             )
     rows.sort(key=lambda r: (r["log"], r["seed"]))

@@ -98,12 +98,16 @@ def _better(a, b) -> bool:
     return ra > rb or (ra == rb and a.score > b.score + _SCORE_MARGIN)
 
 
-def _settled(match) -> bool:
+def _settled(match, guess: "_Guess") -> bool:
     """Nothing to gain from other guesses or a wider window: a match that
     aligned the scan, pinned or blind along some axis, with its optimum
-    inside the window. A degenerate match on the window's edge is as often
-    a wrong one (part of the scan on part of the map) as a corridor."""
-    return (match.success or match.degenerate) and not match.at_window_edge
+    inside the window. Odometry is trusted along the axis a degenerate match
+    cannot see, so there only the pinned axes' edges count; from a motion
+    model, a degenerate match on any edge is as often a wrong one (part of
+    the scan on part of the map) as a corridor."""
+    if not (match.success or match.degenerate):
+        return False
+    return not (match.edge_on_pinned_axes() if guess.source == "odometry" else match.at_window_edge)
 
 
 def _odometry_covariance(delta: Pose, cfg) -> np.ndarray:
@@ -193,9 +197,8 @@ class Slam:
         return self._localize(scan, points, kf, relative, pose, is_keyframe, score, loop_closed, quality)
 
     def _predict(self, scan: Scan) -> list[_Guess]:
-        """Initial guesses, best first: odometry when the log has it, then
-        the motion model, then "where it was" (odometry stalls and jumps;
-        the models do not).
+        """Initial guesses, best first: odometry when the log has it; else
+        the motion model, then "where it was".
 
         The motion model is constant velocity when the stamps can say how
         long the step took, and otherwise the last step repeated: corrected
@@ -210,6 +213,7 @@ class Slam:
             pose = self._last_pose.compose(step)
             cov = _in_map_axes(_odometry_covariance(step, self.cfg.motion), self._last_pose.theta)
             guesses.append(_Guess(pose, cov, "odometry"))
+            return guesses  # with odometry, odometry is the prior; a failed match searches wide around it
         if self.cfg.motion.model == "constant_velocity":
             step = self._motion_step(scan.stamp)
             if step is not None:
@@ -243,7 +247,7 @@ class Slam:
             trial = self.matcher.match(thinned, self._reference, guess.pose, search_xy_m=xy_m, search_theta_deg=theta_deg)
             if match is None or _better(trial, match):
                 match, used = trial, guess
-            if _settled(match):
+            if _settled(match, used):
                 break
         else:
             # No guess matched inside its window, or the best pose sat on the

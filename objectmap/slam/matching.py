@@ -109,10 +109,13 @@ _HUBER_SIGMAS = 1.5
 _STEP_TOL = np.array([1e-4, 1e-4, 1e-5])  # ICP has converged when a step is below this (m, m, rad) …
 _STEP_TOL_SD = 0.1  # … or below this fraction of the fit's standard deviations
 _TOP_BLOCKS_PER_AXIS = 4  # the branch-and-bound starts from ≤ 4×4 blocks per rotation
-_BNB_BATCH = 24  # nodes expanded per branch-and-bound round (vectorisation vs. waste)
+_BNB_BATCH = 24  # nodes expanded per branch-and-bound round at least (vectorisation vs. waste) …
+_BNB_POOL_SHARE = 8  # … and at least 1/8 of the open nodes: wide windows open thousands, and per-round overhead dominates
+# (an ACES scan's 2.5 m × 45° window: 1.4 s at 24 nodes per round, about 0.5 s with the pool share)
 _RUNNER_UP_TEMPERATURE = 0.02  # a mode explaining 2 % fewer points weighs e⁻¹ as much
 _MAX_RUNNER_UP_WEIGHT_LOG = 7.0  # modes weighing < e⁻⁷ are not searched for
 _LOOKUP_CHUNK = 1 << 21  # max lookups per vectorised batch (bounds temporary memory)
+_WEAK_AXIS_COSINE = 0.7  # an axis this much in the weakest direction of the information is the blind one
 
 
 # ---------------------------------------------------------------- results
@@ -137,7 +140,7 @@ class MatchResult:
     reason: str = ""
     degenerate: bool = False  # aligned (score passed) but some direction is unconstrained
     information: np.ndarray | None = None  # JᵀWJ of the fit alone (map axes, no window prior), for fusing with a prior
-    at_window_edge: bool = False  # the search's optimum lay on the window's border: the truth may lie beyond it
+    window_edge: tuple[bool, bool, bool] = (False, False, False)  # per axis (x, y, θ): the search's optimum lay on the window's border
 
     def __post_init__(self) -> None:
         cov = np.array(self.covariance, dtype=np.float64).reshape(3, 3)
@@ -147,6 +150,20 @@ class MatchResult:
             info = np.array(self.information, dtype=np.float64).reshape(3, 3)
             info.flags.writeable = False
             object.__setattr__(self, "information", info)
+
+    @property
+    def at_window_edge(self) -> bool:
+        """The optimum lay on the window's border: the truth may lie beyond it."""
+        return any(self.window_edge)
+
+    def edge_on_pinned_axes(self) -> bool:
+        """On the window's border along an axis the scan pins. Along the
+        axis a degenerate match cannot see (a corridor's), the optimum lies
+        anywhere, the border included, and says nothing."""
+        if not (self.degenerate and self.information is not None):
+            return self.at_window_edge
+        _, vectors = np.linalg.eigh(self.information)
+        return bool(np.any(np.asarray(self.window_edge) & (np.abs(vectors[:, 0]) < _WEAK_AXIS_COSINE)))
 
     def fused_with(self, prior: Pose, prior_covariance: np.ndarray) -> Pose:
         """The pose that weighs this match against a prior by their
@@ -749,7 +766,7 @@ class CorrelativeMatcher(_MatcherBase):
             return MatchResult(initial, np.linalg.inv(window.prior_information()), 0.0, False, 0, reason)
         edge = _on_window_edge(found, initial, window, ref.resolution_m, math.radians(self.cfg.angle_step_deg))
         result = self._refine(pts, ref, initial, window, found)
-        return dataclasses.replace(result, at_window_edge=bool(edge.any()))
+        return dataclasses.replace(result, window_edge=tuple(bool(e) for e in edge))
 
     def _refine(
         self, pts: np.ndarray, ref: CorrelativeReference, initial: Pose, window: _Window, found: CorrelativeSearch
@@ -939,7 +956,8 @@ def _branch_and_bound(
     A node's bound (its level's table summed over the points) is ≥ the exact
     score of every fine translation in its block, so once the best exact
     score found beats every open bound it is the optimum of the whole window.
-    Nodes are expanded a batch at a time (the best :data:`_BNB_BATCH` bounds)
+    Nodes are expanded a batch at a time (the best :data:`_BNB_BATCH` bounds,
+    or the best 1/:data:`_BNB_POOL_SHARE` of the open nodes when that is more)
     to keep the work in numpy. With ``zone = ((r, x, y), r_radius, xy_radius)``
     poses inside that box are excluded (the runner-up search). Only scores
     above ``floor_score`` count; returns (None, floor_score) if none does."""
@@ -975,9 +993,10 @@ def _branch_and_bound(
             # far stands. The count, not the clock, decides, so every machine
             # gives the same answer.
             break
-        if len(pool) > _BNB_BATCH:
+        batch = max(_BNB_BATCH, len(pool) // _BNB_POOL_SHARE)
+        if len(pool) > batch:
             take = np.zeros(len(pool), dtype=bool)
-            take[np.argpartition(-pool[:, B], _BNB_BATCH - 1)[:_BNB_BATCH]] = True
+            take[np.argpartition(-pool[:, B], batch - 1)[:batch]] = True
             picked, pool = pool[take], pool[~take]
         else:
             picked, pool = pool, pool[:0]
