@@ -55,10 +55,12 @@ def one(args):
             slowest = sorted(slowest + [(float(lat[i]), i, parts)], key=lambda t: -t[0])[:3]
     pipe.finish()
     wall = time.perf_counter() - t_all
-    stamps = np.array([s.stamp for s in scans])
-    st, est = pipe.slam.poses()
-    a_odom = absolute_trajectory_error(stamps, truth, stamps, odom)
-    a_slam = absolute_trajectory_error(stamps, truth, st, est)
+    # Scans are paired by their order, not their stamps: some of these logs
+    # stamp every scan 0 (belgioioso, freiburg-campus) or go backwards.
+    order = np.arange(len(scans), dtype=np.float64)
+    _, est = pipe.slam.poses()
+    a_odom = absolute_trajectory_error(order, truth, order, odom)
+    a_slam = absolute_trajectory_error(order, truth, order, est)
     c = pipe.slam.counts
     return {
         "log": Path(path).name.replace("-corrected.log.gz", ""),

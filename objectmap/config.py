@@ -132,6 +132,22 @@ class LoopClosureConfig(_Section):
         "(repeated laps), and matching it would only cost time."
     )
     informative_sigma_deg: float = Field(1.0, ge=0.0)
+    max_search_nodes: int = Field(
+        20_000, ge=1000, description="Branch-and-bound nodes one closure match may score (its windows are metres "
+        "wide): beyond it the best pose so far is refined and verified like any other."
+    )
+    resolution_m: float = Field(
+        0.05, gt=0.0, description="Fine cell of a closure's correlative search (at least the front end's): its "
+        "windows are metres wide, the point-to-line refinement after it does not depend on the cell."
+    )
+    max_point_range_m: float = Field(
+        30.0, gt=0.0, description="A closure matches the keyframe's returns within this range: the raster grows "
+        "with the square of what the scan reaches, and a place is recognised by its surroundings."
+    )
+    search_points: int = Field(
+        96, ge=20, description="A closure's search scores an even subsample of this many scan points (the "
+        "refinement and verification use all): the search costs nodes × points table lookups."
+    )
 
 
 class GridConfig(_Section):

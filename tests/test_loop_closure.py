@@ -41,7 +41,7 @@ class FakeMatcher:
         self.prepared.append(np.asarray(points))
         return len(self.prepared) - 1
 
-    def match(self, points, reference, initial, *, search_xy_m=None, search_theta_deg=None):
+    def match(self, points, reference, initial, *, search_xy_m=None, search_theta_deg=None, max_nodes=None, max_search_points=None):
         self.calls.append(
             {"reference": reference, "initial": initial, "search_xy_m": search_xy_m, "search_theta_deg": search_theta_deg}
         )

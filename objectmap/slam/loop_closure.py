@@ -431,7 +431,11 @@ class LoopCloser:
 
     def _match(self, i: int, key: int, j_ord: int, radius: float, graph: PoseGraph) -> LoopCandidate | None:
         initial = graph.pose(i).between(graph.pose(key))
-        reach = initial.transform(self._clouds[key])
+        cloud = self._clouds[key]
+        cloud = cloud[np.einsum("ij,ij->i", cloud, cloud) <= self.cfg.max_point_range_m**2]
+        if len(cloud) < 3:
+            return None
+        reach = initial.transform(cloud)
         pad = radius + _CROP_MARGIN_M
         need = np.concatenate((reach.min(axis=0) - pad, reach.max(axis=0) + pad))
         submap = self._submap(i, j_ord, graph, need)
@@ -439,8 +443,9 @@ class LoopCloser:
             return None
         self.stats.matches += 1
         result = self.matcher.match(
-            self._clouds[key], submap.reference, initial, search_xy_m=radius, search_theta_deg=SEARCH_THETA_DEG
-        )
+            cloud, submap.reference, initial, search_xy_m=radius, search_theta_deg=SEARCH_THETA_DEG,
+            max_nodes=self.cfg.max_search_nodes, max_search_points=self.cfg.search_points,
+        )  # fmt: skip
         if not result.success or result.score < self.cfg.min_score:
             self._failed[self._ordinal[i]] = j_ord
             return None

@@ -154,7 +154,7 @@ class Slam:
         self.grid_cfg = grid_cfg or GridConfig()
         self.matcher = make_matcher(self.cfg.matcher)
         self.graph = PoseGraph(self.cfg.graph, self.cfg.loop_closure)
-        self.loops = LoopCloser(self.cfg.loop_closure, self.matcher) if self.cfg.loop_closure.enabled else None
+        self.loops = LoopCloser(self.cfg.loop_closure, self._closure_matcher()) if self.cfg.loop_closure.enabled else None
         self.grid = OccupancyGrid(self.grid_cfg)
         self.times = StageTimes()
         self.counts = SlamCounts()
@@ -175,6 +175,14 @@ class Slam:
         self._finished = False
         self._grid_stale = False
         self._recomposed_at = 0
+
+    def _closure_matcher(self):
+        """The front end's matcher at the loop closer's (coarser) resolution:
+        a closure window is metres wide and its pyramid is built per submap."""
+        m, lc = self.cfg.matcher, self.cfg.loop_closure
+        fine = max(m.fine_resolution_m, lc.resolution_m)
+        cfg = m.model_copy(update={"fine_resolution_m": fine, "coarse_resolution_m": max(m.coarse_resolution_m, 4 * fine)})
+        return make_matcher(cfg)
 
     # ------------------------------------------------------------ one scan
     def step(self, scan: Scan) -> LocalizedScan:

@@ -479,8 +479,13 @@ class ScanMatcher(Protocol):
         *,
         search_xy_m: float | None = None,
         search_theta_deg: float | None = None,
+        max_nodes: int | None = None,
+        max_search_points: int | None = None,
     ) -> MatchResult:
-        """Estimate the sensor pose of (N, 2) sensor-frame ``points`` in the reference frame."""
+        """Estimate the sensor pose of (N, 2) sensor-frame ``points`` in the reference frame
+        (``max_nodes``: the search's node budget, default ``max_search_nodes``;
+        ``max_search_points``: the search scores an even subsample of this many
+        points, the refinement uses them all)."""
         ...
 
 
@@ -708,6 +713,8 @@ class IcpMatcher(_MatcherBase):
         *,
         search_xy_m: float | None = None,
         search_theta_deg: float | None = None,
+        max_nodes: int | None = None,
+        max_search_points: int | None = None,
     ) -> MatchResult:
         window = self._window(search_xy_m, search_theta_deg)
         pts, failed = self._precheck(points, reference, initial, window)
@@ -754,13 +761,18 @@ class CorrelativeMatcher(_MatcherBase):
         *,
         search_xy_m: float | None = None,
         search_theta_deg: float | None = None,
+        max_nodes: int | None = None,
+        max_search_points: int | None = None,
     ) -> MatchResult:
         window = self._window(search_xy_m, search_theta_deg)
         ref = _require_grid(reference)
         pts, failed = self._precheck(points, ref, initial, window)
         if failed is not None:
             return failed
-        found = self._search(pts, ref, initial, window)
+        # A wide window costs nodes × points table lookups; an even subsample
+        # finds the same basin, and the refinement below uses every point.
+        stride = 1 if max_search_points is None else max(1, math.ceil(len(pts) / max_search_points))
+        found = self._search(pts[::stride], ref, initial, window, max_nodes)
         if found is None:
             reason = f"no pose in the search window puts {_SEARCH_FLOOR_FRACTION:.0%} of the scan on the map"
             return MatchResult(initial, np.linalg.inv(window.prior_information()), 0.0, False, 0, reason)
@@ -810,7 +822,7 @@ class CorrelativeMatcher(_MatcherBase):
         return found if found is not None else CorrelativeSearch(initial, 0.0, None, 0.0, len(pts), 0)
 
     def _search(
-        self, pts: np.ndarray, ref: CorrelativeReference, initial: Pose, window: _Window
+        self, pts: np.ndarray, ref: CorrelativeReference, initial: Pose, window: _Window, max_nodes: int | None = None
     ) -> CorrelativeSearch | None:
         res = ref.resolution_m
         step = math.radians(self.cfg.angle_step_deg)
@@ -835,7 +847,7 @@ class CorrelativeMatcher(_MatcherBase):
         # finding: the floor prunes a hopeless window (nothing matches) at
         # the coarse levels instead of exploring all of it.
         floor = _SEARCH_FLOOR_FRACTION * n * _QUANT
-        budget = self.cfg.max_search_nodes
+        budget = self.cfg.max_search_nodes if max_nodes is None else max_nodes
         best, best_score = _branch_and_bound(scorer, level, top, top_bound, w_cells, floor, None, budget)
         if best is None:
             return None
