@@ -73,8 +73,12 @@ class MatcherConfig(_Section):
         "search is repeated from the best guess this wide (branch and bound keeps it affordable)."
     )
     wide_search_theta_deg: float = Field(45.0, gt=0.0, le=180.0, description="Rotation half-width of the wide search.")
+    wide_search_points: int = Field(
+        128, ge=20, description="The wide search scores an even subsample of this many points (the refinement uses "
+        "them all): its cost is nodes × points table lookups."
+    )
     max_search_nodes: int = Field(
-        400_000, ge=1000, description="Branch-and-bound nodes one search may score; beyond it the best pose found so "
+        150_000, ge=1000, description="Branch-and-bound nodes one search may score; beyond it the best pose found so "
         "far stands (a deterministic bound on one scan's cost, whatever the machine)."
     )
 
@@ -90,6 +94,10 @@ class MotionPriorConfig(_Section):
 
     odom_xy_sigma_m: float = Field(0.05, gt=0.0, description="Per metre travelled plus a floor of 1 cm.")
     odom_theta_sigma_deg: float = Field(3.0, gt=0.0, description="Per radian turned plus a floor of 0.5°.")
+    odom_theta_sigma_deg_per_m: float = Field(
+        3.0, ge=0.0, description="Heading noise per metre driven: wheel slip and a wheel-base error turn the robot "
+        "while it drives straight, and on sparse logs a step is metres long (edmonton under 3°/m drift, 300 scans: 0 -> 7.8 m ATE, 1 -> 2.9 m, 3 -> 1.7 m)."
+    )
     model: Literal["constant_velocity", "stationary"] = Field(
         "constant_velocity", description="Initial guess for logs without odometry."
     )
@@ -102,6 +110,10 @@ class GraphConfig(_Section):
     prior_theta_sigma_deg: float = Field(0.1, gt=0.0)
     isam2_relinearize_threshold: float = Field(0.01, gt=0.0)
     final_batch: bool = Field(True, description="Run batch Levenberg–Marquardt when the log ends.")
+    match_min_xy_sigma_m: float = Field(
+        0.01, gt=0.0, description="Floor of a sequential match factor's σ (x, y): a fit's curvature is optimistic."
+    )
+    match_min_theta_sigma_deg: float = Field(0.25, gt=0.0, description="Floor of a sequential match factor's σ (θ).")
 
 
 class LoopClosureConfig(_Section):

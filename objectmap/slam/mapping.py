@@ -26,9 +26,6 @@ from objectmap.slam.loop_closure import LoopCloser
 from objectmap.slam.matching import make_matcher, voxel_downsample
 from objectmap.types import LocalizedScan, Pose, PoseQuality, Scan
 
-# Floors of a sequential match factor (MatchResult.graph_covariance).
-_MIN_XY_SIGMA_M = 0.01
-_MIN_THETA_SIGMA_RAD = math.radians(0.25)
 
 
 #: The shortest stretch of time a constant-velocity estimate is taken over (s).
@@ -112,7 +109,11 @@ def _settled(match, guess: "_Guess") -> bool:
 
 def _odometry_covariance(delta: Pose, cfg) -> np.ndarray:
     sxy = 0.01 + cfg.odom_xy_sigma_m * delta.translation_norm()
-    sth = math.radians(0.5) + math.radians(cfg.odom_theta_sigma_deg) * abs(delta.theta)
+    sth = (
+        math.radians(0.5)
+        + math.radians(cfg.odom_theta_sigma_deg) * abs(delta.theta)
+        + math.radians(cfg.odom_theta_sigma_deg_per_m) * delta.translation_norm()
+    )
     return np.diag([sxy**2, sxy**2, sth**2])
 
 
@@ -268,6 +269,7 @@ class Slam:
                 trial = self.matcher.match(
                     thinned, self._reference, used.pose,
                     search_xy_m=max(xy_m, m.wide_search_xy_m), search_theta_deg=max(theta_deg, m.wide_search_theta_deg),
+                    max_search_points=m.wide_search_points,
                 )  # fmt: skip
                 if _better(trial, match):
                     match = trial
@@ -324,7 +326,8 @@ class Slam:
                 # Odometry only seeded this match; adding it as a factor too would
                 # count it twice, and wheel odometry with its timing jitter pulls
                 # a good match off by degrees while turning.
-                cov = match.graph_covariance(_MIN_XY_SIGMA_M, _MIN_THETA_SIGMA_RAD)
+                g = self.cfg.graph
+                cov = match.graph_covariance(g.match_min_xy_sigma_m, math.radians(g.match_min_theta_sigma_deg))
                 self.graph.add_between(prev.key, key, measured, cov, "match")
             if not usable or match.degenerate:
                 if odom is not None and self._kf_odom is not None:
