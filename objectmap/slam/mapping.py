@@ -206,8 +206,9 @@ class Slam:
         return self._localize(scan, points, kf, relative, pose, is_keyframe, score, loop_closed, quality)
 
     def _predict(self, scan: Scan) -> list[_Guess]:
-        """Initial guesses, best first: odometry when the log has it; else
-        the motion model, then "where it was".
+        """Initial guesses, best first: odometry when the log has it, then
+        the motion model; without odometry, the motion model and "where it
+        was".
 
         The motion model is constant velocity when the stamps can say how
         long the step took, and otherwise the last step repeated: corrected
@@ -222,13 +223,16 @@ class Slam:
             pose = self._last_pose.compose(step)
             cov = _in_map_axes(_odometry_covariance(step, self.cfg.motion), self._last_pose.theta)
             guesses.append(_Guess(pose, cov, "odometry"))
-            return guesses  # with odometry, odometry is the prior; a failed match searches wide around it
         if self.cfg.motion.model == "constant_velocity":
             step = self._motion_step(scan.stamp)
             if step is not None:
                 pose = self._last_pose.compose(step)
                 guesses.append(_Guess(pose, _in_map_axes(_motion_covariance(step), self._last_pose.theta), "motion"))
-        guesses.append(_Guess(self._last_pose, _motion_covariance(self._last_step), "stationary"))
+        if not guesses or guesses[0].source != "odometry":
+            # Odometry stalls and then jumps (MIT CSAIL: 0 for four scans, then
+            # 50° at once); the motion model covers that, standing still
+            # only a log without odometry.
+            guesses.append(_Guess(self._last_pose, _motion_covariance(self._last_step), "stationary"))
         return guesses
 
     def _motion_step(self, stamp: float) -> Pose | None:
