@@ -198,6 +198,10 @@ class ShapeConfig(_Section):
     pose_buckets: int = Field(6, ge=1, description="Paper footnote 3: six 60° bearing buckets make a model complete.")
     align_with_slam: bool = Field(True, description="Re-project snapshots with optimized poses and refine them by ICP in a small GTSAM graph.")
     max_model_snapshots: int = Field(60, ge=1)
+    align_after_snapshots: int = Field(
+        4, ge=1, description="With align_with_slam: a model is re-aligned once this many snapshots were added since "
+        "its last alignment (it is also aligned whenever it fills a new bearing bucket, before categorization)."
+    )
     entropy_bins_m: float = Field(0.05, gt=0.0, description="Bin width of the x-projection histogram for the standard shape image.")
 
 

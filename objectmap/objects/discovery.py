@@ -13,7 +13,6 @@ from dataclasses import dataclass, replace
 
 from objectmap.config import ObjectsConfig
 from objectmap.objects.categorization import CategoryLibrary
-from objectmap.objects.image import standard_shape_image
 from objectmap.objects.individuation import Individuation
 from objectmap.objects.scene import (
     TrackHistory,
@@ -91,11 +90,13 @@ class ObjectDiscovery:
         never founds one (paper §Categorization)."""
         need = self.cfg.categorization.incomplete_min_buckets
         for tid, m in models.items():
-            if m.category is not None or not m.changed or not m.snapshots:
+            # Only when the model filled a new bucket (completing is filling the
+            # last): in between its image could change but not its coverage.
+            if m.category is not None or not m.grew or not m.snapshots:
                 continue
             if not m.complete and m.buckets_filled < need:
                 continue
-            image = standard_shape_image(list(m.snapshots), self.cfg.shape.entropy_bins_m)
+            image = self.description.standard_image(tid)
             result = self.library.classify(image, m.complete, member=tid)
             self._classifications[result.status] += 1
             self.description.apply_classification(tid, result.status, result.category)

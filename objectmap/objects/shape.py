@@ -56,7 +56,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from objectmap.config import ShapeConfig
-from objectmap.objects.image import as_points, minimum_enclosing_circle
+from objectmap.objects.image import as_points, minimum_enclosing_circle, standard_shape_image
 from objectmap.types import (
     LocalizedScan,
     Pose,
@@ -310,10 +310,12 @@ class ModelSnapshot:
     points: np.ndarray
     position_var_m2: float = 0.0  # SLAM's positional variance at the snapshot (0: unknown)
     aligned: Pose | None = None  # the refined sensor pose (None: not aligned)
+    refined: bool = False  # `aligned` came from the graph (not carried over from a neighbour)
     bearing: float = float("nan")  # viewpoint − model centre when added, radians
     _tree: cKDTree | None = field(default=None, repr=False)
     _normals: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     _hull: np.ndarray | None = field(default=None, repr=False)
+    _points_tree: cKDTree | None = field(default=None, repr=False)
 
     @property
     def viewpoint(self) -> np.ndarray:
@@ -332,6 +334,19 @@ class ModelSnapshot:
                 self._hull = np.arange(len(self.local))
         return self.points[self._hull]
 
+    def tree(self) -> cKDTree:
+        """KD-tree of `points`, kept until they move."""
+        if self._points_tree is None:
+            self._points_tree = cKDTree(self.points)
+        return self._points_tree
+
+    def place(self, aligned: Pose | None, refined: bool = True) -> None:
+        """Put the points at the refined sensor pose (None: at the SLAM pose)."""
+        self.aligned = aligned
+        self.refined = refined and aligned is not None
+        self.points = self.slam_points if aligned is None else aligned.transform(self.local)
+        self._points_tree = None
+
     def slam_tree(self) -> cKDTree:
         if self._tree is None:
             self._tree = cKDTree(self.slam_points)
@@ -343,14 +358,21 @@ class ModelSnapshot:
         return self._normals
 
     def reproject(self, pose: Pose, prior_cov: np.ndarray, position_var_m2: float) -> None:
+        """Follow SLAM to a new sensor pose, keeping any alignment correction.
+
+        The refinement found by the graph is kept in the sensor frame
+        (aligned = pose ∘ (old pose⁻¹ ∘ old aligned)), which is exact when the
+        model's snapshots move together; the caller re-aligns when they moved
+        relative to each other.
+        """
+        correction = None if self.aligned is None else self.pose.between(self.aligned)
         self.pose = pose
         self.prior_cov = prior_cov
         self.position_var_m2 = position_var_m2
         self.slam_points = pose.transform(self.local)
-        self.points = self.slam_points
-        self.aligned = None
         self._tree = None
         self._normals = None
+        self.place(None if correction is None else pose.compose(correction), self.refined)
 
 
 class ShapeModel:
@@ -361,9 +383,13 @@ class ShapeModel:
             raise ValueError(f"pose_buckets must be ≥ 1, got {pose_buckets}")
         self.pose_buckets = pose_buckets
         self.entries: list[ModelSnapshot] = []
+        self.version = 0  # bumped whenever the entries or their points change
         self._groups: PointGroups | None = None
-        self._centre: np.ndarray | None = None
+        self._circle: tuple[np.ndarray, float] | None = None
         self._counts: np.ndarray | None = None
+        self._image: tuple[int, float, object] | None = None
+        self._arrays: tuple | None = None
+        self._mean: tuple[int, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.entries)
@@ -371,8 +397,9 @@ class ShapeModel:
     def changed(self) -> None:
         """Forget cached trees/centre/counts after the entries or their points changed."""
         self._groups = None
-        self._centre = None
+        self._circle = None
         self._counts = None
+        self.version += 1
 
     def add(self, entry: ModelSnapshot) -> None:
         """Add a snapshot and record the bearing it was seen from.
@@ -382,11 +409,19 @@ class ShapeModel:
         drifts would move snapshots near a sector edge between buckets and
         make completeness flicker.
         """
+        circle = self._circle
         self.entries.append(entry)
         self.changed()
+        if circle is not None:
+            # The enclosing circle of a superset is the same circle when the
+            # new points all lie inside it: only a snapshot poking out of it
+            # costs a new one.
+            centre, radius = circle
+            hull = entry.hull()
+            if np.all(np.hypot(hull[:, 0] - centre[0], hull[:, 1] - centre[1]) <= radius * (1.0 + 1e-9) + 1e-12):
+                self._circle = circle
         v = np.asarray(entry.viewpoint, dtype=np.float64) - self.centre()
         entry.bearing = math.atan2(v[1], v[0])
-        self._counts = None
 
     def remove(self, drop: np.ndarray) -> None:
         self.entries = [e for e, d in zip(self.entries, drop, strict=True) if not d]
@@ -422,9 +457,15 @@ class ShapeModel:
         """
         if not self.entries:
             raise ValueError("ShapeModel.centre: the model is empty")
-        if self._centre is None:
-            self._centre = minimum_enclosing_circle(np.concatenate([e.hull() for e in self.entries]))[0]
-        return self._centre
+        if self._circle is None:
+            self._circle = minimum_enclosing_circle(np.concatenate([e.hull() for e in self.entries]))
+        return self._circle[0]
+
+    def standard_image(self, entropy_bins_m: float):
+        """The model's standard shape image, kept until the model changes."""
+        if self._image is None or self._image[:2] != (self.version, entropy_bins_m):
+            self._image = (self.version, entropy_bins_m, standard_shape_image(self.snapshot_points(), entropy_bins_m))
+        return self._image[2]
 
     def bearings(self) -> np.ndarray:
         """Recorded angle of (viewpoint − model centre) per snapshot, in [−π, π)."""
@@ -459,12 +500,31 @@ class ShapeModel:
         if not self.entries:
             return True
         new = as_points(new, "new")
-        groups = self.groups
-        if float(_saturated(groups.group_tree(groups.n_groups - 1), new, epsilon_m).mean()) < delta_N:
+        if float(_saturated(self.entries[-1].tree(), new, epsilon_m).mean()) < delta_N:
             return False
+        groups = self.groups
         if float(_saturated(groups.tree, new, epsilon_m).mean()) >= delta_N:
             return True
         return bool(d_D_to_each(new, groups, epsilon_m).min() >= delta_N)
+
+    def pose_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(keyframe keys, keyframe-relative poses, current sensor poses) of
+        the entries as arrays, for the per-frame re-projection check."""
+        if self._arrays is None or self._arrays[0] != self.version:
+            keys = np.array([e.snapshot.key for e in self.entries], dtype=np.int64)
+            rel = np.array([e.snapshot.relative.as_array() for e in self.entries]).reshape(-1, 3)
+            pose = np.array([e.pose.as_array() for e in self.entries]).reshape(-1, 3)
+            self._arrays = (self.version, keys, rel, pose)
+        return self._arrays[1:]
+
+    def position_variances(self) -> np.ndarray:
+        """SLAM's positional variance at each snapshot (0: unknown)."""
+        return np.array([e.position_var_m2 for e in self.entries], dtype=np.float64)
+
+    def mean_point(self) -> np.ndarray:
+        if self._mean is None or self._mean[0] != self.version:
+            self._mean = (self.version, self.groups.points.mean(axis=0))
+        return self._mean[1]
 
     def bucket_counts(self) -> np.ndarray:
         """Snapshots per bearing bucket (cached until the model changes)."""
@@ -551,24 +611,33 @@ def icp_point_to_line(source: np.ndarray, target: np.ndarray, epsilon_m: float,
     tgt = as_points(target, "target")
     tree = target_tree if target_tree is not None else cKDTree(tgt)
     normals, linear = target_normals if target_normals is not None else surface_normals(tgt, tree)
+    m = len(tgt)
+    # A miss comes back as index m: one extra "not line-like" slot makes the
+    # gate and the line test a single lookup.
+    usable = np.append(linear, False)
+    offset = np.append(np.einsum("ij,ij->i", normals, tgt), 0.0)
+    nrm_ext = np.vstack((normals, np.zeros((1, 2))))
     R, t = np.eye(2), np.zeros(2)
     half = max(1, iterations // 2)
 
     def pairs(gate: float):
         moved = src @ R.T + t
-        dist, idx = tree.query(moved, k=1, distance_upper_bound=gate)
-        near = np.isfinite(dist)
-        use = near.copy()
-        use[near] = linear[idx[near]]
-        p, q, nrm = moved[use], tgt[idx[use]], normals[idx[use]]
+        _, idx = tree.query(moved, k=1, distance_upper_bound=gate)
+        near = idx < m
+        use = usable[idx]
+        p, j = moved[use], idx[use]
+        nrm = nrm_ext[j]
         c = p.mean(axis=0) if len(p) else moved.mean(axis=0)
-        pc = p - c
-        J = np.column_stack((nrm[:, 0], nrm[:, 1], nrm[:, 1] * pc[:, 0] - nrm[:, 0] * pc[:, 1]))
-        r = np.sum(nrm * (p - q), axis=1)
+        J = np.empty((len(p), 3))
+        J[:, :2] = nrm
+        J[:, 2] = nrm[:, 1] * (p[:, 0] - c[0]) - nrm[:, 0] * (p[:, 1] - c[1])
+        r = np.einsum("ij,ij->i", nrm, p) - offset[j]  # n·(p − q)
         return near, J, r, c
 
+    phase_end = half
     for it in range(iterations):
-        _, J, r, c = pairs(ICP_GATE_EPSILONS[0 if it < half else 1] * epsilon_m)
+        gate = ICP_GATE_EPSILONS[0 if it < phase_end else 1] * epsilon_m
+        _, J, r, c = pairs(gate)
         if len(r) < 3:
             break
         xi = -np.linalg.solve(J.T @ J + 1e-9 * np.eye(3), J.T @ r)
@@ -576,8 +645,10 @@ def icp_point_to_line(source: np.ndarray, target: np.ndarray, epsilon_m: float,
         dR = np.array([[ct, -st], [st, ct]])
         dt = c + xi[:2] - dR @ c  # p ↦ dR (p − c) + c + δ
         R, t = dR @ R, dR @ t + dt
-        if it >= half and abs(xi[2]) < 1e-6 and math.hypot(xi[0], xi[1]) < 1e-6:
-            break
+        if abs(xi[2]) < 1e-6 and math.hypot(xi[0], xi[1]) < 1e-6:
+            if it >= phase_end:
+                break
+            phase_end = it + 1  # converged within the wide gate: go on with the narrow one
     near, J, r, c = pairs(ICP_GATE_EPSILONS[1] * epsilon_m)
     n = len(r)
     var = max(float(r @ r) / max(n - 3, 1), ICP_SIGMA_FLOOR_M**2) if n else 1.0
@@ -662,6 +733,14 @@ class PairLink:
     icp: IcpResult
     z: Pose | None
     covariance: np.ndarray | None
+    relative: Pose | None = None  # P_a⁻¹∘P_b when measured: the ICP depends on nothing else
+
+    def still_valid(self, a: ModelSnapshot, b: ModelSnapshot) -> bool:
+        """Do a and b still sit as they did when this link was measured?"""
+        if self.relative is None:
+            return False
+        d = self.relative.between(a.pose.between(b.pose))
+        return d.translation_norm() <= POSE_EPS_M and abs(d.theta) <= POSE_EPS_RAD
 
 
 def pair_link(a: ModelSnapshot, b: ModelSnapshot, epsilon_m: float) -> PairLink:
@@ -671,10 +750,11 @@ def pair_link(a: ModelSnapshot, b: ModelSnapshot, epsilon_m: float) -> PairLink:
     relative pose of b seen from a is Z = (T∘P_a)⁻¹∘P_b.
     """
     res = icp_point_to_line(a.slam_points, b.slam_points, epsilon_m, b.slam_tree(), b.slam_normals())
+    relative = a.pose.between(b.pose)
     if not res.ok or not _plausible(res, a, b):
-        return PairLink(res, None, None)
+        return PairLink(res, None, None, relative)
     z = res.correction.compose(a.pose).between(b.pose)
-    return PairLink(res, z, _between_covariance(res, b.pose))
+    return PairLink(res, z, _between_covariance(res, b.pose), relative)
 
 
 def align_snapshots(entries: Sequence[ModelSnapshot], bearings: np.ndarray, epsilon_m: float,
@@ -734,7 +814,10 @@ class ModelStatus:
     (model discarded), "moving" (model discarded, no growth), "missed" (no
     snapshot), "frozen" (classified; model retained as is). ``dropped``
     counts model snapshots found incompatible with this scan; ``changed`` is
-    true when the model's snapshots or their points changed.
+    true when the model's snapshots or their points changed; ``grew`` when
+    the model filled a bearing bucket it did not fill before the frame
+    (completing it is filling the last one), the moment categorization
+    looks at it again.
     """
 
     track_id: int
@@ -746,6 +829,7 @@ class ModelStatus:
     changed: bool
     dropped: int = 0
     category: int | None = None
+    grew: bool = False
 
     @property
     def n_snapshots(self) -> int:
@@ -766,7 +850,8 @@ class _Track:
     category: int | None = None
     frozen: bool = False
     uncertain: bool = False
-    dirty: bool = False
+    unaligned: int = 0  # snapshots added since the model was last aligned
+    realign: bool = False  # SLAM moved snapshots relative to each other since then
     pairs: dict[tuple[int, int], PairLink] = field(default_factory=dict)
 
 
@@ -781,6 +866,14 @@ class ImageDescription:
     A tracker's model is released only when ``TrackingStep.ended`` lists it.
     ``no_return_free_m`` is how far a no-return beam counts as free
     (the grid's ``max_range_clear_m`` is the natural value).
+
+    The costly work is event-driven. A model is aligned (pairwise ICP of new
+    bearing neighbours, then the small graph) only when it gains a bearing
+    bucket, when ``align_after_snapshots`` snapshots were added since its last
+    alignment, or when SLAM moved its snapshots relative to each other; in
+    between, new snapshots sit at their SLAM pose and a re-projected snapshot
+    keeps its correction. Pair links survive re-projection when the two
+    snapshots' relative pose did not change.
     """
 
     def __init__(self, cfg: ShapeConfig, poses: PoseLookup | None = None, *, no_return_free_m: float = 8.0) -> None:
@@ -794,6 +887,7 @@ class ImageDescription:
         self._kf_memo: dict[int, np.ndarray] = {}
         fallback = [FALLBACK_SIGMA_XY_M, FALLBACK_SIGMA_XY_M, math.radians(FALLBACK_SIGMA_THETA_DEG)]
         self._fallback_cov = np.diag(np.square(fallback))
+        self.alignments = 0  # graph alignments run (for profiling)
 
     # --------------------------------------------------------- projection
     def _sensor_covariance(self, key: int, relative: Pose) -> np.ndarray | None:
@@ -813,15 +907,26 @@ class ImageDescription:
         ad = _g(relative).inverse().AdjointMap()
         return ad @ cov @ ad.T
 
+    def _uses_slam(self, snap: Snapshot) -> bool:
+        return self.cfg.align_with_slam and self.poses is not None and snap.key >= 0
+
     def _slam_pose(self, snap: Snapshot) -> tuple[Pose, np.ndarray, np.ndarray, float] | None:
         """(sensor pose, prior covariance, sensor-frame points, positional
         variance at the snapshot) from SLAM, if usable."""
-        if not self.cfg.align_with_slam or self.poses is None or snap.key < 0:
+        if not self._uses_slam(snap):
             return None
-        pose = self.poses.keyframe_pose(snap.key).compose(snap.relative)
+        pose = Pose.from_array(self._keyframe(snap.key)).compose(snap.relative)
         cov = self._sensor_covariance(snap.key, snap.relative)
         var = 0.0 if cov is None else float(np.trace(point_covariance(pose, cov, snap.centre)[:2, :2]) / 2.0)
         return pose, (self._fallback_cov if cov is None else cov), np.asarray(snap.points_sensor, dtype=np.float64), var
+
+    def _map_points(self, snap: Snapshot) -> np.ndarray:
+        """The snapshot's points as a model would hold them, without the
+        covariance work of a full entry (enough for the moved test)."""
+        if not self._uses_slam(snap):
+            return np.asarray(snap.points, dtype=np.float64)
+        pose = Pose.from_array(self._keyframe(snap.key)).compose(snap.relative)
+        return pose.transform(np.asarray(snap.points_sensor, dtype=np.float64))
 
     def _entry(self, snap: Snapshot) -> ModelSnapshot:
         slam = self._slam_pose(snap)
@@ -849,44 +954,59 @@ class ImageDescription:
         """Re-project snapshots whose SLAM keyframe moved (e.g. a loop closure).
 
         The check is one vectorized composition keyframe ∘ relative for all
-        snapshots of the model; only the moved ones are re-projected.
+        snapshots of the model; only the moved ones are re-projected. Pair
+        links whose two snapshots no longer sit as they did are forgotten,
+        and the model is then due for re-alignment.
         """
         if not self.cfg.align_with_slam or self.poses is None:
             return
-        entries = [e for e in tr.model.entries if e.snapshot.key >= 0]
-        if not entries:
+        model = tr.model
+        keys, rel, old = model.pose_arrays()
+        slam = np.flatnonzero(keys >= 0)
+        if not len(slam):
             return
-        kf = np.array([self._keyframe(e.snapshot.key) for e in entries])
-        rel = np.array([e.snapshot.relative.as_array() for e in entries])
-        old = np.array([e.pose.as_array() for e in entries])
+        kf = np.array([self._keyframe(int(k)) for k in keys[slam]])
+        rel, old = rel[slam], old[slam]
         c, s = np.cos(kf[:, 2]), np.sin(kf[:, 2])
         now = np.column_stack((kf[:, 0] + c * rel[:, 0] - s * rel[:, 1], kf[:, 1] + s * rel[:, 0] + c * rel[:, 1],
                                kf[:, 2] + rel[:, 2]))
         moved_xy = np.hypot(now[:, 0] - old[:, 0], now[:, 1] - old[:, 1]) > POSE_EPS_M
         moved_th = np.abs(wrap_angle(now[:, 2] - old[:, 2])) > POSE_EPS_RAD
-        moved = [entries[i] for i in np.flatnonzero(moved_xy | moved_th)]
+        moved = [model.entries[i] for i in slam[np.flatnonzero(moved_xy | moved_th)]]
+        if not moved:
+            return
         for e in moved:
             pose, cov, _, var = self._slam_pose(e.snapshot)
             e.reproject(pose, cov, var)
-        if moved:
-            gone = {e.uid for e in moved}
-            tr.pairs = {k: v for k, v in tr.pairs.items() if k[0] not in gone and k[1] not in gone}
-            tr.model.changed()
-            tr.dirty = True
+        gone = {e.uid for e in moved}
+        by_uid = {e.uid: e for e in model.entries}
+        kept = {}
+        for k, link in tr.pairs.items():
+            if (k[0] not in gone and k[1] not in gone) or link.still_valid(by_uid[k[0]], by_uid[k[1]]):
+                kept[k] = link
+        if len(kept) < len(tr.pairs):
+            tr.realign = True
+        tr.pairs = kept
+        model.changed()
 
     def _align(self, tr: _Track) -> None:
         model = tr.model
-        if not self.cfg.align_with_slam or len(model) < 2:
-            for e in model.entries:
-                e.points, e.aligned = e.slam_points, None
-        else:
-            live = {e.uid for e in model.entries}
-            tr.pairs = {k: v for k, v in tr.pairs.items() if k[0] in live and k[1] in live}
-            poses = align_snapshots(model.entries, model.bearings(), self.cfg.epsilon_m, tr.pairs)
-            for e, p in zip(model.entries, poses, strict=True):
-                e.points, e.aligned = p.transform(e.local), p
+        live = {e.uid for e in model.entries}
+        tr.pairs = {k: v for k, v in tr.pairs.items() if k[0] in live and k[1] in live}
+        poses = align_snapshots(model.entries, model.bearings(), self.cfg.epsilon_m, tr.pairs)
+        for e, p in zip(model.entries, poses, strict=True):
+            e.place(p)
+        self.alignments += 1
         model.changed()
-        tr.dirty = False
+        tr.unaligned = 0
+        tr.realign = False
+
+    def _due_for_alignment(self, tr: _Track, gained_bucket: bool) -> bool:
+        if not self.cfg.align_with_slam or len(tr.model) < 2:
+            return False
+        if tr.realign:
+            return True
+        return tr.unaligned > 0 and (gained_bucket or tr.unaligned >= self.cfg.align_after_snapshots)
 
     # ----------------------------------------------------------- the step
     def _discard(self, tr: _Track) -> None:
@@ -894,6 +1014,8 @@ class ImageDescription:
             tr.model.clear()
             tr.pairs.clear()
         tr.uncertain = False
+        tr.unaligned = 0
+        tr.realign = False
 
     def _prune(self, tr: _Track) -> None:
         """Over the limit: drop the oldest snapshot of the most crowded bearing bucket."""
@@ -906,58 +1028,78 @@ class ImageDescription:
             drop[victim] = True
             model.remove(drop)
 
-    def _observe(self, tr: _Track, snap: Snapshot) -> tuple[str, ModelSnapshot]:
-        entry = self._entry(snap)
-        prev, tr.prev = tr.prev, entry.slam_points
-        if prev is not None and d_D(entry.slam_points, prev, self.cfg.epsilon_m) > self.cfg.delta_M:
+    def _observe(self, tr: _Track, snap: Snapshot) -> tuple[str, ModelSnapshot | np.ndarray]:
+        """Moved / not distinctive / added; returns the event and the new
+        entry (added) or the snapshot's map points (otherwise)."""
+        points = self._map_points(snap)
+        prev, tr.prev = tr.prev, points
+        if prev is not None and d_D(points, prev, self.cfg.epsilon_m) > self.cfg.delta_M:
             self._discard(tr)
-            return "moved", entry
+            return "moved", points
         model = tr.model
-        seen_bearing = len(model) and model.bucket_counts()[model.bucket_of(entry.viewpoint)] > 0
-        if seen_bearing and not model.is_distinctive(entry.points, self.cfg.epsilon_m, self.cfg.delta_N):
-            return "not_distinctive", entry
+        seen_bearing = len(model) and model.bucket_counts()[model.bucket_of(snap.viewpoint)] > 0
+        if seen_bearing and not model.is_distinctive(points, self.cfg.epsilon_m, self.cfg.delta_N):
+            return "not_distinctive", points
+        entry = self._entry(snap)
+        if self.cfg.align_with_slam:
+            # Until the model is next aligned, the newest snapshot takes the
+            # map-frame correction of the latest aligned one: the graph may
+            # have shifted the whole model, and SLAM's error changes slowly.
+            for e in reversed(model.entries):
+                if e.aligned is not None:
+                    entry.place(e.aligned.compose(e.pose.inverse()).compose(entry.pose), refined=False)
+                    break
         model.add(entry)
         self._prune(tr)
-        tr.dirty = True
+        tr.unaligned += 1
         tr.uncertain = False
         return "added", entry
 
-    def _scan_correction(self, tr: _Track, event: str, entry: ModelSnapshot | None) -> Pose | None:
+    def _scan_correction(self, tr: _Track, event: str, seen: ModelSnapshot | np.ndarray | None) -> Pose | None:
         """How far this frame's scan sits from the model: T with T∘P = the pose
         at which the frame's snapshot agrees with the model.
 
         The free-space test compares old snapshots with the current scan, so
         the scan's own pose error counts as much as theirs; with alignment on
-        it is taken out. A just-added snapshot was refined by the graph; any
-        other is registered to the model by ICP.
+        it is taken out. A just-added snapshot refined by the graph says it
+        directly; any other is registered to the model (a just-added one to
+        the rest of it) by ICP.
         """
-        if not self.cfg.align_with_slam or entry is None or not len(tr.model):
-            return None
-        if event == "added":
-            return None if entry.aligned is None else entry.aligned.compose(entry.pose.inverse())
-        if event != "not_distinctive":
+        if not self.cfg.align_with_slam or seen is None or not len(tr.model):
             return None
         model = tr.model
-        res = icp_point_to_line(entry.slam_points, model.groups.points, self.cfg.epsilon_m, model.groups.tree,
+        if event == "added":
+            entry = seen
+            if entry.refined:
+                return entry.aligned.compose(entry.pose.inverse())
+            others = [e.points for e in model.entries if e is not entry]
+            if not others:
+                return None
+            res = icp_point_to_line(entry.slam_points, np.concatenate(others), self.cfg.epsilon_m)
+            return res.correction if res.ok else None
+        if event != "not_distinctive":
+            return None
+        res = icp_point_to_line(seen, model.groups.points, self.cfg.epsilon_m, model.groups.tree,
                                 model.groups.normals())
         return res.correction if res.ok else None
 
     def _seen_through_fraction(self, tr: _Track, free: FreeSpace, scan: LocalizedScan,
                                scan_cov: np.ndarray | None, correction: Pose | None) -> np.ndarray:
-        groups = tr.model.groups
+        model = tr.model
+        groups = model.groups
         pts = groups.points
         if correction is not None:
             # Testing T⁻¹·p against the scan at P is testing p against it at T∘P.
             pts = correction.inverse().transform(pts)
-        var = np.array([e.position_var_m2 for e in tr.model.entries])
+        var = model.position_variances()
         if scan_cov is not None:
-            at = groups.points.mean(axis=0)
+            at = model.mean_point()
             var = var + float(np.trace(point_covariance(scan.pose, scan_cov, at)[:2, :2]) / 2.0)
-        margin = np.repeat(self.cfg.epsilon_m + 2.0 * np.sqrt(var), groups.sizes)
+        margin = (self.cfg.epsilon_m + 2.0 * np.sqrt(var))[groups.labels]
         return groups.group_means(free.seen_through(pts, margin).astype(np.float64))
 
     def _drop_incompatible(self, tr: _Track, free: FreeSpace, scan: LocalizedScan, scan_cov: np.ndarray | None,
-                           event: str, entry: ModelSnapshot | None) -> int:
+                           event: str, seen: ModelSnapshot | np.ndarray | None) -> int:
         """Drop model snapshots the scan sees through in more than δ_N of their points.
 
         δ_N is the fraction of unexplained points that makes a snapshot
@@ -970,16 +1112,16 @@ class ImageDescription:
         misalignment to the model is taken out before anything is dropped
         (:meth:`_scan_correction`; ICP only runs when something would go).
         """
-        correction = self._scan_correction(tr, event, entry) if event == "added" else None
+        aligned_entry = event == "added" and seen.refined
+        correction = self._scan_correction(tr, event, seen) if aligned_entry else None
         frac = self._seen_through_fraction(tr, free, scan, scan_cov, correction)
-        if np.any(frac > self.cfg.delta_N) and event == "not_distinctive":
-            correction = self._scan_correction(tr, event, entry)
+        if np.any(frac > self.cfg.delta_N) and not aligned_entry and event in ("added", "not_distinctive"):
+            correction = self._scan_correction(tr, event, seen)
             if correction is not None:
                 frac = self._seen_through_fraction(tr, free, scan, scan_cov, correction)
         drop = frac > self.cfg.delta_N
         if drop.any():
             tr.model.remove(drop)
-            tr.dirty = True
             tr.uncertain = False
         return int(drop.sum())
 
@@ -1013,38 +1155,34 @@ class ImageDescription:
             tr = self._tracks.get(obs.track_id)
             if tr is None:
                 tr = self._tracks[obs.track_id] = _Track(ShapeModel(self.cfg.pose_buckets))
-            before = [e.uid for e in tr.model.entries]
-            dropped, changed, entry = 0, False, None
+            model = tr.model
+            version, filled = model.version, model.buckets_filled if len(model) else 0
+            dropped, seen = 0, None
+            if tr.frozen or not obs.moving:
+                self._refresh_poses(tr)
             if tr.frozen:
                 # Frozen, but still re-projected when SLAM moves its keyframes.
                 event = "frozen"
-                self._refresh_poses(tr)
-                if tr.dirty:
-                    changed = True
+                if self._due_for_alignment(tr, False):
                     self._align(tr)
             else:
-                self._refresh_poses(tr)
                 if obs.moving:
                     self._discard(tr)
                     if obs.snapshot is not None:
-                        tr.prev = self._entry(obs.snapshot).slam_points
+                        tr.prev = self._map_points(obs.snapshot)
                     event = "moving"
                 elif obs.snapshot is None:
                     event = "missed"
                 else:
-                    event, entry = self._observe(tr, obs.snapshot)
-                if tr.dirty:
-                    changed = True
+                    event, seen = self._observe(tr, obs.snapshot)
+                if self._due_for_alignment(tr, len(model) > 0 and model.buckets_filled > filled):
                     self._align(tr)
-                if len(tr.model):
+                if len(model):
                     if free is None:
                         free = FreeSpace(scan, self.no_return_free_m)
                         scan_cov = self._sensor_covariance(scan.key, scan.relative)
-                    dropped = self._drop_incompatible(tr, free, scan, scan_cov, event, entry)
-                    if tr.dirty:
-                        self._align(tr)
-            changed = changed or before != [e.uid for e in tr.model.entries]
-            model = tr.model
+                    dropped = self._drop_incompatible(tr, free, scan, scan_cov, event, seen)
+            filled_now = model.buckets_filled if len(model) else 0
             out[obs.track_id] = ModelStatus(
                 track_id=obs.track_id,
                 state=self._state(tr, obs.moving),
@@ -1052,9 +1190,10 @@ class ImageDescription:
                 snapshots=model.snapshot_points(),
                 bucket_counts=tuple(int(c) for c in model.bucket_counts()) if len(model) else (0,) * model.pose_buckets,
                 complete=bool(len(model) and model.complete),
-                changed=changed,
+                changed=model.version != version,
                 dropped=dropped,
                 category=tr.category,
+                grew=filled_now > filled,
             )
         return out
 
@@ -1074,6 +1213,13 @@ class ImageDescription:
             tr.frozen, tr.category, tr.uncertain = True, int(category), False
         elif status == "uncertain":
             tr.uncertain = True
+
+    def standard_image(self, track_id: int):
+        """A live tracker's model as a standard shape image (cached until it changes)."""
+        tr = self._tracks.get(track_id)
+        if tr is None:
+            raise KeyError(f"standard_image: no live tracker {track_id}")
+        return tr.model.standard_image(self.cfg.entropy_bins_m)
 
     def category_of(self, track_id: int) -> int | None:
         """The category a tracker was classified as (kept after it ends), else None."""
