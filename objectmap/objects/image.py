@@ -105,36 +105,37 @@ def primary_axis_rotation(points: np.ndarray, bin_m: float) -> float:
 
 
 # --------------------------------------------------- minimum enclosing circle
-def _circle_two(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
-    c = 0.5 * (a + b)
-    return c, float(0.5 * np.hypot(*(a - b)))
+# Welzl's loops run over the few hull vertices, one point at a time: plain
+# floats are several times faster there than numpy calls on tiny slices.
+def _circle_two(a: tuple[float, float], b: tuple[float, float]) -> tuple[float, float, float]:
+    return 0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * math.hypot(a[0] - b[0], a[1] - b[1])
 
 
-def _circle_three(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, float]:
+def _circle_three(a, b, c) -> tuple[float, float, float]:
     """Circumcircle; for (nearly) collinear points, the circle on the farthest pair."""
-    bx, by = b - a
-    cx, cy = c - a
+    bx, by = b[0] - a[0], b[1] - a[1]
+    cx, cy = c[0] - a[0], c[1] - a[1]
     d = 2.0 * (bx * cy - by * cx)
-    scale = max(bx * bx + by * by, cx * cx + cy * cy)
-    if abs(d) <= 1e-12 * max(scale, 1e-300):
-        pairs = [(a, b), (a, c), (b, c)]
-        return max((_circle_two(p, q) for p, q in pairs), key=lambda cr: cr[1])
     b2, c2 = bx * bx + by * by, cx * cx + cy * cy
+    if abs(d) <= 1e-12 * max(max(b2, c2), 1e-300):
+        return max((_circle_two(a, b), _circle_two(a, c), _circle_two(b, c)), key=lambda cr: cr[2])
     ux = (cy * b2 - by * c2) / d
     uy = (bx * c2 - cx * b2) / d
-    return a + np.array([ux, uy]), float(math.hypot(ux, uy))
+    return a[0] + ux, a[1] + uy, math.hypot(ux, uy)
 
 
-def _next_outside(p: np.ndarray, start: int, stop: int, centre: np.ndarray, radius: float) -> int:
+def _next_outside(p: list, start: int, stop: int, circle: tuple[float, float, float]) -> int:
     """Index of the first point in p[start:stop] outside the circle, else stop."""
-    if start >= stop:
-        return stop
-    d = np.hypot(p[start:stop, 0] - centre[0], p[start:stop, 1] - centre[1])
-    out = np.flatnonzero(d > radius * (1.0 + 1e-9) + 1e-12)
-    return start + int(out[0]) if len(out) else stop
+    cx, cy, r = circle
+    limit = r * (1.0 + 1e-9) + 1e-12
+    for k in range(start, stop):
+        x, y = p[k]
+        if math.hypot(x - cx, y - cy) > limit:
+            return k
+    return stop
 
 
-def minimum_enclosing_circle(points: np.ndarray) -> tuple[np.ndarray, float]:
+def minimum_enclosing_circle(points: np.ndarray, *, on_hull: bool = False) -> tuple[np.ndarray, float]:
     """Centre and radius of the smallest circle containing every point.
 
     Only convex-hull vertices can lie on that circle, so the hull is taken
@@ -143,40 +144,41 @@ def minimum_enclosing_circle(points: np.ndarray) -> tuple[np.ndarray, float]:
     current circle it must lie on the boundary of the circle of the points
     seen so far, so rebuild that circle with it fixed on the boundary (and,
     one level down, with two points fixed; three fix a circle). In expected
-    linear time. The "find the next point outside" scan is a numpy test over
-    a slice; the shuffle uses a fixed seed so results are reproducible.
+    linear time; the shuffle uses a fixed seed so results are reproducible.
+    ``on_hull``: the points are already the convex-hull vertices.
     """
     p = as_points(points, "points")
     if len(p) == 0:
         raise ValueError("points: the minimum enclosing circle of no points is undefined")
-    if len(p) > 3:
+    if len(p) > 3 and not on_hull:
         try:
             p = p[ConvexHull(p).vertices]
         except QhullError:
             # Collinear (or all equal): the circle on the two extreme points.
             axis = p[int(np.argmax(np.hypot(*(p - p[0]).T)))] - p[0]
             s = p @ axis
-            return _circle_two(p[int(np.argmin(s))], p[int(np.argmax(s))])
-    else:
+            cx, cy, r = _circle_two(tuple(p[int(np.argmin(s))]), tuple(p[int(np.argmax(s))]))
+            return np.array([cx, cy]), float(r)
+    elif len(p) <= 3:
         p = np.unique(p, axis=0)
     if len(p) == 1:
         return p[0].copy(), 0.0
-    p = p[np.random.default_rng(0).permutation(len(p))]
-    n = len(p)
-    centre, radius = p[0].copy(), 0.0
-    i = _next_outside(p, 1, n, centre, radius)
+    pts = [(float(x), float(y)) for x, y in p[np.random.default_rng(0).permutation(len(p))]]
+    n = len(pts)
+    circle = (pts[0][0], pts[0][1], 0.0)
+    i = _next_outside(pts, 1, n, circle)
     while i < n:
-        centre, radius = p[i].copy(), 0.0
-        j = _next_outside(p, 0, i, centre, radius)
+        circle = (pts[i][0], pts[i][1], 0.0)
+        j = _next_outside(pts, 0, i, circle)
         while j < i:
-            centre, radius = _circle_two(p[i], p[j])
-            k = _next_outside(p, 0, j, centre, radius)
+            circle = _circle_two(pts[i], pts[j])
+            k = _next_outside(pts, 0, j, circle)
             while k < j:
-                centre, radius = _circle_three(p[i], p[j], p[k])
-                k = _next_outside(p, k + 1, j, centre, radius)
-            j = _next_outside(p, j + 1, i, centre, radius)
-        i = _next_outside(p, i + 1, n, centre, radius)
-    return np.asarray(centre, dtype=np.float64), float(radius)
+                circle = _circle_three(pts[i], pts[j], pts[k])
+                k = _next_outside(pts, k + 1, j, circle)
+            j = _next_outside(pts, j + 1, i, circle)
+        i = _next_outside(pts, i + 1, n, circle)
+    return np.array(circle[:2], dtype=np.float64), float(circle[2])
 
 
 # ------------------------------------------------------------ the image type

@@ -130,11 +130,13 @@ class PointGroups:
     source side at once; the saturation at ε lets each search stop at ε.
     """
 
-    def __init__(self, groups: Sequence[np.ndarray]) -> None:
-        arrays = [as_points(g, f"group {k}") for k, g in enumerate(groups)]
-        for k, g in enumerate(arrays):
-            if len(g) == 0:
-                raise ValueError(f"PointGroups: group {k} has no points")
+    def __init__(self, groups: Sequence[np.ndarray], *, checked: bool = False) -> None:
+        # `checked`: the caller guarantees float (n, 2), finite, non-empty arrays.
+        arrays = list(groups) if checked else [as_points(g, f"group {k}") for k, g in enumerate(groups)]
+        if not checked:
+            for k, g in enumerate(arrays):
+                if len(g) == 0:
+                    raise ValueError(f"PointGroups: group {k} has no points")
         self.groups = arrays
         self.sizes = np.array([len(g) for g in arrays], dtype=np.int64)
         self.starts = np.concatenate(([0], np.cumsum(self.sizes)[:-1])).astype(np.int64)
@@ -198,7 +200,7 @@ def d_D_to_union(a: PointGroups, b: np.ndarray | PointGroups, epsilon_m: float) 
     return a.group_means(_saturated(tree, a.points, epsilon_m))
 
 
-def d_D_to_each(new: np.ndarray, model: PointGroups, epsilon_m: float) -> np.ndarray:
+def d_D_to_each(new: np.ndarray, model: PointGroups, epsilon_m: float, new_tree: cKDTree | None = None) -> np.ndarray:
     """(d_D(new, m_j))_j for every group of `model`, from one range search.
 
     Every pair (new point, model point) closer than ε is found at once; the
@@ -209,7 +211,8 @@ def d_D_to_each(new: np.ndarray, model: PointGroups, epsilon_m: float) -> np.nda
     new = as_points(new, "new")
     if len(new) == 0:
         raise ValueError("d_D: the new snapshot has no points (|S_new| = 0)")
-    pairs = cKDTree(new).sparse_distance_matrix(model.tree, epsilon_m, output_type="ndarray")
+    tree = new_tree if new_tree is not None else cKDTree(new)
+    pairs = tree.sparse_distance_matrix(model.tree, epsilon_m, output_type="ndarray")
     best = np.ones((len(new), model.n_groups))
     np.minimum.at(best, (pairs["i"], model.labels[pairs["j"]]), pairs["v"] / epsilon_m)
     return best.mean(axis=0)
@@ -284,8 +287,9 @@ class FreeSpace:
         r = self._rel
         lo = np.searchsorted(r, rel - half, side="left")
         hi = np.searchsorted(r, rel + half, side="right") - 1
-        lo = np.minimum(lo, np.searchsorted(r, rel, side="right") - 1)
-        hi = np.maximum(hi, np.searchsorted(r, rel, side="left"))
+        at = np.searchsorted(r, rel, side="left")  # first beam at or after the bearing
+        lo = np.minimum(lo, at - 1 + (r[np.minimum(at, len(r) - 1)] == rel))
+        hi = np.maximum(hi, at)
         lo = np.clip(lo, 0, len(r) - 1)
         hi = np.clip(hi, lo, len(r) - 1)
         return (rho > margin) & (self._fan_min(lo, hi) > rho + margin)
@@ -386,9 +390,14 @@ class ShapeModel:
         self.version = 0  # bumped whenever the entries or their points change
         self._groups: PointGroups | None = None
         self._circle: tuple[np.ndarray, float] | None = None
+        self._hull: np.ndarray | None = None
+        self._pending: list[ModelSnapshot] = []
         self._counts: np.ndarray | None = None
         self._image: tuple[int, float, object] | None = None
         self._arrays: tuple | None = None
+        self._var: tuple[int, np.ndarray] | None = None
+        self._keys: tuple[int, tuple[int, ...]] | None = None
+        self.key_poses: dict[int, tuple[float, float, float]] = {}  # keyframe poses at the last re-projection check
         self._mean: tuple[int, np.ndarray] | None = None
 
     def __len__(self) -> int:
@@ -398,6 +407,8 @@ class ShapeModel:
         """Forget cached trees/centre/counts after the entries or their points changed."""
         self._groups = None
         self._circle = None
+        self._hull = None  # model hull vertices (+ `_pending` entries' points), for the centre
+        self._pending: list[ModelSnapshot] = []
         self._counts = None
         self.version += 1
 
@@ -409,16 +420,19 @@ class ShapeModel:
         drifts would move snapshots near a sector edge between buckets and
         make completeness flicker.
         """
-        circle = self._circle
+        circle, hull = self._circle, self._hull
         self.entries.append(entry)
         self.changed()
+        if hull is not None:
+            self._pending.append(entry)
+            self._hull = hull
         if circle is not None:
             # The enclosing circle of a superset is the same circle when the
             # new points all lie inside it: only a snapshot poking out of it
             # costs a new one.
             centre, radius = circle
-            hull = entry.hull()
-            if np.all(np.hypot(hull[:, 0] - centre[0], hull[:, 1] - centre[1]) <= radius * (1.0 + 1e-9) + 1e-12):
+            pts = entry.points
+            if np.all(np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1]) <= radius * (1.0 + 1e-9) + 1e-12):
                 self._circle = circle
         v = np.asarray(entry.viewpoint, dtype=np.float64) - self.centre()
         entry.bearing = math.atan2(v[1], v[0])
@@ -434,7 +448,7 @@ class ShapeModel:
     @property
     def groups(self) -> PointGroups:
         if self._groups is None:
-            self._groups = PointGroups([e.points for e in self.entries])
+            self._groups = PointGroups([e.points for e in self.entries], checked=True)
         return self._groups
 
     @property
@@ -458,7 +472,22 @@ class ShapeModel:
         if not self.entries:
             raise ValueError("ShapeModel.centre: the model is empty")
         if self._circle is None:
-            self._circle = minimum_enclosing_circle(np.concatenate([e.hull() for e in self.entries]))
+            if self._hull is None:
+                self._hull = np.concatenate([e.hull() for e in self.entries])
+            elif self._pending:
+                self._hull = np.concatenate([self._hull] + [e.points for e in self._pending])
+            self._pending = []
+            hull = self._hull
+            if len(hull) > 3:
+                try:
+                    hull = hull[ConvexHull(hull).vertices]
+                except QhullError:
+                    hull = None  # degenerate: let the circle handle it
+            if hull is None:
+                self._circle = minimum_enclosing_circle(self._hull)
+            else:
+                self._hull = hull
+                self._circle = minimum_enclosing_circle(hull, on_hull=True)
         return self._circle[0]
 
     def standard_image(self, entropy_bins_m: float):
@@ -488,7 +517,7 @@ class ShapeModel:
             return 1.0
         return float(d_D_to_each(new, self.groups, epsilon_m).min())
 
-    def is_distinctive(self, new: np.ndarray, epsilon_m: float, delta_N: float) -> bool:
+    def is_distinctive(self, new: np.ndarray, epsilon_m: float, delta_N: float, new_tree: cKDTree | None = None) -> bool:
         """d_D(new, m) ≥ δ_N for every model snapshot m?
 
         Two cheap queries decide most cases: the newest snapshot is usually
@@ -505,7 +534,7 @@ class ShapeModel:
         groups = self.groups
         if float(_saturated(groups.tree, new, epsilon_m).mean()) >= delta_N:
             return True
-        return bool(d_D_to_each(new, groups, epsilon_m).min() >= delta_N)
+        return bool(d_D_to_each(new, groups, epsilon_m, new_tree).min() >= delta_N)
 
     def pose_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(keyframe keys, keyframe-relative poses, current sensor poses) of
@@ -519,7 +548,15 @@ class ShapeModel:
 
     def position_variances(self) -> np.ndarray:
         """SLAM's positional variance at each snapshot (0: unknown)."""
-        return np.array([e.position_var_m2 for e in self.entries], dtype=np.float64)
+        if self._var is None or self._var[0] != self.version:
+            self._var = (self.version, np.array([e.position_var_m2 for e in self.entries], dtype=np.float64))
+        return self._var[1]
+
+    def unique_keys(self) -> tuple[int, ...]:
+        """The SLAM keyframes the snapshots hang off (negative: none)."""
+        if self._keys is None or self._keys[0] != self.version:
+            self._keys = (self.version, tuple(sorted({e.snapshot.key for e in self.entries if e.snapshot.key >= 0})))
+        return self._keys[1]
 
     def mean_point(self) -> np.ndarray:
         if self._mean is None or self._mean[0] != self.version:
@@ -847,6 +884,7 @@ class ModelStatus:
 class _Track:
     model: ShapeModel
     prev: np.ndarray | None = None
+    prev_tree: cKDTree | None = None  # KD-tree of `prev`, for next frame's moved test
     category: int | None = None
     frozen: bool = False
     uncertain: bool = False
@@ -915,7 +953,7 @@ class ImageDescription:
         variance at the snapshot) from SLAM, if usable."""
         if not self._uses_slam(snap):
             return None
-        pose = Pose.from_array(self._keyframe(snap.key)).compose(snap.relative)
+        pose = Pose(*self._keyframe_tuple(snap.key)).compose(snap.relative)
         cov = self._sensor_covariance(snap.key, snap.relative)
         var = 0.0 if cov is None else float(np.trace(point_covariance(pose, cov, snap.centre)[:2, :2]) / 2.0)
         return pose, (self._fallback_cov if cov is None else cov), np.asarray(snap.points_sensor, dtype=np.float64), var
@@ -925,7 +963,7 @@ class ImageDescription:
         covariance work of a full entry (enough for the moved test)."""
         if not self._uses_slam(snap):
             return np.asarray(snap.points, dtype=np.float64)
-        pose = Pose.from_array(self._keyframe(snap.key)).compose(snap.relative)
+        pose = Pose(*self._keyframe_tuple(snap.key)).compose(snap.relative)
         return pose.transform(np.asarray(snap.points_sensor, dtype=np.float64))
 
     def _entry(self, snap: Snapshot) -> ModelSnapshot:
@@ -943,11 +981,12 @@ class ImageDescription:
             pts = pose.transform(local)
         return ModelSnapshot(next(self._uids), snap, pose, local, pts, cov, pts, var)
 
-    def _keyframe(self, key: int) -> np.ndarray:
+    def _keyframe_tuple(self, key: int) -> tuple[float, float, float]:
         """keyframe_pose(key) as (x, y, θ), asked of SLAM once per frame."""
         got = self._kf_memo.get(key)
         if got is None:
-            got = self._kf_memo[key] = self.poses.keyframe_pose(key).as_array()
+            p = self.poses.keyframe_pose(key)
+            got = self._kf_memo[key] = (p.x, p.y, p.theta)
         return got
 
     def _refresh_poses(self, tr: _Track) -> None:
@@ -961,11 +1000,20 @@ class ImageDescription:
         if not self.cfg.align_with_slam or self.poses is None:
             return
         model = tr.model
+        seen = model.key_poses
+        stale = False
+        for k in model.unique_keys():
+            now = self._keyframe_tuple(k)
+            if seen.get(k) != now:
+                seen[k] = now
+                stale = True
+        if not stale:
+            return
         keys, rel, old = model.pose_arrays()
         slam = np.flatnonzero(keys >= 0)
         if not len(slam):
             return
-        kf = np.array([self._keyframe(int(k)) for k in keys[slam]])
+        kf = np.array([self._keyframe_tuple(int(k)) for k in keys[slam]])
         rel, old = rel[slam], old[slam]
         c, s = np.cos(kf[:, 2]), np.sin(kf[:, 2])
         now = np.column_stack((kf[:, 0] + c * rel[:, 0] - s * rel[:, 1], kf[:, 1] + s * rel[:, 0] + c * rel[:, 1],
@@ -1032,15 +1080,20 @@ class ImageDescription:
         """Moved / not distinctive / added; returns the event and the new
         entry (added) or the snapshot's map points (otherwise)."""
         points = self._map_points(snap)
-        prev, tr.prev = tr.prev, points
-        if prev is not None and d_D(points, prev, self.cfg.epsilon_m) > self.cfg.delta_M:
+        if len(points) == 0:
+            raise ValueError("d_D: the new snapshot has no points (|S_new| = 0)")
+        prev_tree = tr.prev_tree
+        tree = cKDTree(points)
+        tr.prev, tr.prev_tree = points, tree
+        if prev_tree is not None and _saturated(prev_tree, points, self.cfg.epsilon_m).mean() > self.cfg.delta_M:
             self._discard(tr)
             return "moved", points
         model = tr.model
         seen_bearing = len(model) and model.bucket_counts()[model.bucket_of(snap.viewpoint)] > 0
-        if seen_bearing and not model.is_distinctive(points, self.cfg.epsilon_m, self.cfg.delta_N):
+        if seen_bearing and not model.is_distinctive(points, self.cfg.epsilon_m, self.cfg.delta_N, tree):
             return "not_distinctive", points
         entry = self._entry(snap)
+        entry._tree = entry._points_tree = tree  # the same points, until placed elsewhere
         if self.cfg.align_with_slam:
             # Until the model is next aligned, the newest snapshot takes the
             # map-frame correction of the latest aligned one: the graph may
@@ -1093,10 +1146,13 @@ class ImageDescription:
             pts = correction.inverse().transform(pts)
         var = model.position_variances()
         if scan_cov is not None:
-            at = model.mean_point()
-            var = var + float(np.trace(point_covariance(scan.pose, scan_cov, at)[:2, :2]) / 2.0)
+            var = var + self._scan_position_var(scan, scan_cov, model.mean_point())
         margin = (self.cfg.epsilon_m + 2.0 * np.sqrt(var))[groups.labels]
         return groups.group_means(free.seen_through(pts, margin).astype(np.float64))
+
+    @staticmethod
+    def _scan_position_var(scan: LocalizedScan, scan_cov: np.ndarray, at: np.ndarray) -> float:
+        return float(np.trace(point_covariance(scan.pose, scan_cov, at)[:2, :2]) / 2.0)
 
     def _drop_incompatible(self, tr: _Track, free: FreeSpace, scan: LocalizedScan, scan_cov: np.ndarray | None,
                            event: str, seen: ModelSnapshot | np.ndarray | None) -> int:
@@ -1170,6 +1226,7 @@ class ImageDescription:
                     self._discard(tr)
                     if obs.snapshot is not None:
                         tr.prev = self._map_points(obs.snapshot)
+                        tr.prev_tree = cKDTree(tr.prev) if len(tr.prev) else None
                     event = "moving"
                 elif obs.snapshot is None:
                     event = "missed"
