@@ -15,18 +15,11 @@ from synthetic import box_segments, simulate_scan
 from objectmap.config import CategorizationConfig, ShapeConfig
 from objectmap.objects.categorization import CategoryLibrary
 from objectmap.objects.image import standard_shape_image
-from objectmap.objects.shape import (
-    FreeSpace,
-    ImageDescription,
-    PointGroups,
-    ShapeModel,
-    align_snapshots,
-    d_D,
-    d_D_table,
-    d_D_to_each,
-    d_D_to_union,
-    icp_point_to_line,
-)
+from objectmap.objects.alignment import align_snapshots, icp_point_to_line
+from objectmap.objects.dissimilarity import PointGroups, d_D, d_D_table, d_D_to_each, d_D_to_union
+from objectmap.objects.freespace import FreeSpace
+from objectmap.objects.shape import ImageDescription
+from objectmap.objects.shape_model import ShapeModel
 from objectmap.types import LocalizedScan, Pose, ReadingLabel, Scan, Snapshot, TrackingStep, TrackObservation
 
 EPS = 0.1
@@ -385,3 +378,93 @@ def test_scripted_scene_complete_models_become_categories():
     mid = classify(box_segments(0, 0, 0.44, 0.44), (0, 0), seed=4)
     assert mid.status == "uncertain" and mid.category is None and set(mid.candidates) == {0, 2}
     assert [c.members for c in lib.categories] == [(0, 1), (2,), (3,)]
+
+
+# ------------------------------------------------- event-driven shape work
+def _circle_with_slam(n=36, seed=12, cfg=None):
+    """A box circled once with SLAM poses carrying small errors (one keyframe per frame)."""
+    sigma = np.array([0.01, 0.01, math.radians(0.5)])
+    rng = np.random.default_rng(seed)
+    look = Lookup(cov=np.diag(sigma**2))
+    stage = ImageDescription(cfg or ShapeConfig(), look)
+    segs = box_segments(0, 0, 0.5, 0.3, angle_deg=17)
+    statuses = []
+    for k in range(n):
+        true = around((0, 0), 2 * math.pi * k / n)
+        believed = true.compose(Pose.from_array(rng.normal(0.0, sigma)))
+        look.poses[k] = believed
+        ls, s = observe(segs, true, k, rng, believed=believed, key=k)
+        statuses.append(step(stage, 1, s, ls, k)[1])
+    return stage, look, statuses
+
+
+def test_models_are_aligned_when_they_fill_a_bucket_not_on_every_snapshot():
+    stage, _, statuses = _circle_with_slam()
+    added = sum(st.event == "added" for st in statuses)
+    assert statuses[-1].complete and added > 6
+    # Aligned at each new bucket (six) and after every few snapshots, never per snapshot.
+    assert 6 <= stage.alignments < added
+    filled = [0] + [st.buckets_filled for st in statuses]
+    assert [st.grew for st in statuses] == [b > a for a, b in zip(filled, filled[1:])]
+    # A frame that filled a bucket hands categorization a fully aligned model.
+    model = stage.model(1)
+    for k in [i for i, st in enumerate(statuses) if st.grew and st.n_snapshots > 1][-1:]:
+        assert statuses[k].changed
+    assert all(e.aligned is not None for e in model.entries)
+
+
+def test_pair_links_survive_a_rigid_move_and_are_redone_when_one_snapshot_moves():
+    stage, look, statuses = _circle_with_slam()
+    tr = stage._tracks[1]
+    links = dict(tr.pairs)
+    assert links
+    before = stage.model(1).points().copy()
+    count = stage.alignments
+    # A loop closure that moves every keyframe by the same rigid motion.
+    shift = Pose(0.3, -0.2, 0.05)
+    for k in list(look.poses):
+        look.poses[k] = shift.compose(look.poses[k])
+    view = around((0, 0), 0.0)
+    ls, _ = observe(box_segments(0, 0, 0.5, 0.3, angle_deg=17), view, 99, np.random.default_rng(0),
+                    believed=shift.compose(view))
+    st = step(stage, 1, None, ls, 99)[1]
+    assert st.changed and stage.alignments == count
+    assert all(tr.pairs[k] is v for k, v in links.items() if k in tr.pairs) and len(tr.pairs) == len(links)
+    np.testing.assert_allclose(stage.model(1).points(), shift.transform(before), atol=1e-9)
+    # One keyframe alone moves 5 cm: its links are measured again, the model re-aligned.
+    key = stage.model(1).entries[0].snapshot.key
+    look.poses[key] = Pose(look.poses[key].x + 0.05, look.poses[key].y, look.poses[key].theta)
+    step(stage, 1, None, ls, 100)
+    assert stage.alignments == count + 1
+    uid = stage.model(1).entries[0].uid
+    assert all(tr.pairs[k] is not links.get(k) for k in tr.pairs if uid in k)
+
+
+def test_standard_image_is_cached_until_the_model_changes():
+    stage, _, _ = _circle_with_slam(n=12)
+    model = stage.model(1)
+    image = stage.standard_image(1)
+    assert stage.standard_image(1) is image
+    np.testing.assert_allclose(image.points(), standard_shape_image(model.snapshot_points()).points())
+    model.remove(np.eye(len(model), dtype=bool)[0])
+    assert stage.standard_image(1) is not image
+    with pytest.raises(KeyError, match="no live tracker 5"):
+        stage.standard_image(5)
+
+
+def test_incremental_centre_is_the_minimum_enclosing_circle():
+    from objectmap.objects.image import minimum_enclosing_circle
+
+    stage, _, _ = _circle_with_slam(n=18, cfg=ShapeConfig(align_with_slam=False))
+    model = stage.model(1)
+    centre, _ = minimum_enclosing_circle(model.points())
+    np.testing.assert_allclose(model.centre(), centre, atol=1e-9)
+
+
+def test_public_names_of_the_split_modules_are_importable_from_shape():
+    from objectmap.objects import alignment, dissimilarity, freespace, shape, shape_model
+
+    homes = (alignment, dissimilarity, freespace, shape_model)
+    for name in shape.__all__:
+        obj = getattr(shape, name)
+        assert any(getattr(m, name, None) is obj for m in homes) or obj.__module__ == shape.__name__

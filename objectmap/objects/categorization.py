@@ -44,7 +44,7 @@ from scipy.spatial import cKDTree
 from objectmap.config import CategorizationConfig
 from objectmap.io.atomic import write_json
 from objectmap.objects.image import StandardImage
-from objectmap.objects.shape import PointGroups, d_D_table, d_D_to_union
+from objectmap.objects.dissimilarity import PointGroups, d_D_table, d_D_to_union
 
 FORMAT_NAME = "objectmap-categories"
 FORMAT_VERSION = 1
