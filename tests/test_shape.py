@@ -462,9 +462,13 @@ def test_incremental_centre_is_the_minimum_enclosing_circle():
 
 
 def test_public_names_of_the_split_modules_are_importable_from_shape():
+    from objectmap import geometry
     from objectmap.objects import alignment, dissimilarity, freespace, shape, shape_model
 
-    homes = (alignment, dissimilarity, freespace, shape_model)
+    homes = (geometry, alignment, dissimilarity, freespace, shape_model)
     for name in shape.__all__:
         obj = getattr(shape, name)
-        assert any(getattr(m, name, None) is obj for m in homes) or obj.__module__ == shape.__name__
+        defined_here = getattr(obj, "__module__", None) == shape.__name__
+        # Otherwise the very object of a split module (surface_normals is geometry.pca_normals).
+        assert defined_here or any(v is obj for m in homes for v in vars(m).values()), name
+    assert shape.surface_normals is geometry.pca_normals and shape.d_D is dissimilarity.d_D

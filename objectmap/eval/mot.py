@@ -40,13 +40,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from objectmap.geometry import readonly
+
 GATE_M = 0.75
-
-
-def _ro(a, dtype) -> np.ndarray:
-    a = np.array(a, dtype=dtype)
-    a.flags.writeable = False
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,8 +58,8 @@ class MOTFrame:
 
     def __post_init__(self) -> None:
         for ids, xy, side in (("gt_ids", "gt_xy", "ground truth"), ("hyp_ids", "hyp_xy", "hypotheses")):
-            i = _ro(getattr(self, ids), np.int64).reshape(-1)
-            p = _ro(np.asarray(getattr(self, xy), dtype=np.float64).reshape(-1, 2), np.float64)
+            i = readonly(getattr(self, ids), np.int64).reshape(-1)
+            p = readonly(np.asarray(getattr(self, xy), dtype=np.float64).reshape(-1, 2), np.float64)
             if len(i) != len(p):
                 raise ValueError(f"MOT frame at {self.stamp}: {side} has {len(i)} ids but {len(p)} positions")
             if len(np.unique(i)) != len(i):
@@ -195,6 +191,6 @@ def clear_mot(
         mota=1.0 - (misses + fps + switches) / annotations if annotations else math.nan,
         motp_m=float(dist.mean()) if n_match else math.nan,
         gate_m=float(gate_m),
-        distances_m=_ro(dist, np.float64),
+        distances_m=readonly(dist, np.float64),
         extra=dict(extra or {}),
     )

@@ -38,11 +38,11 @@ import numpy as np
 from objectmap.eval.trajectory import (
     _as_poses,
     _as_stamps,
-    _readonly,
     nearest_stamps,
     read_tum,
     relative_poses,
 )
+from objectmap.geometry import readonly
 from objectmap.io.table import number_rows
 from objectmap.types import wrap_angle
 
@@ -64,7 +64,7 @@ class Relations:
         t1 = _as_stamps(self.t1, len(deltas), f"{self.source}: t1")
         t2 = _as_stamps(self.t2, len(deltas), f"{self.source}: t2")
         for name, value in (("t1", t1), ("t2", t2), ("deltas", deltas)):
-            object.__setattr__(self, name, _readonly(value))
+            object.__setattr__(self, name, readonly(value))
 
     def __len__(self) -> int:
         return len(self.deltas)
@@ -178,9 +178,9 @@ def relation_errors(
         rot_sq_mean_deg2=float(r2.mean()),
         rot_sq_std_deg2=float(r2.std()),
         rot_max_deg=float(r.max()),
-        used=_readonly(used, np.int64),
-        trans_errors_m=_readonly(t),
-        rot_errors_deg=_readonly(r),
+        used=readonly(used, np.int64),
+        trans_errors_m=readonly(t),
+        rot_errors_deg=readonly(r),
     )
 
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from objectmap.errors import InputError
 from objectmap.eval.trajectory import ATEResult, absolute_trajectory_error
+from objectmap.geometry import readonly
 from objectmap.types import Pose
 
 #: Tracker states from which the shape model is complete (paper §Image Description).
@@ -37,10 +38,8 @@ class RunFileError(InputError):
     """A run folder that lacks a file evaluation needs, or holds a malformed one."""
 
 
-def _ro(a: np.ndarray) -> np.ndarray:
-    a = np.asarray(a)
-    a.flags.writeable = False
-    return a
+def _frozen(a: np.ndarray) -> np.ndarray:
+    return readonly(a, None, copy=False)  # freshly built here: freeze in place
 
 
 def run_file(run_dir: str | Path, name: str) -> Path:
@@ -81,7 +80,7 @@ class TrackRows:
 
     def transformed(self, T: Pose) -> TrackRows:
         """The same rows with positions mapped by ``T`` (e.g. map → world)."""
-        return TrackRows(self.stamps, self.poses, self.scan, self.track_id, _ro(T.transform(self.xy)),
+        return TrackRows(self.stamps, self.poses, self.scan, self.track_id, _frozen(T.transform(self.xy)),
                          self.moving, self.state, self.category)
 
 
@@ -133,14 +132,14 @@ def read_tracks(path: str | Path) -> TrackRows:
             stamps.append(stamp)
             poses.append(pose)
     return TrackRows(
-        stamps=_ro(np.array(stamps, dtype=np.float64)),
-        poses=_ro(np.array(poses, dtype=np.float64).reshape(-1, 3)),
-        scan=_ro(np.array(scan, dtype=np.int64)),
-        track_id=_ro(np.array(ids, dtype=np.int64)),
-        xy=_ro(np.array(xy, dtype=np.float64).reshape(-1, 2)),
-        moving=_ro(np.array(moving, dtype=bool)),
-        state=_ro(np.array(state, dtype=str)),
-        category=_ro(np.array(category, dtype=np.int64)),
+        stamps=_frozen(np.array(stamps, dtype=np.float64)),
+        poses=_frozen(np.array(poses, dtype=np.float64).reshape(-1, 3)),
+        scan=_frozen(np.array(scan, dtype=np.int64)),
+        track_id=_frozen(np.array(ids, dtype=np.int64)),
+        xy=_frozen(np.array(xy, dtype=np.float64).reshape(-1, 2)),
+        moving=_frozen(np.array(moving, dtype=bool)),
+        state=_frozen(np.array(state, dtype=str)),
+        category=_frozen(np.array(category, dtype=np.int64)),
     )
 
 

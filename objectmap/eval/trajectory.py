@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from objectmap.geometry import readonly
 from objectmap.io.tum import _as_poses, _as_stamps, read_tum, write_tum
 from objectmap.types import Pose, wrap_angle
 
@@ -233,15 +234,9 @@ def absolute_trajectory_error(
         unmatched=unmatched,
         aligned=align,
         alignment=T,
-        errors_m=_readonly(err),
-        rot_errors_deg=_readonly(rot),
+        errors_m=readonly(err),
+        rot_errors_deg=readonly(rot),
     )
-
-
-def _readonly(a: np.ndarray, dtype=np.float64) -> np.ndarray:
-    a = np.array(a, dtype=dtype)
-    a.flags.writeable = False
-    return a
 
 
 # ------------------------------------------------------------------------ RPE
@@ -340,6 +335,6 @@ def relative_pose_error(
         rot_mean_deg=float(np.mean(r)),
         rot_median_deg=float(np.median(r)),
         rot_max_deg=float(np.max(r)),
-        trans_errors_m=_readonly(t),
-        rot_errors_deg=_readonly(r),
+        trans_errors_m=readonly(t),
+        rot_errors_deg=readonly(r),
     )

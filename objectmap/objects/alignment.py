@@ -17,29 +17,13 @@ from typing import TYPE_CHECKING
 
 import gtsam
 import numpy as np
-from scipy.spatial import cKDTree
 
-from objectmap.objects.image import as_points
+from objectmap.geometry import IcpResult, icp_point_to_line
 from objectmap.types import Pose
 
 if TYPE_CHECKING:
     from objectmap.objects.shape_model import ModelSnapshot
 
-# ICP: correspondences within ICP_GATE_EPSILONS·ε count; a pair needs this much overlap.
-ICP_ITERATIONS = 12
-# A step this small has converged: a tenth of a millimetre is far below the
-# range noise, and stopping there saves about half the iterations.
-ICP_CONVERGED_M = 1e-4
-ICP_CONVERGED_RAD = 1e-4
-ICP_GATE_EPSILONS = (2.0, 1.0)
-ICP_MIN_INLIERS = 6
-ICP_MIN_OVERLAP = 0.3
-# Laser residuals of neighbouring beams are correlated, so the textbook
-# covariance σ²(JᵀJ)⁻¹ is inflated (on σ) by this factor.
-ICP_SIGMA_INFLATION = 3.0
-ICP_SIGMA_FLOOR_M = 0.003
-# A target point is on a line when its neighbourhood's eigenvalue ratio is below this.
-ICP_MAX_EIGEN_RATIO = 0.1
 # A pair whose ICP correction is this improbable under the two priors
 # (χ² with 3 dof at 99 %) is a false match, e.g. a box face matched to another face.
 ICP_GATE_CHI2 = 11.34
@@ -51,122 +35,6 @@ ALIGN_NEIGHBOURS = 2
 # every frame. Below these a snapshot moves less than the range noise.
 POSE_EPS_M = 5e-3
 POSE_EPS_RAD = 1e-3
-
-
-@dataclass(frozen=True, eq=False)
-class IcpResult:
-    """A rigid map-frame correction T (p ↦ R p + t) taking source onto target.
-
-    ``covariance`` is that of the small motion (δx, δy, δθ) about the
-    inlier ``centroid`` (map-aligned axes), GTSAM's Pose2 tangent order.
-    ``overlap`` is the fraction of source points with a target point within ε.
-    """
-
-    correction: Pose
-    inliers: int
-    overlap: float
-    rms_m: float
-    centroid: np.ndarray
-    covariance: np.ndarray
-
-    @property
-    def ok(self) -> bool:
-        return self.inliers >= ICP_MIN_INLIERS and self.overlap >= ICP_MIN_OVERLAP
-
-
-def surface_normals(points: np.ndarray, tree: cKDTree | None = None, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals of a laser outline by PCA of each point's k nearest
-    neighbours, and whether the neighbourhood is line-like.
-
-    For the 2×2 scatter matrix C of the neighbours, the major axis lies at
-    φ = ½·atan2(2C_xy, C_xx − C_yy) and the normal is perpendicular to it.
-    Where the eigenvalues are alike (a corner, a blob of noise) there is no
-    surface direction and the point is flagged unusable for point-to-line.
-    """
-    pts = as_points(points, "points")
-    n = len(pts)
-    if n < 3:
-        return np.zeros((n, 2)), np.zeros(n, dtype=bool)
-    tree = tree if tree is not None else cKDTree(pts)
-    _, idx = tree.query(pts, k=min(k, n))
-    nb = pts[idx]
-    x = nb - nb.mean(axis=1, keepdims=True)
-    cxx, cyy, cxy = (x[..., 0] ** 2).sum(1), (x[..., 1] ** 2).sum(1), (x[..., 0] * x[..., 1]).sum(1)
-    phi = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
-    normals = np.column_stack((-np.sin(phi), np.cos(phi)))
-    half_tr, det_root = 0.5 * (cxx + cyy), np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy**2)
-    lam_max, lam_min = half_tr + det_root, half_tr - det_root
-    linear = lam_min <= ICP_MAX_EIGEN_RATIO * np.maximum(lam_max, 1e-18)
-    return normals, linear
-
-
-def icp_point_to_line(source: np.ndarray, target: np.ndarray, epsilon_m: float,
-                      target_tree: cKDTree | None = None,
-                      target_normals: tuple[np.ndarray, np.ndarray] | None = None,
-                      iterations: int = ICP_ITERATIONS) -> IcpResult:
-    """Point-to-line ICP in 2D (Gauss–Newton on the distance to the target's
-    local tangent line).
-
-    Each iteration pairs every moved source point p with its nearest target
-    point q within a gate (2ε for the first half of the iterations, then ε),
-    and linearises the residual r = n·(p − q) in a small motion
-    (δx, δy, δθ) about the centroid c: ∂r/∂ξ = (n_x, n_y, n·perp(p − c)).
-    Solving JᵀJ ξ = −Jᵀr moves the points along the normals only, so a
-    surface can slide along itself — and JᵀJ says so: its inverse (scaled by
-    the residual variance) is the covariance, large along any direction the
-    overlap does not pin down (a single straight face). A very weak prior
-    (1 m, 1 rad) keeps it invertible.
-    """
-    src = as_points(source, "source")
-    tgt = as_points(target, "target")
-    tree = target_tree if target_tree is not None else cKDTree(tgt)
-    normals, linear = target_normals if target_normals is not None else surface_normals(tgt, tree)
-    m = len(tgt)
-    # A miss comes back as index m: one extra "not line-like" slot makes the
-    # gate and the line test a single lookup.
-    usable = np.append(linear, False)
-    offset = np.append(np.einsum("ij,ij->i", normals, tgt), 0.0)
-    nrm_ext = np.vstack((normals, np.zeros((1, 2))))
-    R, t = np.eye(2), np.zeros(2)
-    half = max(1, iterations // 2)
-
-    def pairs(gate: float):
-        moved = src @ R.T + t
-        _, idx = tree.query(moved, k=1, distance_upper_bound=gate)
-        near = idx < m
-        use = usable[idx]
-        p, j = moved[use], idx[use]
-        nrm = nrm_ext[j]
-        c = p.mean(axis=0) if len(p) else moved.mean(axis=0)
-        J = np.empty((len(p), 3))
-        J[:, :2] = nrm
-        J[:, 2] = nrm[:, 1] * (p[:, 0] - c[0]) - nrm[:, 0] * (p[:, 1] - c[1])
-        r = np.einsum("ij,ij->i", nrm, p) - offset[j]  # n·(p − q)
-        return near, J, r, c
-
-    phase_end = half
-    for it in range(iterations):
-        gate = ICP_GATE_EPSILONS[0 if it < phase_end else 1] * epsilon_m
-        _, J, r, c = pairs(gate)
-        if len(r) < 3:
-            break
-        xi = -np.linalg.solve(J.T @ J + 1e-9 * np.eye(3), J.T @ r)
-        ct, st = math.cos(xi[2]), math.sin(xi[2])
-        dR = np.array([[ct, -st], [st, ct]])
-        dt = c + xi[:2] - dR @ c  # p ↦ dR (p − c) + c + δ
-        R, t = dR @ R, dR @ t + dt
-        if abs(xi[2]) < ICP_CONVERGED_RAD and math.hypot(xi[0], xi[1]) < ICP_CONVERGED_M:
-            if it >= phase_end:
-                break
-            phase_end = it + 1  # converged within the wide gate: go on with the narrow one
-    near, J, r, c = pairs(ICP_GATE_EPSILONS[1] * epsilon_m)
-    n = len(r)
-    var = max(float(r @ r) / max(n - 3, 1), ICP_SIGMA_FLOOR_M**2) if n else 1.0
-    info = J.T @ J / var + np.eye(3)  # + the weak (1 m, 1 rad) prior
-    cov = ICP_SIGMA_INFLATION**2 * np.linalg.inv(info)
-    rms = float(np.sqrt(np.mean(r**2))) if n else float("inf")
-    corr = Pose(float(t[0]), float(t[1]), math.atan2(R[1, 0], R[0, 0]))
-    return IcpResult(corr, n, float(near.mean()) if len(near) else 0.0, rms, c, cov)
 
 
 def g2(p: Pose) -> gtsam.Pose2:

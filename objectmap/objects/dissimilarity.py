@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from objectmap.objects.image import as_points
+from objectmap.geometry import as_points, pca_normals
 
 def d_D(new: np.ndarray, old: np.ndarray, epsilon_m: float) -> float:
     """The paper's d_D(S_new, S_old) for (n, 2) point arrays (see module doc).
@@ -79,11 +79,9 @@ class PointGroups:
         return self._tree
 
     def normals(self) -> tuple[np.ndarray, np.ndarray]:
-        """Surface normals of the union (see :func:`surface_normals`), cached."""
+        """Surface normals of the union (:func:`objectmap.geometry.pca_normals`), cached."""
         if self._normals is None:
-            from objectmap.objects.alignment import surface_normals
-
-            self._normals = surface_normals(self.points, self.tree)
+            self._normals = pca_normals(self.points, self.tree)
         return self._normals
 
     def group_tree(self, k: int) -> cKDTree:

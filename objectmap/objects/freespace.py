@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from objectmap.objects.image import as_points
+from objectmap.geometry import as_points
 from objectmap.types import LocalizedScan
 
 class FreeSpace:

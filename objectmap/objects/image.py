@@ -42,24 +42,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from objectmap.geometry import as_points, readonly
+
 COARSE_STEP_DEG = 1.0
 FINE_STEP_DEG = 0.02
-
-
-def as_points(a, name: str) -> np.ndarray:
-    """`a` as a float (n, 2) array, or a ValueError naming `name`."""
-    p = np.asarray(a, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 2:
-        raise ValueError(f"{name}: expected an (n, 2) array of points, got shape {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise ValueError(f"{name}: contains non-finite coordinates")
-    return p
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.float64)
-    a.flags.writeable = False
-    return a
 
 
 def _rotation(theta: float) -> np.ndarray:
@@ -199,7 +185,7 @@ class StandardImage:
     def __post_init__(self) -> None:
         if not self.snapshots:
             raise ValueError("StandardImage: needs at least one snapshot")
-        snaps = tuple(_readonly(as_points(s, f"snapshots[{k}]")) for k, s in enumerate(self.snapshots))
+        snaps = tuple(readonly(as_points(s, f"snapshots[{k}]")) for k, s in enumerate(self.snapshots))
         for k, s in enumerate(snaps):
             if len(s) == 0:
                 raise ValueError(f"StandardImage: snapshots[{k}] has no points")
@@ -207,7 +193,7 @@ class StandardImage:
         t = np.asarray(self.translation, dtype=np.float64).reshape(-1)
         if t.shape != (2,):
             raise ValueError(f"StandardImage: translation must have 2 entries, got {t.shape}")
-        object.__setattr__(self, "translation", _readonly(t))
+        object.__setattr__(self, "translation", readonly(t))
 
     def points(self) -> np.ndarray:
         return np.concatenate(self.snapshots)

@@ -33,17 +33,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from objectmap.geometry import readonly
 from objectmap.objects.categorization import CategoryLibrary
 from objectmap.objects.shape import ModelStatus
 from objectmap.types import CellLabel, Pose, TrackerState, TrackingStep
 
 DECIMALS = 4  # 0.1 mm: far below laser noise, keeps the JSON small
-
-
-def _ro(a) -> np.ndarray:
-    a = np.array(a, dtype=np.float64)
-    a.flags.writeable = False
-    return a
 
 
 def _pts(a: np.ndarray | None) -> list | None:
@@ -101,11 +96,11 @@ class TrackRecord:
         if t.ndim != 2 or t.shape[1] != 3 or len(t) == 0:
             raise ValueError(f"TrackRecord {self.track_id}: trajectory must be a non-empty (n, 3) array of "
                              f"(stamp, x, y), got shape {t.shape}")
-        object.__setattr__(self, "trajectory", _ro(t))
+        object.__setattr__(self, "trajectory", readonly(t))
         for name in ("shape_points", "snapshot_points"):
             v = getattr(self, name)
             if v is not None:
-                object.__setattr__(self, name, _ro(np.asarray(v, dtype=np.float64).reshape(-1, 2)))
+                object.__setattr__(self, name, readonly(np.asarray(v, dtype=np.float64).reshape(-1, 2)))
         if self.shape_sizes is not None:
             sizes = tuple(int(n) for n in self.shape_sizes)
             total = 0 if self.shape_points is None else len(self.shape_points)

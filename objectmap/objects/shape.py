@@ -40,19 +40,17 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from objectmap.config import ShapeConfig
+from objectmap.geometry import ICP_ITERATIONS, IcpResult, icp_point_to_line
+from objectmap.geometry import pca_normals as surface_normals
 from objectmap.objects.alignment import (
     ALIGN_NEIGHBOURS,
-    ICP_ITERATIONS,
     POSE_EPS_M,
     POSE_EPS_RAD,
-    IcpResult,
     PairLink,
     align_snapshots,
     g2,
-    icp_point_to_line,
     pair_link,
     point_covariance,
-    surface_normals,
 )
 from objectmap.objects.dissimilarity import PointGroups, d_D, d_D_table, d_D_to_each, d_D_to_union, saturated
 from objectmap.objects.freespace import FreeSpace

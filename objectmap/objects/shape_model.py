@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from objectmap.objects.alignment import surface_normals
+from objectmap.geometry import as_points, pca_normals
 from objectmap.objects.dissimilarity import PointGroups, d_D_to_each, saturated
-from objectmap.objects.image import as_points, minimum_enclosing_circle, standard_shape_image
+from objectmap.objects.image import minimum_enclosing_circle, standard_shape_image
 from objectmap.types import Pose, Snapshot, wrap_angle
 
 @dataclass(eq=False)
@@ -83,7 +83,7 @@ class ModelSnapshot:
 
     def slam_normals(self) -> tuple[np.ndarray, np.ndarray]:
         if self._normals is None:
-            self._normals = surface_normals(self.slam_points, self.slam_tree())
+            self._normals = pca_normals(self.slam_points, self.slam_tree())
         return self._normals
 
     def reproject(self, pose: Pose, prior_cov: np.ndarray, position_var_m2: float) -> None:

@@ -30,6 +30,7 @@ import numpy as np
 import yaml
 
 from objectmap.errors import InputError
+from objectmap.geometry import as_points, readonly
 from objectmap.objects.scene import StaticEnvironment
 from objectmap.types import Pose, TrackStatus
 
@@ -38,22 +39,12 @@ class RunFolderError(InputError):
     """A run folder that lacks a file, or holds one that is not what a run writes."""
 
 
-def _ro(a, dtype=np.float64) -> np.ndarray:
-    out = np.array(a, dtype=dtype)
-    out.flags.writeable = False
-    return out
-
-
 def _points(value, where: str) -> np.ndarray:
     """(n, 2) float array from a JSON list of [x, y]; ``where`` names it for errors."""
     try:
-        a = np.asarray(value if value else np.empty((0, 2)), dtype=np.float64)
+        return readonly(as_points(value if value else np.empty((0, 2)), where), copy=False)
     except (TypeError, ValueError) as exc:
         raise RunFolderError(f"{where}: expected a list of [x, y] pairs ({exc})") from None
-    if a.ndim != 2 or a.shape[1] != 2:
-        raise RunFolderError(f"{where}: expected a list of [x, y] pairs, got an array of shape {a.shape}")
-    a.flags.writeable = False
-    return a
 
 
 # Outputs a configuration can turn off, and the key that does.
@@ -347,7 +338,7 @@ class RunFolder:
             stamps, poses = read_tum(self.file("trajectory.tum"))
         except LogError as exc:
             raise RunFolderError(str(exc)) from None
-        return _ro(stamps), _ro(poses)
+        return readonly(stamps), readonly(poses)
 
     @functools.cached_property
     def truth_trajectory(self) -> tuple[Path, np.ndarray, np.ndarray] | None:
@@ -364,7 +355,7 @@ class RunFolder:
                     stamps, poses = read_tum(p)
                 except LogError as exc:
                     raise RunFolderError(str(exc)) from None
-                return p, _ro(stamps), _ro(poses)
+                return p, readonly(stamps), readonly(poses)
         if self.truth is not None:
             raise RunFolderError(f"{self.truth}: no such truth file (expected a TUM trajectory of true sensor poses)")
         return None
@@ -393,7 +384,7 @@ class RunFolder:
         for i, j in edges:
             if i not in known or j not in known:
                 raise RunFolderError(f"{p}: EDGE_SE2 {i} {j} names a vertex that is not in the file")
-        return PoseGraph(_ro(keys, np.int64), _ro(np.reshape(poses, (-1, 3))), _ro(np.reshape(edges, (-1, 2)), np.int64),
+        return PoseGraph(readonly(keys, np.int64), readonly(np.reshape(poses, (-1, 3))), readonly(np.reshape(edges, (-1, 2)), np.int64),
                          tuple(fixed))
 
     # ----------------------------------------------------------- objects
@@ -446,7 +437,7 @@ class RunFolder:
                     id=int(o["id"]), first_stamp=float(o["first_stamp"]), last_stamp=float(o["last_stamp"]),
                     state=str(o["state"]), last_state=str(o.get("last_state", o["state"])), moving=bool(o["moving"]),
                     category=None if o.get("category") is None else int(o["category"]),
-                    trajectory=_ro(traj), shape_model=model, shape_snapshots=snaps,
+                    trajectory=readonly(traj), shape_model=model, shape_snapshots=snaps,
                 ))
             except KeyError as exc:
                 raise RunFolderError(f"{where}: missing key {exc}") from None
@@ -485,12 +476,12 @@ class RunFolder:
             entities = []
             for e in doc["moving_objects"]:
                 traj = np.asarray(e["trajectory"], dtype=np.float64).reshape(-1, 3)
-                entities.append(SceneEntity("moving", int(e["id"]), _ro(e["position"]), _ro(traj[:, 1:])))
+                entities.append(SceneEntity("moving", int(e["id"]), readonly(e["position"]), readonly(traj[:, 1:])))
             for e in doc["classified_objects"]:
-                entities.append(SceneEntity("classified", int(e["id"]), _ro(e["position"]), _points(e["hull"], f"{where}: hull"),
+                entities.append(SceneEntity("classified", int(e["id"]), readonly(e["position"]), _points(e["hull"], f"{where}: hull"),
                                             category=int(e["category"]), ended=bool(e.get("ended", False))))
             for e in doc["other_objects"]:
-                entities.append(SceneEntity("other", int(e["id"]), _ro(e["position"]),
+                entities.append(SceneEntity("other", int(e["id"]), readonly(e["position"]),
                                             _points(e["snapshot"], f"{where}: snapshot"), state=str(e.get("state"))))
         except KeyError as exc:
             raise RunFolderError(f"{where}: missing key {exc}") from None
@@ -583,7 +574,7 @@ class RunFolder:
                     r, a = scan.ranges[beams], scan.angles[beams]
                     pose = poses[i]
                     pts = pose.transform(np.column_stack((r * np.cos(a), r * np.sin(a))))
-                    self._scan_cache[i] = ScanReadings(i, float(scan.stamp), pose, _ro(pts), _ro(row[beams], np.int8))
+                    self._scan_cache[i] = ScanReadings(i, float(scan.stamp), pose, readonly(pts), readonly(row[beams], np.int8))
                 if not by_stamp:
                     break
         return {i: self._scan_cache[i] for i in indices if i in self._scan_cache}

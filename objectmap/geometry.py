@@ -1,0 +1,216 @@
+"""Plane geometry shared by the stages: one tested copy of each helper.
+
+* :func:`as_points` – validate an (n, 2) array of x, y in metres;
+* :func:`readonly` – a read-only array (what the frozen dataclasses hold);
+* :func:`interpolate_pose` – the pose between two timed poses;
+* :func:`pca_normals` – surface normals of a laser outline and whether each
+  neighbourhood is line-like;
+* :func:`icp_point_to_line` – 2D point-to-line ICP with its covariance.
+
+Everything is vectorized numpy / scipy; the ICP loop runs a handful of
+iterations, each one KD-tree query and one 3×3 solve.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from objectmap.types import Pose, wrap_angle
+
+# ICP: correspondences within ICP_GATE_EPSILONS·ε count (wide, then narrow);
+# a result needs this many inliers and this much overlap to be usable.
+ICP_ITERATIONS = 12
+ICP_GATE_EPSILONS = (2.0, 1.0)
+ICP_MIN_INLIERS = 6
+ICP_MIN_OVERLAP = 0.3
+# A step this small has converged: a tenth of a millimetre is far below the
+# range noise, and stopping there saves about half the iterations.
+ICP_CONVERGED_M = 1e-4
+ICP_CONVERGED_RAD = 1e-4
+# Laser residuals of neighbouring beams are correlated, so the textbook
+# covariance σ²(JᵀJ)⁻¹ is inflated (on σ) by this factor.
+ICP_SIGMA_INFLATION = 3.0
+ICP_SIGMA_FLOOR_M = 0.003
+# A neighbourhood is line-like when its eigenvalue ratio is at most this.
+MAX_EIGEN_RATIO = 0.1
+
+
+# ------------------------------------------------------------ validation
+def as_points(a, name: str = "points") -> np.ndarray:
+    """`a` as a float64 (n, 2) array of finite x, y, or a ValueError naming `name`.
+
+    Any empty input (``[]``, ``np.empty(0)``) is the empty set of points.
+    """
+    p = np.asarray(a, dtype=np.float64)
+    if p.size == 0:
+        return p.reshape(0, 2)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"{name}: expected an (n, 2) array of points, got shape {p.shape}")
+    if not np.isfinite(p).all():
+        bad = int((~np.isfinite(p).all(axis=1)).sum())
+        raise ValueError(f"{name}: contains non-finite coordinates ({bad} of {len(p)} rows)")
+    return p
+
+
+def readonly(a, dtype=np.float64, *, copy: bool = True) -> np.ndarray:
+    """`a` as a read-only array of `dtype` (None: keep its dtype).
+
+    With ``copy=False`` an array that already has that dtype is frozen in
+    place rather than copied: for freshly built arrays nobody else holds.
+    """
+    out = np.array(a, dtype=dtype) if copy else np.asarray(a, dtype=dtype)
+    out.flags.writeable = False
+    return out
+
+
+# ----------------------------------------------------------------- poses
+def interpolate_pose(t0: float, p0: Pose, t1: float, p1: Pose, t: float) -> Pose:
+    """The pose at ``t`` between two timed poses: linear in x and y, and in θ
+    along the shorter arc from θ0 to θ1 (so −179° → 179° turns 2°, not 358°).
+    ``t`` outside [t0, t1] extrapolates linearly; equal stamps give ``p1``."""
+    if t1 == t0:
+        return p1
+    u = (t - t0) / (t1 - t0)
+    dtheta = float(wrap_angle(p1.theta - p0.theta))
+    return Pose(
+        p0.x + u * (p1.x - p0.x),
+        p0.y + u * (p1.y - p0.y),
+        float(wrap_angle(p0.theta + u * dtheta)),
+    )
+
+
+# --------------------------------------------------------------- normals
+def pca_normals(points: np.ndarray, tree: cKDTree | None = None, k: int = 5, *, radius: float = math.inf,
+                max_eigen_ratio: float = MAX_EIGEN_RATIO, min_neighbours: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals of a laser outline by PCA of each point's k nearest
+    neighbours (those within `radius`), and whether the neighbourhood is line-like.
+
+    For the 2×2 scatter matrix C of the neighbours, the major axis lies at
+    φ = ½·atan2(2C_xy, C_xx − C_yy) and the normal is perpendicular to it.
+    The eigenvalues ½(tr C ± √((C_xx − C_yy)² + 4C_xy²)) say how line-like it
+    is: where they are alike (a corner, a blob of noise) there is no surface
+    direction, and a point with fewer than `min_neighbours` neighbours
+    (itself included) is not line-like either.
+    """
+    pts = as_points(points)
+    n = len(pts)
+    if n < max(min_neighbours, 3):
+        return np.zeros((n, 2)), np.zeros(n, dtype=bool)
+    tree = tree if tree is not None else cKDTree(pts)
+    kk = min(k, n)
+    dist, idx = tree.query(pts, k=kk, distance_upper_bound=radius)
+    dist, idx = dist.reshape(n, kk), idx.reshape(n, kk)
+    if math.isinf(radius):
+        nb = pts[idx]
+        x = nb - nb.mean(axis=1, keepdims=True)
+        cnt = np.full(n, kk)
+    else:
+        # Neighbours beyond the radius come back as index n: weight them out.
+        w = np.isfinite(dist).astype(np.float64)
+        nb = pts[np.where(idx < n, idx, 0)]
+        cnt = w.sum(axis=1)
+        x = (nb - ((nb * w[..., None]).sum(axis=1) / cnt[:, None])[:, None, :]) * w[..., None]
+    # Scatter (not covariance): the angle and the eigenvalue ratio do not need the 1/count.
+    cxx, cyy, cxy = (x[..., 0] ** 2).sum(1), (x[..., 1] ** 2).sum(1), (x[..., 0] * x[..., 1]).sum(1)
+    phi = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+    normals = np.column_stack((-np.sin(phi), np.cos(phi)))
+    half_tr, root = 0.5 * (cxx + cyy), np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy**2)
+    lam_max, lam_min = half_tr + root, half_tr - root
+    linear = (cnt >= min_neighbours) & (lam_max > 0) & (lam_min <= max_eigen_ratio * lam_max)
+    return normals, linear
+
+
+# ------------------------------------------------------------------- ICP
+@dataclass(frozen=True, eq=False)
+class IcpResult:
+    """A rigid map-frame correction T (p ↦ R p + t) taking source onto target.
+
+    ``covariance`` is that of the small motion (δx, δy, δθ) about the
+    inlier ``centroid`` (map-aligned axes), GTSAM's Pose2 tangent order.
+    ``overlap`` is the fraction of source points with a target point within ε.
+    """
+
+    correction: Pose
+    inliers: int
+    overlap: float
+    rms_m: float
+    centroid: np.ndarray
+    covariance: np.ndarray
+
+    @property
+    def ok(self) -> bool:
+        return self.inliers >= ICP_MIN_INLIERS and self.overlap >= ICP_MIN_OVERLAP
+
+
+def icp_point_to_line(source: np.ndarray, target: np.ndarray, epsilon_m: float,
+                      target_tree: cKDTree | None = None,
+                      target_normals: tuple[np.ndarray, np.ndarray] | None = None,
+                      iterations: int = ICP_ITERATIONS) -> IcpResult:
+    """Point-to-line ICP in 2D (Gauss–Newton on the distance to the target's
+    local tangent line).
+
+    Each iteration pairs every moved source point p with its nearest target
+    point q within a gate (2ε until the steps converge or half the iterations
+    are spent, then ε), and linearises the residual r = n·(p − q) in a small
+    motion (δx, δy, δθ) about the centroid c: ∂r/∂ξ = (n_x, n_y, n·perp(p − c)).
+    Solving JᵀJ ξ = −Jᵀr moves the points along the normals only, so a
+    surface can slide along itself — and JᵀJ says so: its inverse (scaled by
+    the residual variance) is the covariance, large along any direction the
+    overlap does not pin down (a single straight face). A very weak prior
+    (1 m, 1 rad) keeps it invertible. Only line-like target points (see
+    :func:`pca_normals`) take part.
+    """
+    src = as_points(source, "source")
+    tgt = as_points(target, "target")
+    if not epsilon_m > 0:
+        raise ValueError(f"icp_point_to_line: epsilon_m must be > 0, got {epsilon_m}")
+    tree = target_tree if target_tree is not None else cKDTree(tgt)
+    normals, linear = target_normals if target_normals is not None else pca_normals(tgt, tree)
+    m = len(tgt)
+    # A miss comes back as index m: one extra "not line-like" slot makes the
+    # gate and the line test a single lookup.
+    usable = np.append(linear, False)
+    offset = np.append(np.einsum("ij,ij->i", normals, tgt), 0.0)
+    nrm_ext = np.vstack((normals, np.zeros((1, 2))))
+    R, t = np.eye(2), np.zeros(2)
+
+    def pairs(gate: float):
+        moved = src @ R.T + t
+        _, idx = tree.query(moved, k=1, distance_upper_bound=gate)
+        near = idx < m
+        use = usable[idx]
+        p, j = moved[use], idx[use]
+        nrm = nrm_ext[j]
+        c = p.mean(axis=0) if len(p) else moved.mean(axis=0)
+        J = np.empty((len(p), 3))
+        J[:, :2] = nrm
+        J[:, 2] = nrm[:, 1] * (p[:, 0] - c[0]) - nrm[:, 0] * (p[:, 1] - c[1])
+        r = np.einsum("ij,ij->i", nrm, p) - offset[j]  # n·(p − q)
+        return near, J, r, c
+
+    phase_end = max(1, iterations // 2)
+    for it in range(iterations):
+        _, J, r, c = pairs(ICP_GATE_EPSILONS[0 if it < phase_end else 1] * epsilon_m)
+        if len(r) < 3:
+            break
+        xi = -np.linalg.solve(J.T @ J + 1e-9 * np.eye(3), J.T @ r)
+        ct, st = math.cos(xi[2]), math.sin(xi[2])
+        dR = np.array([[ct, -st], [st, ct]])
+        dt = c + xi[:2] - dR @ c  # p ↦ dR (p − c) + c + δ
+        R, t = dR @ R, dR @ t + dt
+        if abs(xi[2]) < ICP_CONVERGED_RAD and math.hypot(xi[0], xi[1]) < ICP_CONVERGED_M:
+            if it >= phase_end:
+                break
+            phase_end = it + 1  # converged within the wide gate: go on with the narrow one
+    near, J, r, c = pairs(ICP_GATE_EPSILONS[1] * epsilon_m)
+    n = len(r)
+    var = max(float(r @ r) / max(n - 3, 1), ICP_SIGMA_FLOOR_M**2) if n else 1.0
+    info = J.T @ J / var + np.eye(3)  # + the weak (1 m, 1 rad) prior
+    cov = ICP_SIGMA_INFLATION**2 * np.linalg.inv(info)
+    rms = float(np.sqrt(np.mean(r**2))) if n else float("inf")
+    corr = Pose(float(t[0]), float(t[1]), math.atan2(R[1, 0], R[0, 0]))
+    return IcpResult(corr, n, float(near.mean()) if len(near) else 0.0, rms, c, cov)
