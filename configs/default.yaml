@@ -94,7 +94,7 @@ objects:
     pose_buckets: 6          # footnote 3: six 60° buckets
     align_with_slam: true
     max_model_snapshots: 60
-    align_after_snapshots: 4  # re-align a model after this many new snapshots (and whenever it fills a bucket)
+    align_after_snapshots: 4  # re-align a model after this many new snapshots (and when it fills a bucket or is complete)
     entropy_bins_m: 0.05
   categorization:
     delta_C: 0.33            # δ_C (§Categorization)

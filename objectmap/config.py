@@ -200,7 +200,8 @@ class ShapeConfig(_Section):
     max_model_snapshots: int = Field(60, ge=1)
     align_after_snapshots: int = Field(
         4, ge=1, description="With align_with_slam: a model is re-aligned once this many snapshots were added since "
-        "its last alignment (it is also aligned whenever it fills a new bearing bucket, before categorization)."
+        "its last alignment (it is also aligned whenever it fills a new bearing bucket, before categorization, and "
+        "whenever a complete model grows)."
     )
     entropy_bins_m: float = Field(0.05, gt=0.0, description="Bin width of the x-projection histogram for the standard shape image.")
 

@@ -165,8 +165,9 @@ class ImageDescription:
 
     The costly work is event-driven. A model is aligned (pairwise ICP of new
     bearing neighbours, then the small graph) only when it gains a bearing
-    bucket, when ``align_after_snapshots`` snapshots were added since its last
-    alignment, or when SLAM moved its snapshots relative to each other; in
+    bucket, when a snapshot is added to a complete model, when
+    ``align_after_snapshots`` snapshots were added since its last alignment,
+    or when SLAM moved its snapshots relative to each other; in
     between, new snapshots sit at their SLAM pose and a re-projected snapshot
     keeps its correction. Pair links survive re-projection when the two
     snapshots' relative pose did not change.
@@ -312,7 +313,10 @@ class ImageDescription:
             return False
         if tr.realign:
             return True
-        return tr.unaligned > 0 and (gained_bucket or tr.unaligned >= self.cfg.align_after_snapshots)
+        # A complete model is what categorization compares and the scene
+        # reports, so it is kept aligned (it is frozen once classified).
+        due = gained_bucket or tr.model.complete or tr.unaligned >= self.cfg.align_after_snapshots
+        return tr.unaligned > 0 and due
 
     # ----------------------------------------------------------- the step
     def _discard(self, tr: _Track) -> None:
