@@ -472,3 +472,12 @@ def test_public_names_of_the_split_modules_are_importable_from_shape():
         # Otherwise the very object of a split module (surface_normals is geometry.pca_normals).
         assert defined_here or any(v is obj for m in homes for v in vars(m).values()), name
     assert shape.surface_normals is geometry.pca_normals and shape.d_D is dissimilarity.d_D
+
+
+def test_closed_form_adjoint_matches_gtsam():
+    import gtsam
+
+    from objectmap.objects.alignment import adjoint
+
+    for p in (Pose(0.3, -0.7, 0.4), Pose(-2.0, 1.5, -2.9)):
+        np.testing.assert_allclose(adjoint(p), gtsam.Pose2(p.x, p.y, p.theta).AdjointMap(), atol=1e-12)

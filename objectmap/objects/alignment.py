@@ -41,6 +41,12 @@ def g2(p: Pose) -> gtsam.Pose2:
     return gtsam.Pose2(p.x, p.y, p.theta)
 
 
+def adjoint(p: Pose) -> np.ndarray:
+    """GTSAM's Pose2 adjoint map [[R, (y, −x)ᵀ], [0, 1]] without building a Pose2."""
+    c, s = math.cos(p.theta), math.sin(p.theta)
+    return np.array([[c, -s, p.y], [s, c, -p.x], [0.0, 0.0, 1.0]])
+
+
 def _between_covariance(res: IcpResult, target_pose: Pose) -> np.ndarray:
     """Covariance of the relative pose Z = (T∘P_a)⁻¹∘P_b implied by ICP noise.
 

@@ -47,8 +47,8 @@ from objectmap.objects.alignment import (
     POSE_EPS_M,
     POSE_EPS_RAD,
     PairLink,
+    adjoint,
     align_snapshots,
-    g2,
     pair_link,
     point_covariance,
 )
@@ -181,7 +181,8 @@ class ImageDescription:
         self.retained: dict[int, ShapeModel] = {}
         self.retained_categories: dict[int, int | None] = {}
         self._uids = itertools.count()
-        self._kf_memo: dict[int, np.ndarray] = {}
+        self._kf_memo: dict[int, tuple[float, float, float]] = {}
+        self._cov_memo: dict[int, np.ndarray | None] = {}
         fallback = [FALLBACK_SIGMA_XY_M, FALLBACK_SIGMA_XY_M, math.radians(FALLBACK_SIGMA_THETA_DEG)]
         self._fallback_cov = np.diag(np.square(fallback))
         self.alignments = 0  # graph alignments run (for profiling)
@@ -195,13 +196,18 @@ class ImageDescription:
         """
         if not self.cfg.align_with_slam or self.poses is None or key < 0:
             return None
-        cov = self.poses.keyframe_covariance(key)
+        if key in self._cov_memo:
+            cov = self._cov_memo[key]
+        else:
+            cov = self.poses.keyframe_covariance(key)
+            if cov is not None:
+                cov = np.asarray(cov, dtype=np.float64)
+                if cov.shape != (3, 3) or not np.all(np.isfinite(cov)) or np.any(np.linalg.eigvalsh(0.5 * (cov + cov.T)) <= 0):
+                    raise ValueError(f"keyframe_covariance({key}): expected a 3×3 positive-definite matrix, got {cov!r}")
+            self._cov_memo[key] = cov  # asked of SLAM (and checked) once per frame
         if cov is None:
             return None
-        cov = np.asarray(cov, dtype=np.float64)
-        if cov.shape != (3, 3) or not np.all(np.isfinite(cov)) or np.any(np.linalg.eigvalsh(0.5 * (cov + cov.T)) <= 0):
-            raise ValueError(f"keyframe_covariance({key}): expected a 3×3 positive-definite matrix, got {cov!r}")
-        ad = g2(relative).inverse().AdjointMap()
+        ad = adjoint(relative.inverse())
         return ad @ cov @ ad.T
 
     def _uses_slam(self, snap: Snapshot) -> bool:
@@ -465,7 +471,7 @@ class ImageDescription:
                 self.retained_categories[tid] = tr.category
         free: FreeSpace | None = None
         scan_cov: np.ndarray | None = None
-        self._kf_memo = {}
+        self._kf_memo, self._cov_memo = {}, {}
         out: dict[int, ModelStatus] = {}
         for obs in tracking.observations:
             if obs.track_id in tracking.ended:
