@@ -278,6 +278,22 @@ def test_second_box_joins_the_box_category_and_the_bin_founds_its_own(room_run):
 
 
 # --------------------------------------------------------------- the mover
+def test_models_are_classified_only_when_they_fill_a_bearing_bucket(room_run):
+    """Categorization is event-driven: a model is looked at when it fills a
+    new bucket (completing is filling the last), not on every change."""
+    run = room_run
+    need = run.pipe.config.objects.categorization.incomplete_min_buckets
+    due = changed = 0
+    for r in run.results:
+        for m in r.objects.models.values():
+            qualifies = m.category is None and m.snapshots and (m.complete or m.buckets_filled >= need)
+            due += bool(qualifies and m.grew)
+            changed += bool(qualifies and m.changed)
+    counts = run.pipe.objects.counts()
+    attempts = sum(v for k, v in counts.items() if k.startswith("classifications_"))
+    assert attempts == due and 0 < due < changed
+
+
 def test_pedestrian_is_an_amorphous_mover(room_run):
     run = room_run
     present = range(run.legs["leave"].start - PERSON_EARLY, len(run.frames))
