@@ -7,7 +7,7 @@ reference, and the odometry fed to SLAM is those poses perturbed by
 row per (log, seed): ATE of odometry and of objectmap, failed and degenerate
 matches, closures, latency. Objects are disabled (this measures SLAM).
 
-    python bench/corrected_logs.py --seeds 1 2 3 --jobs 2 --json out/corrected.json
+    python bench/corrected_logs.py --seeds 1 2 3 --jobs 2 --json out/corrected.json --markdown out/corrected.md
 """
 
 from __future__ import annotations
@@ -94,6 +94,7 @@ def main(argv=None) -> int:
     ap.add_argument("--limit", type=int, default=None, help="first N scans of each log")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--markdown", type=Path, help="write the tables of BENCHMARKS.md's corrected-logs section here")
     a = ap.parse_args(argv)
     logs = sorted(a.data.glob("*-corrected.log.gz"))
     if a.logs:
@@ -120,7 +121,46 @@ def main(argv=None) -> int:
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(rows, indent=1))
+    if a.markdown:
+        a.markdown.parent.mkdir(parents=True, exist_ok=True)
+        a.markdown.write_text(markdown(rows, a))
     return 0
+
+
+def markdown(rows: list[dict], a) -> str:
+    """Two tables: ATE per log over seeds (odometry beside ours), then cost."""
+    out = [
+        f"Strength `{a.strength}` ({STRENGTHS[a.strength] or 'perturb_odometry defaults'}), seeds "
+        f"{', '.join(map(str, a.seeds))}{f', first {a.limit} scans' if a.limit else ''}"
+        f"{', ' + ' '.join(a.overrides) if a.overrides else ''}; objects disabled. ATE: RMSE after one SE(2) "
+        "alignment, scans paired by order.",
+        "",
+        "| log | scans | odometry ATE (m), mean | objectmap ATE (m), mean ± std | worst seed (m) | failed / degenerate matches | closures |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault(r["log"], []).append(r)
+    for log, rs in by.items():
+        ate = np.array([r["ate_m"] for r in rs])
+        out.append(
+            f"| {log} | {rs[0]['scans']} | {np.mean([r['odom_ate_m'] for r in rs]):.3f} | {ate.mean():.3f} ± {ate.std():.3f} "
+            f"| {ate.max():.3f} | {sum(r['failed'] for r in rs)} / {sum(r['degenerate'] for r in rs)} "
+            f"| {sum(r['closures'] for r in rs)} |"
+        )
+    out += [
+        "",
+        "| log | p50 (ms) | p99 (ms), worst seed | max (ms), worst seed | slowest scan's stages (ms) |",
+        "| --- | ---: | ---: | ---: | --- |",
+    ]
+    for log, rs in by.items():
+        worst = max(rs, key=lambda r: r["max_ms"])
+        slow = worst["slowest_scans"][0]["stages_ms"] if worst["slowest_scans"] else {}
+        out.append(
+            f"| {log} | {np.median([r['p50_ms'] for r in rs]):.0f} | {max(r['p99_ms'] for r in rs):.0f} "
+            f"| {worst['max_ms']:.0f} | {', '.join(f'{k} {v:.0f}' for k, v in slow.items())} |"
+        )
+    return "\n".join(out) + "\n"
 
 
 if __name__ == "__main__":
