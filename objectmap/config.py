@@ -139,11 +139,12 @@ class LoopClosureConfig(_Section):
         "a scan's loop-closing cost by a count, the same on every machine."
     )
     informative_sigma_m: float = Field(
-        0.05, ge=0.0, description="A candidate whose pose relative to the keyframe the graph already knows to within "
-        "this (√λ_max of the joint marginal) and informative_sigma_deg is not matched: a closure would add nothing "
-        "(repeated laps), and matching it would only cost time."
+        0.02, ge=0.0, description="A candidate whose pose relative to the keyframe the graph already knows to within "
+        "this (√λ_max of the joint marginal) and informative_sigma_deg is not matched: a closure, itself no better "
+        "than 2 cm and 0.5°, would add nothing (repeated laps), and matching it would only cost time. MIT CSAIL: 0.05 m "
+        "and 1° gave 0.0274 m relation error with 73 closures, 0.02 m and 0.5° 0.0269 m with 206, never skipping 0.0269 m."
     )
-    informative_sigma_deg: float = Field(1.0, ge=0.0)
+    informative_sigma_deg: float = Field(0.5, ge=0.0)
     max_search_nodes: int = Field(
         20_000, ge=1000, description="Branch-and-bound nodes one closure match may score (its windows are metres "
         "wide): beyond it the best pose so far is refined and verified like any other."
