@@ -23,6 +23,11 @@ slam:
     voxel_m: 0.05
     max_point_range_m: 60.0  # farther returns are not matched (raster area); ACES corridors need 60
     local_map_keyframes: 12
+    prior_window_sigmas: 3.0 # window around an odometry guess: this many σ of the step's noise
+    wide_search_xy_m: 2.5    # no guess matched, or the optimum sat on the window's edge: search this wide
+    wide_search_theta_deg: 45.0
+    wide_search_points: 128  # the wide search scores an even subsample of this many points
+    max_search_nodes: 150000 # branch-and-bound budget of one search (a count: the same on every machine)
   keyframes:
     distance_m: 0.4
     rotation_deg: 15.0
@@ -30,12 +35,15 @@ slam:
   motion:
     odom_xy_sigma_m: 0.05    # per metre travelled
     odom_theta_sigma_deg: 3.0  # per radian turned
+    odom_theta_sigma_deg_per_m: 3.0  # per metre driven (wheel slip; sparse logs step metres)
     model: constant_velocity # prior for logs without odometry: constant_velocity | stationary
   graph:
     prior_xy_sigma_m: 0.01
     prior_theta_sigma_deg: 0.1
     isam2_relinearize_threshold: 0.01
     final_batch: true        # batch Levenberg–Marquardt when the log ends
+    match_min_xy_sigma_m: 0.01     # floors of a sequential match factor
+    match_min_theta_sigma_deg: 0.25
   loop_closure:
     enabled: true
     min_keyframe_gap: 30
@@ -51,6 +59,13 @@ slam:
     consistency_xy_m: 0.3
     consistency_theta_deg: 3.0
     every_n_keyframes: 1
+    matches_per_keyframe: 3  # budget; candidates beyond it wait for the next keyframes
+    informative_sigma_m: 0.02  # the graph already knows the pair this well: no match (repeated laps)
+    informative_sigma_deg: 0.5
+    max_search_nodes: 20000  # branch-and-bound budget of one closure search
+    resolution_m: 0.05       # fine cell of a closure's search
+    max_point_range_m: 30.0  # a closure matches the returns within this range
+    search_points: 96        # a closure's search scores an even subsample of this many points
 
 grid:
   resolution_m: 0.05
