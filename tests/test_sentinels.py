@@ -71,3 +71,20 @@ def test_a_still_robot_seeing_one_wall_at_one_exact_range_is_not_a_sentinel():
         s = Scan.from_ranges(0.1 * k, base, -math.pi / 2, math.pi / 180, 5.6)
         det.observe(s)
     assert det.decide() == ()
+
+
+def test_run_json_reports_the_sentinels_and_info_prints_them(tmp_path, capsys):
+    import json
+
+    from objectmap.cli import main
+
+    path = _write_log(tmp_path / "s.clf", _moving_room(n_scans=70))
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(out), "--set", "objects.enabled=false",
+                 "--set", "slam.loop_closure.enabled=false", "--set", "output.progress=false"]) == 0  # fmt: skip
+    info = json.loads((out / "run.json").read_text())
+    assert info["no_return_sentinels"]["values_m"] == [32.767]
+    assert info["no_return_sentinels"]["beams"] > 0
+    capsys.readouterr()
+    assert main(["info", str(path)]) == 0
+    assert "no-return sentinels: 32.767 m" in capsys.readouterr().out
