@@ -99,19 +99,7 @@ def main(argv=None) -> int:
     logs = sorted(a.data.glob("*-corrected.log.gz"))
     if a.logs:
         logs = [p for p in logs if p.name.replace("-corrected.log.gz", "") in a.logs]
-    tasks = [(str(p), s, a.strength, tuple(a.overrides), a.limit) for p in logs for s in a.seeds]
-    rows = []
-    with mp.get_context("spawn").Pool(a.jobs) as pool:
-        for r in pool.imap_unordered(one, tasks):
-            rows.append(r)
-            print(
-                f"{r['log']:>18} seed {r['seed']}: odom {r['odom_ate_m']:.3f} m -> {r['ate_m']:.3f} m "
-                f"(max {r['ate_max_m']:.2f}) failed {r['failed']} degen {r['degenerate']} closures {r['closures']} "
-                f"p99 {r['p99_ms']:.0f} ms max {r['max_ms']:.0f} ms wall {r['wall_s']:.0f} s; "
-                f"slowest {r['slowest_scans'][0] if r['slowest_scans'] else '-'}",
-                flush=True,
-            )
-    rows.sort(key=lambda r: (r["log"], r["seed"]))
+    rows = run_all(logs, a.seeds, a.strength, a.overrides, a.limit, a.jobs)
     by = {}
     for r in rows:
         by.setdefault(r["log"], []).append(r["ate_m"])
@@ -123,17 +111,35 @@ def main(argv=None) -> int:
         a.json.write_text(json.dumps(rows, indent=1))
     if a.markdown:
         a.markdown.parent.mkdir(parents=True, exist_ok=True)
-        a.markdown.write_text(markdown(rows, a))
+        a.markdown.write_text(markdown(rows, a.strength, a.seeds, a.limit, a.overrides))
     return 0
 
 
-def markdown(rows: list[dict], a) -> str:
+def run_all(logs, seeds, strength="strong", overrides=(), limit=None, jobs=2) -> list[dict]:
+    """One row per (log, seed), sorted; each run in a process of its own."""
+    tasks = [(str(p), s, strength, tuple(overrides), limit) for p in logs for s in seeds]
+    rows = []
+    with mp.get_context("spawn").Pool(jobs) as pool:
+        for r in pool.imap_unordered(one, tasks):
+            rows.append(r)
+            print(
+                f"{r['log']:>18} seed {r['seed']}: odom {r['odom_ate_m']:.3f} m -> {r['ate_m']:.3f} m "
+                f"(max {r['ate_max_m']:.2f}) failed {r['failed']} degen {r['degenerate']} closures {r['closures']} "
+                f"p99 {r['p99_ms']:.0f} ms max {r['max_ms']:.0f} ms wall {r['wall_s']:.0f} s; "
+                f"slowest {r['slowest_scans'][0] if r['slowest_scans'] else '-'}",
+                flush=True,
+            )
+    rows.sort(key=lambda r: (r["log"], r["seed"]))
+    return rows
+
+
+def markdown(rows: list[dict], strength: str, seeds, limit=None, overrides=()) -> str:
     """Two tables: ATE per log over seeds (odometry beside ours), then cost."""
     out = [
-        f"Strength `{a.strength}` ({STRENGTHS[a.strength] or 'perturb_odometry defaults'}), seeds "
-        f"{', '.join(map(str, a.seeds))}{f', first {a.limit} scans' if a.limit else ''}"
-        f"{', ' + ' '.join(a.overrides) if a.overrides else ''}; objects disabled. ATE: RMSE after one SE(2) "
-        "alignment, scans paired by order.",
+        f"Strength `{strength}` ({STRENGTHS[strength] or 'perturb_odometry defaults'}), seeds "
+        f"{', '.join(map(str, seeds))}{f', at most {limit} scans per log' if limit else ''}"
+        f"{', ' + ' '.join(overrides) if overrides else ''}; objects disabled. ATE: RMSE after one SE(2) "
+        "alignment, scans paired by order (some logs stamp every scan 0).",
         "",
         "| log | scans | odometry ATE (m), mean | objectmap ATE (m), mean ± std | worst seed (m) | failed / degenerate matches | closures |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",

@@ -81,7 +81,7 @@ import whole_runs  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 TESTS_DATA = REPO / "tests" / "data"
-BENCHMARKS = ("slam", "corrected", "flatness", "objects", "readers", "whole", "categories", "long_run", "movers", "area", "online")
+BENCHMARKS = ("slam", "corrected", "unseen", "flatness", "objects", "readers", "whole", "categories", "long_run", "movers", "area", "online")
 
 # Published MIT CSAIL relation errors quoted next to ours (translation m, rotation deg; None = not quoted).
 PUBLISHED_MIT = (
@@ -1038,9 +1038,38 @@ def md_online(o: Outcome) -> list[str]:
     ]
 
 
+# ============================================================ 1c. unseen buildings
+UNSEEN_SEEDS = (1, 2, 3)
+UNSEEN_MAX_SCANS = 2100  # freiburg-079 has 4791; every other log runs whole
+
+
+def bench_unseen(ctx: Context) -> list[dict]:
+    """Every corrected log under strong drift, several seeds (bench/corrected_logs.py)."""
+    import corrected_logs
+
+    logs = sorted((ctx.data / "carmen").glob("*-corrected.log.gz"))
+    if not logs:
+        raise Skip(f"no corrected logs under {ctx.data / 'carmen'}")
+    if ctx.plan.quick:
+        return corrected_logs.run_all(logs[:3], (1,), "strong", (), 120, jobs=2)
+    return corrected_logs.run_all(logs, UNSEEN_SEEDS, "strong", (), UNSEEN_MAX_SCANS, jobs=2)
+
+
+def md_unseen(o: Outcome) -> list[str]:
+    import corrected_logs
+
+    L = _header(o, "1c. SLAM on unseen buildings: strong odometry drift, several seeds")
+    if o.status != "ok":
+        return L
+    seeds = sorted({r["seed"] for r in o.result})
+    limit = max(r["scans"] for r in o.result)
+    return L + corrected_logs.markdown(o.result, "strong", seeds, limit).rstrip("\n").split("\n")
+
+
 SECTIONS: dict[str, tuple[Callable[[Context], object], Callable[[Outcome], list[str]]]] = {
     "slam": (bench_slam, md_slam),
     "corrected": (bench_corrected, md_corrected),
+    "unseen": (bench_unseen, md_unseen),
     "flatness": (bench_flatness, md_flatness),
     "objects": (bench_objects, md_objects),
     "readers": (bench_readers, md_readers),

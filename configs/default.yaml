@@ -27,7 +27,7 @@ slam:
     wide_search_xy_m: 2.5    # no guess matched, or the optimum sat on the window's edge: search this wide
     wide_search_theta_deg: 45.0
     wide_search_points: 128  # the wide search scores an even subsample of this many points
-    max_search_nodes: 150000 # branch-and-bound budget of one search (a count: the same on every machine)
+    max_search_nodes: 60000  # branch-and-bound budget of one search (a count: the same on every machine)
   keyframes:
     distance_m: 0.4
     rotation_deg: 15.0

@@ -78,7 +78,7 @@ class MatcherConfig(_Section):
         "them all): its cost is nodes × points table lookups."
     )
     max_search_nodes: int = Field(
-        150_000, ge=1000, description="Branch-and-bound nodes one search may score; beyond it the best pose found so "
+        60_000, ge=1000, description="Branch-and-bound nodes one search may score; beyond it the best pose found so "
         "far stands (a deterministic bound on one scan's cost, whatever the machine)."
     )
 
