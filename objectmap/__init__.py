@@ -6,44 +6,30 @@ cells are transient or permanent, then individuation, tracking, image
 description and categorization of the objects in it.
 """
 
-from objectmap.config import Config, ConfigError, load_config
-from objectmap.io import open_log
-from objectmap.types import (
-    CellLabel,
-    LocalizedScan,
-    Pose,
-    PoseQuality,
-    ReadingLabel,
-    Scan,
-    Snapshot,
-    TrackStatus,
-)
+import importlib
 
 __version__ = "0.1.0"
 
+# Every public name is imported on first use, so that importing the package
+# (``python -m objectmap`` does, before the command line can catch Ctrl-C)
+# costs nothing, and the pipeline's GTSAM loads only when asked for.
+_LAZY = {
+    "Config": "objectmap.config",
+    "ConfigError": "objectmap.config",
+    "load_config": "objectmap.config",
+    "open_log": "objectmap.io",
+    "Pipeline": "objectmap.pipeline",
+    "StepResult": "objectmap.pipeline",
+    **{name: "objectmap.types" for name in (
+        "CellLabel", "LocalizedScan", "Pose", "PoseQuality", "ReadingLabel", "Scan", "Snapshot", "TrackStatus")},
+}
+
 
 def __getattr__(name):
-    # The pipeline pulls in GTSAM; import it only when asked for.
-    if name in ("Pipeline", "StepResult"):
-        from objectmap import pipeline
-
-        return getattr(pipeline, name)
-    raise AttributeError(name)
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(name)
+    return getattr(importlib.import_module(module), name)
 
 
-__all__ = [
-    "Config",
-    "ConfigError",
-    "load_config",
-    "open_log",
-    "Pipeline",
-    "StepResult",
-    "Pose",
-    "PoseQuality",
-    "ReadingLabel",
-    "CellLabel",
-    "Scan",
-    "LocalizedScan",
-    "Snapshot",
-    "TrackStatus",
-]
+__all__ = list(_LAZY)

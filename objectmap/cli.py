@@ -4,17 +4,24 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from importlib import resources
 from pathlib import Path
 
-from objectmap.config import ConfigError, load_config
-from objectmap.errors import InputError
-from objectmap.io import FORMATS, open_log
-from objectmap.io.errors import LogError
-from objectmap.objects.categorization import LibraryFileError
+# Only the standard library at import time: the console script imports this
+# module before main() can catch Ctrl-C, and ``objectmap --help`` stays fast.
+from objectmap.errors import (
+    EXIT_BAD_INPUT,
+    EXIT_ENVIRONMENT,
+    EXIT_INTERRUPTED,
+    InputError,
+    OutputError,
+    check_output_file,
+    describe_os_error,
+)
 
-EXIT_BAD_INPUT = 2
+FORMATS = ("carmen", "rosbag")  # objectmap.io.FORMATS, without importing the readers for --help
 
 _EXAMPLES = {
     "run": "objectmap run ../shared/data/carmen/mit-csail.clf --out out/csail --set slam.loop_closure.enabled=false",
@@ -51,7 +58,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=FORMATS, help="override the format guessed from the path")
     p.add_argument("--scan-topic", help="bags: the LaserScan topic when there are several")
     p.add_argument("--odom-topic", help="bags: the Odometry topic when there are several")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; existing outputs are replaced atomically)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder: created, or a previous run's folder (whose outputs are replaced); "
+                        "any other non-empty folder is refused")
     add_config_options(p)
     p.add_argument("--skip-bad-lines", action="store_true", help="count malformed lines as warnings instead of stopping")
     p.add_argument("--categories", metavar="FILE", help="category library to load at start and save at the end")
@@ -125,39 +134,51 @@ def _reader_options(args) -> dict:
     return opts
 
 
-def _run(args, log_path: str, out: str, fmt: str | None) -> int:
+def _load_categories(path: Path, cfg):
+    """The ``--categories`` library (empty if the file does not exist yet),
+    after checking that the file can be written back at the end."""
+    from objectmap.objects.categorization import CategoryLibrary, LibraryFileError
+
+    check_output_file(path, "category library (--categories)")
+    eps = cfg.objects.shape.epsilon_m
+    if not path.exists():
+        return CategoryLibrary(cfg.objects.categorization, epsilon_m=eps)
+    try:
+        return CategoryLibrary.load(path, cfg.objects.categorization, eps)
+    except UnicodeDecodeError as exc:
+        raise LibraryFileError(path, f"byte {exc.start}", "not a text file (expected the JSON a run writes)") from None
+
+
+def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] = ()) -> int:
+    from objectmap.config import load_config
+    from objectmap.io import open_log, sensor_options
     from objectmap.pipeline import Pipeline
     from objectmap.run import execute
+    from objectmap.runfolder import prepare_out
 
     cfg = load_config(args.config, args.set)
+    prepare_out(out, allow=allow, check_only=True)  # before the log is read, so a bad --out fails at once
     categories = None
     if getattr(args, "categories", None):
-        from objectmap.objects.categorization import CategoryLibrary
-
-        path = Path(args.categories)
-        eps = cfg.objects.shape.epsilon_m
-        if path.exists():
-            categories = CategoryLibrary.load(path, cfg.objects.categorization, eps)
-        else:
-            categories = CategoryLibrary(cfg.objects.categorization, epsilon_m=eps)
+        categories = _load_categories(Path(args.categories), cfg)
     pipe = Pipeline(cfg, categories=categories)
     reader = open_log(
         log_path,
         fmt,
         skip_bad_lines=getattr(args, "skip_bad_lines", False),
-        min_range=cfg.sensor.min_range_m,
-        max_range=cfg.sensor.max_range_m,
+        **sensor_options(cfg.sensor),
         **_reader_options(args),
     )
     bar = _progress(args.quiet or not cfg.output.progress)
     try:
         with reader:
-            summary = execute(pipe, reader, out, input_path=log_path, progress=bar, reader=reader)
+            summary = execute(pipe, reader, out, input_path=log_path, progress=bar, reader=reader, allow=allow)
     finally:
         if bar is not None:
             bar.close()
     if categories is not None and pipe.objects is not None:
         pipe.objects.library.save(args.categories)
+    _warn_unknown_messages(reader, log_path)
     skipped = getattr(reader, "skipped", 0)
     if skipped:
         print(f"warning: skipped {skipped} bad line(s) in {log_path}; first: {reader.warnings[0]}", file=sys.stderr)
@@ -172,6 +193,16 @@ def _run(args, log_path: str, out: str, fmt: str | None) -> int:
     return 0
 
 
+def _warn_unknown_messages(reader, log_path: str) -> None:
+    unknown = getattr(reader, "unknown_messages", None) or {}
+    if unknown:
+        lines = sum(n for n, _ in unknown.values())
+        first = ", ".join(f"{name} (line {line}, {n}x)" for name, (n, line) in list(unknown.items())[:3])
+        more = f" and {len(unknown) - 3} more names" if len(unknown) > 3 else ""
+        print(f"warning: ignored {lines} line(s) of {log_path} with an unknown message name: {first}{more}",
+              file=sys.stderr)
+
+
 def _demo(args) -> int:
     """Simulate → run → eval all → report, printing where each product is."""
     args.skip_bad_lines = False
@@ -181,12 +212,17 @@ def _demo(args) -> int:
     if args.real:
         status = _run(args, str(demo_log()), str(out), "carmen")
     else:
+        from objectmap.runfolder import prepare_out
         from objectmap.sim import simulate
 
+        from objectmap.sim.cli import check_duration
+
+        check_duration(args.duration_s, "--duration-s")
+        prepare_out(out, allow=("sim",), check_only=True)
         sim = simulate(args.scenario, out / "sim", seed=args.seed, duration_s=args.duration_s)
         print(f"simulated {sim.scenario!r} (seed {sim.seed}): {sim.scans} scans, {sim.duration_s:.0f} s, "
               f"{sim.objects} objects, {sim.people} people -> {sim.out_dir.resolve()}")
-        status = _run(args, str(out / "sim" / "log.clf"), str(out), "carmen")
+        status = _run(args, str(out / "sim" / "log.clf"), str(out), "carmen", allow=("sim",))
         if status == 0:
             from objectmap.eval.all import evaluate_all
 
@@ -200,8 +236,15 @@ def _demo(args) -> int:
 
 
 def _info(args) -> int:
+    from objectmap.io import open_log
+
+    from objectmap.config import SensorConfig
+
     with open_log(args.log, args.format) as reader:
         s = reader.summary()
+        _warn_unknown_messages(reader, args.log)
+        sentinels = reader.detect() if s.scans else ()
+        cap = SensorConfig().physical_max_range_m
     beams = ", ".join(str(b) for b in sorted(s.beams)) or "-"
     lines = [
         f"log:           {s.path}",
@@ -213,7 +256,12 @@ def _info(args) -> int:
         f"field of view: {'-' if s.field_of_view_deg is None else f'{s.field_of_view_deg:.1f}°'}",
         f"max range:     {'-' if s.max_range_m is None else f'{s.max_range_m:.2f} m'}",
         f"odometry:      {'yes' if s.has_odometry else 'no'}",
+        f"no-return sentinels: {', '.join(f'{v:g} m' for v in sentinels) if sentinels else 'none'}"
+        " (exact far values many beams repeat; read as no-returns)",
     ]
+    if s.max_range_m is not None and s.max_range_m > cap:
+        lines.append(f"note:          max range above sensor.physical_max_range_m = {cap:g} m; farther readings are "
+                     "read as no-returns")
     if s.messages:
         lines.append("messages:")
         lines += [f"  {k}: {v}" for k, v in sorted(s.messages.items())]
@@ -221,26 +269,72 @@ def _info(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def _dispatch(args, handlers: dict) -> int:
+    if args.command == "config":
+        from objectmap.config import load_config
+
+        print(load_config(args.config, args.set).to_yaml(), end="")
+        return 0
+    if args.command == "info":
+        return _info(args)
+    if args.command in handlers:
+        return handlers[args.command](args)
+    if args.command == "demo":
+        return _demo(args)
+    return _run(args, args.log, args.out, args.format)
+
+
+def _error(text: str) -> None:
+    print(f"objectmap: error: {text}", file=sys.stderr)
+
+
+def _main(argv: list[str] | None) -> int:
+    from objectmap.objects.categorization import LibraryFileError  # not an InputError: objects/ owns it
+
     handlers: dict = {}
     args = build_parser(handlers).parse_args(argv)
     try:
-        if args.command == "config":
-            print(load_config(args.config, args.set).to_yaml(), end="")
-            return 0
-        if args.command == "info":
-            return _info(args)
-        if args.command in handlers:
-            return handlers[args.command](args)
-        if args.command == "demo":
-            return _demo(args)
-        return _run(args, args.log, args.out, args.format)
-    except (ConfigError, LogError, LibraryFileError, InputError) as exc:
-        print(f"objectmap: error: {exc}", file=sys.stderr)
+        return _dispatch(args, handlers)
+    except (InputError, LibraryFileError) as exc:
+        _error(_first_lines(str(exc)))
         return EXIT_BAD_INPUT
+    except BrokenPipeError:
+        # the reader of stdout went away (``| head``): nothing to say to it
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keeps the exit flush from failing again
+        return EXIT_ENVIRONMENT
+    except OutputError as exc:
+        _error(str(exc))
+        return EXIT_ENVIRONMENT
+    except OSError as exc:
+        _error(describe_os_error(exc))
+        return EXIT_ENVIRONMENT
+    except MemoryError:
+        _error("out of memory (a configuration or input that asks for more than this machine has)")
+        return EXIT_ENVIRONMENT
+
+
+_MAX_MESSAGE_LINES = 30
+_MAX_MESSAGE_CHARS = 4000
+
+
+def _first_lines(text: str) -> str:
+    """A message cut to a readable size: an error listing every field of a
+    hostile file must not flood the terminal."""
+    lines = text.splitlines() or [""]
+    if len(lines) > _MAX_MESSAGE_LINES:
+        lines = lines[:_MAX_MESSAGE_LINES] + [f"... and {len(lines) - _MAX_MESSAGE_LINES} more"]
+    out = "\n".join(lines)
+    return out if len(out) <= _MAX_MESSAGE_CHARS else out[:_MAX_MESSAGE_CHARS] + " ..."
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The ``objectmap`` command: 0 done, 1 the environment failed (permission,
+    disk full, a file where a folder should be), 2 bad input, 130 interrupted."""
+    try:
+        return _main(argv)
     except KeyboardInterrupt:
         print("objectmap: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -11,30 +11,48 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
+import reprlib
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from objectmap.yamlfile import load_yaml_file
+from objectmap.errors import InputError
+from objectmap.yamlfile import load_yaml_file, parse_yaml
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError, ValueError):
     """A configuration file or override is invalid."""
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # No field of the method is meaningfully NaN or infinite; upper bounds
+    # (le=...) are what a 2D laser robot can physically mean, so that a typo
+    # fails here rather than as gigabytes of grid in the run.
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------- sensor
 class SensorConfig(_Section):
     """How readings are turned into valid returns."""
 
-    min_range_m: float = Field(0.05, ge=0.0, description="Readings at or below this are invalid.")
+    min_range_m: float = Field(0.05, ge=0.0, le=10.0, description="Readings at or below this are invalid.")
     max_range_m: float | None = Field(
-        None, gt=0.0, description="Override of the log's max range; readings at or beyond it are no-return."
+        None, gt=0.0, le=1000.0, description="Override of the log's max range; readings at or beyond it are no-return."
+    )
+    physical_max_range_m: float = Field(
+        250.0, gt=0.0, le=10000.0,
+        description="Readings beyond this are no-returns whatever the log's max range says (no 2D laser returns "
+        "from farther), counted in run.json input_quality: one bogus reading at 1e8 m must not demand a map of "
+        "gigabytes.",
+    )
+    no_return_sentinels: bool = Field(
+        True,
+        description="Detect a fixed 'no return' value below max range (e.g. 32.767 m, int16 max in mm) that many "
+        "beams repeat exactly in the first scans, far from the sensor, and treat it as no-return "
+        "(objectmap/io/sentinel.py); reported by `objectmap info` and in run.json.",
     )
 
 
@@ -47,36 +65,37 @@ class MatcherConfig(_Section):
         description="'correlative': multi-resolution correlative search refined by point-to-line ICP; "
         "'icp': point-to-line ICP from the prior alone.",
     )
-    search_xy_m: float = Field(0.3, gt=0.0, description="Half-width of the correlative search window.")
+    search_xy_m: float = Field(0.3, gt=0.0, le=10.0, description="Half-width of the correlative search window.")
     search_theta_deg: float = Field(25.0, gt=0.0, le=180.0, description="Half-width of the rotation search.")
-    coarse_resolution_m: float = Field(0.1, gt=0.0, description="Cell size of the coarse correlative level.")
-    fine_resolution_m: float = Field(0.025, gt=0.0, description="Cell size of the fine correlative level.")
-    angle_step_deg: float = Field(0.5, gt=0.0, description="Rotation step of the correlative search.")
+    coarse_resolution_m: float = Field(0.1, ge=0.005, le=2.0, description="Cell size of the coarse correlative level.")
+    fine_resolution_m: float = Field(0.025, ge=0.001, le=1.0, description="Cell size of the fine correlative level.")
+    angle_step_deg: float = Field(0.5, ge=0.01, le=10.0, description="Rotation step of the correlative search.")
     icp_iterations: int = Field(20, ge=1, le=200)
-    icp_max_correspondence_m: float = Field(0.3, gt=0.0)
-    point_sigma_m: float = Field(0.03, gt=0.0, description="Range noise used for the match covariance.")
+    icp_max_correspondence_m: float = Field(0.3, gt=0.0, le=10.0)
+    point_sigma_m: float = Field(0.03, gt=0.0, le=1.0, description="Range noise used for the match covariance.")
     min_score: float = Field(0.35, ge=0.0, le=1.0, description="Below this inlier fraction a match failed.")
-    voxel_m: float = Field(0.05, gt=0.0, description="Scan points are thinned to one per voxel before matching.")
+    voxel_m: float = Field(0.05, ge=0.001, le=1.0, description="Scan points are thinned to one per voxel before matching.")
     max_point_range_m: float = Field(
         60.0,
         gt=0.0,
+        le=1000.0,
         description="Returns farther than this are not matched: they cost raster area (time, memory). Long corridors "
         "need them: ACES with 30 m gave 1.28 m ATE, with 60 m 0.098 m.",
     )
-    local_map_keyframes: int = Field(12, ge=1, description="Keyframes that make the local map matched against.")
+    local_map_keyframes: int = Field(12, ge=1, le=1000, description="Keyframes that make the local map matched against.")
 
 
 class KeyframeConfig(_Section):
-    distance_m: float = Field(0.4, gt=0.0)
-    rotation_deg: float = Field(15.0, gt=0.0)
-    interval_s: float = Field(5.0, gt=0.0)
+    distance_m: float = Field(0.4, gt=0.0, le=100.0)
+    rotation_deg: float = Field(15.0, gt=0.0, le=360.0)
+    interval_s: float = Field(5.0, gt=0.0, le=3600.0)
 
 
 class MotionPriorConfig(_Section):
     """Odometry noise, or the prior used when a log has no odometry."""
 
-    odom_xy_sigma_m: float = Field(0.05, gt=0.0, description="Per metre travelled plus a floor of 1 cm.")
-    odom_theta_sigma_deg: float = Field(3.0, gt=0.0, description="Per radian turned plus a floor of 0.5°.")
+    odom_xy_sigma_m: float = Field(0.05, gt=0.0, le=10.0, description="Per metre travelled plus a floor of 1 cm.")
+    odom_theta_sigma_deg: float = Field(3.0, gt=0.0, le=180.0, description="Per radian turned plus a floor of 0.5°.")
     model: Literal["constant_velocity", "stationary"] = Field(
         "constant_velocity", description="Initial guess for logs without odometry."
     )
@@ -85,39 +104,39 @@ class MotionPriorConfig(_Section):
 class GraphConfig(_Section):
     """The GTSAM pose graph (back end)."""
 
-    prior_xy_sigma_m: float = Field(0.01, gt=0.0)
-    prior_theta_sigma_deg: float = Field(0.1, gt=0.0)
-    isam2_relinearize_threshold: float = Field(0.01, gt=0.0)
+    prior_xy_sigma_m: float = Field(0.01, gt=0.0, le=10.0)
+    prior_theta_sigma_deg: float = Field(0.1, gt=0.0, le=180.0)
+    isam2_relinearize_threshold: float = Field(0.01, gt=0.0, le=10.0)
     final_batch: bool = Field(True, description="Run batch Levenberg–Marquardt when the log ends.")
 
 
 class LoopClosureConfig(_Section):
     enabled: bool = True
-    min_keyframe_gap: int = Field(30, ge=1, description="Closures only to keyframes this many keyframes older.")
-    search_sigma: float = Field(3.0, gt=0.0, description="Search window = this many marginal σ.")
-    min_search_radius_m: float = Field(1.0, gt=0.0)
-    max_search_radius_m: float = Field(8.0, gt=0.0)
-    max_candidates: int = Field(3, ge=1, description="Candidates matched per keyframe at most.")
-    submap_keyframes: int = Field(10, ge=1, description="Keyframes either side that form a candidate's map.")
+    min_keyframe_gap: int = Field(30, ge=1, le=1_000_000, description="Closures only to keyframes this many keyframes older.")
+    search_sigma: float = Field(3.0, gt=0.0, le=100.0, description="Search window = this many marginal σ.")
+    min_search_radius_m: float = Field(1.0, gt=0.0, le=1000.0)
+    max_search_radius_m: float = Field(8.0, gt=0.0, le=1000.0)
+    max_candidates: int = Field(3, ge=1, le=1000, description="Candidates matched per keyframe at most.")
+    submap_keyframes: int = Field(10, ge=1, le=10_000, description="Keyframes either side that form a candidate's map.")
     min_score: float = Field(0.55, ge=0.0, le=1.0)
     robust_kernel: Literal["cauchy", "huber", "dcs"] = "cauchy"
-    robust_kernel_width: float = Field(1.0, gt=0.0)
+    robust_kernel_width: float = Field(1.0, gt=0.0, le=1000.0)
     verification: Literal["consistency", "none"] = Field(
         "consistency", description="Accept a closure only when a second one agrees with it."
     )
-    consistency_xy_m: float = Field(0.3, gt=0.0)
-    consistency_theta_deg: float = Field(3.0, gt=0.0)
-    every_n_keyframes: int = Field(1, ge=1, description="Search for closures at every n-th keyframe.")
+    consistency_xy_m: float = Field(0.3, gt=0.0, le=100.0)
+    consistency_theta_deg: float = Field(3.0, gt=0.0, le=180.0)
+    every_n_keyframes: int = Field(1, ge=1, le=1_000_000, description="Search for closures at every n-th keyframe.")
 
 
 class GridConfig(_Section):
     """Occupancy grid and the paper's transient/permanent cell labels (section Individuation)."""
 
-    resolution_m: float = Field(0.05, gt=0.0)
-    log_odds_occupied: float = Field(0.85, gt=0.0)
-    log_odds_free: float = Field(-0.4, lt=0.0)
-    log_odds_min: float = Field(-4.0, lt=0.0)
-    log_odds_max: float = Field(4.0, gt=0.0)
+    resolution_m: float = Field(0.05, ge=0.005, le=10.0)
+    log_odds_occupied: float = Field(0.85, gt=0.0, le=100.0)
+    log_odds_free: float = Field(-0.4, lt=0.0, ge=-100.0)
+    log_odds_min: float = Field(-4.0, lt=0.0, ge=-1000.0)
+    log_odds_max: float = Field(4.0, gt=0.0, le=1000.0)
     unoccupied_probability: float = Field(
         0.2, gt=0.0, lt=0.5, description="A cell whose probability falls below this has been 'unoccupied' (paper "
         "§Individuation leaves it open); it becomes transient for good."
@@ -126,12 +145,13 @@ class GridConfig(_Section):
     max_range_clear_m: float = Field(
         0.0,
         ge=0.0,
+        le=1000.0,
         description="No-return beams clear free space up to this (0: they clear nothing). Off by default: glass, dark "
         "surfaces and drivers that report invalid beams as +inf make no-return beams carve real walls, which then "
         "turn transient (measured: 20% of MIT CSAIL readings dynamic with 8 m, 3% with 0).",
     )
     free_margin_m: float = Field(
-        0.1, ge=0.0, description="The free part of a beam stops this short of its return, so endpoint jitter does not carve walls."
+        0.1, ge=0.0, le=10.0, description="The free part of a beam stops this short of its return, so endpoint jitter does not carve walls."
     )
     clear_flanked_no_returns: bool = Field(
         True,
@@ -144,9 +164,15 @@ class GridConfig(_Section):
     neighbour_rule: bool = Field(
         True, description="Footnote 1: a cell turns transient only if its 8 neighbours are unoccupied too."
     )
-    submap_keyframes: int = Field(20, ge=1, description="Keyframes per submap; the grid is re-composed from them.")
+    max_extent_m: float = Field(
+        100.0, gt=0.0, le=10000.0,
+        description="Beams are integrated at most this far from the sensor (a farther return is dropped, its free "
+        "part stops here), so the map stays within this distance of the trajectory and one far reading cannot "
+        "grow it by gigabytes. Above every real max range (MIT CSAIL 81.9 m).",
+    )
+    submap_keyframes: int = Field(20, ge=1, le=100_000, description="Keyframes per submap; the grid is re-composed from them.")
     recompose_every_keyframes: int = Field(
-        10, ge=1, description="After loop closures, re-compose the grid at most once per this many keyframes (and at the end)."
+        10, ge=1, le=1_000_000, description="After loop closures, re-compose the grid at most once per this many keyframes (and at the end)."
     )
 
 
@@ -161,13 +187,13 @@ class SlamConfig(_Section):
 
 # ------------------------------------------------------------------- objects
 class IndividuationConfig(_Section):
-    delta_I_m: float = Field(0.5, gt=0.0, description="δ_I: two dynamic endpoints are close below this (paper §Individuation).")
+    delta_I_m: float = Field(0.5, gt=0.0, le=100.0, description="δ_I: two dynamic endpoints are close below this (paper §Individuation).")
 
 
 class SmoothingConfig(_Section):
     enabled: bool = Field(False, description="Constant-velocity Kalman filter per tracker (filterpy).")
-    measurement_sigma_m: float = Field(0.1, gt=0.0)
-    acceleration_sigma_mps2: float = Field(1.0, gt=0.0)
+    measurement_sigma_m: float = Field(0.1, gt=0.0, le=100.0)
+    acceleration_sigma_mps2: float = Field(1.0, gt=0.0, le=1000.0)
     rts_offline: bool = Field(True, description="RTS-smooth each finished track.")
     predict_in_dS: bool = Field(False, description="Use the filter's prediction instead of the raw centre in d_S.")
 
@@ -176,35 +202,35 @@ class TrackingConfig(_Section):
     tracker: Literal["unique_clear_successor", "kalman_gated"] = Field(
         "unique_clear_successor", description="The paper's tracker, or one gated by a Kalman prediction."
     )
-    delta_T_m: float = Field(1.0, gt=0.0, description="δ_T: a successor must be closer than this in d_S (paper §Tracking).")
-    delta_R_m: float = Field(0.01, ge=0.0, description="δ_R: every rival must be farther by this margin (paper §Tracking).")
-    missing_frames_tolerated: int = Field(2, ge=0, description="Paper §Tracking: two missing frames tolerated, the third ends.")
-    new_track_min_points: int = Field(3, ge=1, description="A 'large' unexplained snapshot (paper leaves it open).")
-    moving_window_s: float = Field(1.0, gt=0.0)
-    moving_displacement_m: float = Field(0.3, gt=0.0, description="Displacement over the window that makes a tracker moving.")
+    delta_T_m: float = Field(1.0, gt=0.0, le=100.0, description="δ_T: a successor must be closer than this in d_S (paper §Tracking).")
+    delta_R_m: float = Field(0.01, ge=0.0, le=100.0, description="δ_R: every rival must be farther by this margin (paper §Tracking).")
+    missing_frames_tolerated: int = Field(2, ge=0, le=100_000, description="Paper §Tracking: two missing frames tolerated, the third ends.")
+    new_track_min_points: int = Field(3, ge=1, le=1_000_000, description="A 'large' unexplained snapshot (paper leaves it open).")
+    moving_window_s: float = Field(1.0, gt=0.0, le=3600.0)
+    moving_displacement_m: float = Field(0.3, gt=0.0, le=100.0, description="Displacement over the window that makes a tracker moving.")
     moving_needs_displaced_snapshot: bool = Field(
         True,
         description="Moving also needs d_D(snapshot now, snapshot at the window start) > δ_M (objects.shape): a centre "
         "that shifts because another part of a still object became visible or dynamic is not motion.",
     )
-    gate_sigma: float = Field(3.0, gt=0.0, description="kalman_gated: Mahalanobis gate on the prediction.")
+    gate_sigma: float = Field(3.0, gt=0.0, le=1000.0, description="kalman_gated: Mahalanobis gate on the prediction.")
     smoothing: SmoothingConfig = SmoothingConfig()
 
 
 class ShapeConfig(_Section):
     delta_M: float = Field(0.5, ge=0.0, le=1.0, description="δ_M: d_D above this means the object moved (paper §Image Description).")
     delta_N: float = Field(0.1, ge=0.0, le=1.0, description="δ_N: d_D at least this from every model snapshot is distinctive (paper §Image Description).")
-    epsilon_m: float = Field(0.1, gt=0.0, description="ε of d_D: distance at which a point counts as fully unexplained (paper leaves it open).")
-    pose_buckets: int = Field(6, ge=1, description="Paper footnote 3: six 60° bearing buckets make a model complete.")
+    epsilon_m: float = Field(0.1, gt=0.0, le=10.0, description="ε of d_D: distance at which a point counts as fully unexplained (paper leaves it open).")
+    pose_buckets: int = Field(6, ge=1, le=360, description="Paper footnote 3: six 60° bearing buckets make a model complete.")
     align_with_slam: bool = Field(True, description="Re-project snapshots with optimized poses and refine them by ICP in a small GTSAM graph.")
-    max_model_snapshots: int = Field(60, ge=1)
-    entropy_bins_m: float = Field(0.05, gt=0.0, description="Bin width of the x-projection histogram for the standard shape image.")
+    max_model_snapshots: int = Field(60, ge=1, le=100_000)
+    entropy_bins_m: float = Field(0.05, ge=0.001, le=10.0, description="Bin width of the x-projection histogram for the standard shape image.")
 
 
 class CategorizationConfig(_Section):
     delta_C: float = Field(0.33, ge=0.0, le=1.0, description="δ_C: category distance threshold (paper §Categorization).")
     incomplete_min_buckets: int = Field(
-        3, ge=1, description="An incomplete model is compared with known categories once it fills this many bearing buckets (never founds one)."
+        3, ge=1, le=360, description="An incomplete model is compared with known categories once it fills this many bearing buckets (never founds one)."
     )
 
 
@@ -231,26 +257,43 @@ class LiveConfig(_Section):
     (objectmap/live/session.py). Recording never waits for processing."""
 
     queue_scans: int = Field(
-        256, ge=1, description="Scans the reader thread may queue for the pipeline; when full, the oldest queued "
+        256, ge=1, le=1_000_000, description="Scans the reader thread may queue for the pipeline; when full, the oldest queued "
         "scan is not processed (it is already recorded)."
     )
     skip_stale: bool = Field(True, description="Skip processing (never recording) of scans older than max_lag_s.")
     max_lag_s: float = Field(
-        1.0, gt=0.0, description="A scan whose turn comes this long after it was received is stale."
+        1.0, gt=0.0, le=3600.0, description="A scan whose turn comes this long after it was received is stale."
     )
     snapshot_period_s: float = Field(
-        5.0, gt=0.0, description="Map, trajectory, tracks and scene are rewritten (atomically) this often."
+        5.0, gt=0.0, le=3600.0, description="Map, trajectory, tracks and scene are rewritten (atomically) this often."
     )
     fsync_period_s: float = Field(
         0.5, gt=0.0, le=1.0, description="recording.clf is flushed and fsync'd at least this often (≤ 1 s)."
     )
     read_timeout_s: float = Field(0.1, gt=0.0, le=1.0, description="Longest one driver read blocks.")
-    stall_s: float = Field(1.0, gt=0.0, description="No byte for this long while streaming counts as a stall.")
-    reconnect_max_s: float = Field(2.0, gt=0.0, description="Longest wait between attempts to reopen a vanished port.")
+    stall_s: float = Field(1.0, gt=0.0, le=3600.0, description="No byte for this long while streaming counts as a stall.")
+    reconnect_max_s: float = Field(2.0, gt=0.0, le=3600.0, description="Longest wait between attempts to reopen a vanished port.")
     stamps: Literal["host", "sensor"] = Field(
         "host", description="Scan stamps: host receive time, or the sensor clock plus the estimated offset "
         "(sensors with a clock, e.g. Hokuyo)."
     )
+
+
+class LimitsConfig(_Section):
+    """What one run may ask of the machine, checked before anything is allocated."""
+
+    memory_budget_mb: float = Field(
+        8192.0, gt=0.0, description="Largest array a configuration may imply (search window, grid): beyond it the "
+        "configuration is refused, naming the keys, instead of exhausting memory during the run."
+    )
+
+
+# Bytes per grid cell: log-odds (8), flags (1), scratch and slot indices (4 + 4).
+_GRID_CELL_BYTES = 17
+# Bytes per (angle, point) of the correlative search's rotated scan: x and y as float64.
+_ROTATION_BYTES = 16
+# Points a scan may bring to the matcher after voxel thinning (a 1081-beam laser, generously).
+_SCAN_POINTS = 4096
 
 
 class Config(_Section):
@@ -260,6 +303,30 @@ class Config(_Section):
     objects: ObjectsConfig = ObjectsConfig()
     output: OutputConfig = OutputConfig()
     live: LiveConfig = LiveConfig()
+    limits: LimitsConfig = LimitsConfig()
+
+    @model_validator(mode="after")
+    def _fits_memory(self) -> Config:
+        """Sizes derived from several keys, against ``limits.memory_budget_mb``."""
+        budget = self.limits.memory_budget_mb * (1 << 20)
+        m, g = self.slam.matcher, self.grid
+        angles = 2 * m.search_theta_deg / m.angle_step_deg + 1
+        window = (2 * m.search_xy_m / m.fine_resolution_m + 1) ** 2
+        checks = [
+            ("slam.matcher.search_theta_deg / slam.matcher.angle_step_deg: rotations of the correlative search",
+             angles * _SCAN_POINTS * _ROTATION_BYTES),
+            ("slam.matcher.search_xy_m / slam.matcher.fine_resolution_m × the rotations: candidate poses",
+             window * angles * 8),
+            ("grid.max_extent_m / grid.resolution_m: the grid around one scan",
+             (2 * g.max_extent_m / g.resolution_m) ** 2 * _GRID_CELL_BYTES),
+            ("slam.matcher.max_point_range_m / slam.matcher.fine_resolution_m: the local map raster",
+             (2 * m.max_point_range_m / m.fine_resolution_m) ** 2),
+        ]
+        for what, need in checks:
+            if not math.isfinite(need) or need > budget:
+                raise ValueError(f"{what} need {need / (1 << 20):,.0f} MiB, more than limits.memory_budget_mb = "
+                                 f"{self.limits.memory_budget_mb:g}")
+        return self
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")
@@ -287,22 +354,51 @@ def _describe(err: dict) -> str:
     return err.get("msg", kind)
 
 
-def _format_errors(source: str, exc: ValidationError) -> str:
+_SHOW = reprlib.Repr()
+_SHOW.maxlevel, _SHOW.maxlist, _SHOW.maxstring, _SHOW.maxother = 2, 4, 60, 60
+
+_MAX_REPORTED = 20
+
+
+def _short(item: str, limit: int = 80) -> str:
+    return item if len(item) <= limit else item[: limit - 3] + "..."
+
+
+def _format_errors(source: str, exc: ValidationError, overrides: list[tuple[str, str]] = ()) -> str:
+    """One line per problem; a value is shown cut short (never expanded: an
+    alias bomb's repr alone is gigabytes), and a problem with a key that a
+    ``--set`` gave names that ``--set``."""
     lines = []
-    for err in exc.errors():
-        key = ".".join(str(p) for p in err.get("loc", ()))
+    errors = exc.errors()
+    for err in errors[:_MAX_REPORTED]:
+        loc = [str(p) for p in err.get("loc", ())]
+        key = ".".join(loc)
         got = err.get("input")
-        shown = "" if isinstance(got, dict) else f", got {got!r}"
-        lines.append(f"{source}: {key}: {_describe(err)}{shown}")
+        shown = "" if isinstance(got, dict) else f", got {_SHOW.repr(got)}"
+        if not key:  # a check across keys (Config._fits_memory): name the --set of any key it names
+            msg = str(err.get("msg", "")).removeprefix("Value error, ")
+            named = [f"--set {_short(item)}" for item, dotted in overrides if dotted in msg]
+            lines.append(f"{', '.join(named) or source}: {msg}")
+            continue
+        where = source
+        for item, dotted in overrides:
+            parts = dotted.split(".")
+            if parts[: len(loc)] == loc or loc[: len(parts)] == parts:
+                where = f"--set {_short(item)}"
+        lines.append(f"{where}: {key}: {_describe(err)}{shown}")
+    if len(errors) > _MAX_REPORTED:
+        lines.append(f"{source}: ... and {len(errors) - _MAX_REPORTED} more problems")
     return "\n".join(lines)
 
 
-def _parse_value(text: str) -> Any:
-    """An override value is read as YAML so numbers, booleans and null work."""
+def _parse_value(text: str, source: str) -> Any:
+    """An override value is read as YAML so numbers, booleans and null work;
+    text that is not YAML stays a string (the schema then says what it wanted)."""
     try:
-        return yaml.safe_load(text)
+        yaml.safe_load(text)
     except yaml.YAMLError:
         return text
+    return parse_yaml(text, source, ConfigError)
 
 
 def _set_dotted(tree: dict, dotted: str, value: Any, source: str) -> None:
@@ -316,16 +412,26 @@ def _set_dotted(tree: dict, dotted: str, value: Any, source: str) -> None:
     node[parts[-1]] = value
 
 
-def parse_overrides(overrides: list[str] | tuple[str, ...]) -> dict:
-    tree: dict = {}
+def _override_keys(overrides) -> list[tuple[str, str]]:
+    """(the --set as given, its dotted key) for each override, checked for shape."""
+    out = []
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"--set {item!r}: expected section.key=value")
-        key, _, value = item.partition("=")
-        key = key.strip()
+        key = item.partition("=")[0].strip()
         if not key:
-            raise ConfigError(f"--set {item!r}: empty key")
-        _set_dotted(tree, key, _parse_value(value), f"--set {item}")
+            raise ConfigError(f"--set {item!r}: empty key; expected section.key=value")
+        if any(not part.strip() for part in key.split(".")):
+            raise ConfigError(f"--set {item!r}: key {key!r} has an empty part; expected section.key=value")
+        out.append((item, key))
+    return out
+
+
+def parse_overrides(overrides: list[str] | tuple[str, ...]) -> dict:
+    tree: dict = {}
+    for item, key in _override_keys(overrides):
+        where = f"--set {_short(item)}"
+        _set_dotted(tree, key, _parse_value(item.partition("=")[2], where), where)
     return tree
 
 
@@ -349,11 +455,11 @@ def read_yaml(path: str | Path) -> dict:
     return data
 
 
-def validate(tree: dict, source: str = "config") -> Config:
+def validate(tree: dict, source: str = "config", overrides: list[tuple[str, str]] = ()) -> Config:
     try:
         return Config.model_validate(tree)
     except ValidationError as exc:
-        raise ConfigError(_format_errors(source, exc)) from None
+        raise ConfigError(_format_errors(source, exc, overrides)) from None
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
@@ -363,5 +469,5 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
     validate(tree, source)  # report file errors against the file, before overrides mix in
     if overrides:
         tree = _merge(tree, parse_overrides(overrides))
-        source = f"{source} + --set"
+        return validate(tree, f"{source} + --set", _override_keys(overrides))
     return validate(tree, source)

@@ -8,7 +8,7 @@ The output names and formats are a contract (README, "Outputs of a run"):
 
 from __future__ import annotations
 
-import hashlib
+import contextlib
 import json
 import os
 import platform
@@ -23,9 +23,14 @@ from objectmap.config import Config
 import numpy as np
 
 from objectmap.io.atomic import atomic_open, temp_sibling, write_json, write_text
+from objectmap.io.errors import FormatError
 from objectmap.io.mapfile import write_map
 from objectmap.io.tum import write_tum
 from objectmap.pipeline import Pipeline, StepResult
+from objectmap.runfolder import file_checksum, manifest, new_run_id, prepare_out, read_labels
+
+__all__ = ["execute", "prepare_out", "file_checksum", "TracksWriter", "LabelsWriter", "read_labels", "write_outputs",
+           "versions", "RunSummary"]
 
 _VERSIONED = ("objectmap", "numpy", "scipy", "gtsam", "filterpy", "pydantic", "rosbags", "pyserial", "PyYAML", "tqdm")
 
@@ -40,16 +45,18 @@ def versions() -> dict[str, str]:
     return out
 
 
-def file_checksum(path: str | Path) -> str:
-    """sha256 of a file, or of a folder's files in name order (ROS 2 bags)."""
-    path = Path(path)
-    digest = hashlib.sha256()
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    for f in files:
-        with f.open("rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                digest.update(block)
-    return digest.hexdigest()
+def _named(exc: OSError, path) -> OSError:
+    """The same error naming ``path`` (a failed write() names no file)."""
+    if exc.filename is None:
+        return OSError(exc.errno, exc.strerror or str(exc), str(path))
+    return exc
+
+
+def _close_quietly(fh) -> None:
+    # Closing flushes the buffer, which fails again on a full disk; the
+    # temporary file is removed either way and the first error is the one told.
+    with contextlib.suppress(OSError):
+        fh.close()
 
 
 class TracksWriter:
@@ -83,8 +90,8 @@ class TracksWriter:
         os.replace(self._tmp, self.path)
 
     def abort(self) -> None:
-        self._fh.close()
-        if os.path.exists(self._tmp):
+        _close_quietly(self._fh)
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(self._tmp)
 
 
@@ -121,16 +128,9 @@ class LabelsWriter:
             os.unlink(self._rows)
 
     def abort(self) -> None:
-        self._fh.close()
-        if os.path.exists(self._rows):
+        _close_quietly(self._fh)
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(self._rows)
-
-
-def read_labels(path: str | Path) -> tuple[np.ndarray, list[np.ndarray]]:
-    """``(stamps, [labels of scan i])`` from a run's ``labels.npz``."""
-    with np.load(path, allow_pickle=False) as z:
-        labels, offsets, stamps = z["labels"], z["offsets"], z["stamps"]
-    return stamps, [labels[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
 
 
 @dataclass
@@ -176,6 +176,13 @@ def write_outputs(pipe: Pipeline, out: Path) -> list[str]:
     return written
 
 
+def _stream(stream, result: StepResult) -> None:
+    try:
+        stream.write(result)
+    except OSError as exc:
+        raise _named(exc, stream.path) from None
+
+
 def execute(
     pipe: Pipeline,
     scans,
@@ -185,15 +192,21 @@ def execute(
     progress=None,
     reader=None,
     extra: dict | None = None,
+    allow: tuple[str, ...] = (),
 ) -> RunSummary:
     """Run ``scans`` through ``pipe`` into ``out``; ``run.json`` records the
-    outcome even when the run fails (then with status "error")."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    outcome even when the run fails (then with status "error").
+
+    ``out`` is prepared first (:func:`objectmap.runfolder.prepare_out`): a
+    previous run's outputs there are removed, so that the folder never mixes
+    two runs; ``allow`` names other entries that may stay."""
+    out = prepare_out(out, allow=allow)
     cfg: Config = pipe.config
-    write_text(out / "config.yaml", cfg.to_yaml())
+    run_id = new_run_id()
+    write_text(out / "config.yaml", f"# run_id: {run_id}\n" + cfg.to_yaml())
     summary = RunSummary(out)
     info: dict = {
+        "run_id": run_id,
         "versions": versions(),
         "config_hash": cfg.digest(),
         "input": None if input_path is None else {"path": str(Path(input_path).resolve()), "sha256": file_checksum(input_path)},
@@ -208,6 +221,7 @@ def execute(
     # Reading (parsing, the reader's own work) and writing outputs are timed
     # here, around the pipeline, so run.json accounts for the whole wall time.
     io_seconds = {"read": 0.0, "outputs": 0.0}
+    failed = False
     try:
         it = iter(scans)
         while True:
@@ -221,14 +235,14 @@ def execute(
             last = scan.stamp
             t_out = time.perf_counter()
             if tracks is not None:
-                tracks.write(result)
+                _stream(tracks, result)
             if labels is not None:
-                labels.write(result)
+                _stream(labels, result)
             io_seconds["outputs"] += time.perf_counter() - t_out
             if progress is not None:
                 progress.update(1)
         if pipe.scans == 0:
-            raise RuntimeError("the log holds no scans")
+            raise _no_scans(input_path, reader)
         pipe.finish()
         t_out = time.perf_counter()
         if tracks is not None:
@@ -241,10 +255,11 @@ def execute(
         io_seconds["outputs"] += time.perf_counter() - t_out
         info["status"] = "ok"
     except BaseException as exc:
+        failed = True
         for stream in (tracks, labels):
             if stream is not None:
                 stream.abort()
-        info["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
+        info["status"] = "interrupted" if isinstance(exc, (KeyboardInterrupt, SystemExit)) else "error"
         info["error"] = f"{type(exc).__name__}: {exc}"
         raise
     finally:
@@ -259,6 +274,28 @@ def execute(
         if reader is not None:
             info["skipped_lines"] = reader.skipped
             info["warnings"] = list(reader.warnings)[:20]
+            info["input_quality"] = dict(getattr(reader, "quality", None) or {})
+            unknown = getattr(reader, "unknown_messages", None)
+            if unknown:
+                info["input_quality"]["unknown_messages"] = {k: {"lines": n, "first_line": first}
+                                                             for k, (n, first) in unknown.items()}
         info["outputs"] = summary.files + ["config.yaml", "run.json"]
-        write_json(out / "run.json", info)
+        info["files"] = manifest(out, summary.files + ["config.yaml"])
+        try:
+            write_json(out / "run.json", info)
+        except OSError:
+            if not failed:
+                raise
+            # e.g. a full disk: the error already on its way is the one to tell
     return summary
+
+
+def _no_scans(input_path: str | None, reader) -> Exception:
+    """The error for a log that gave no scan to process, saying why if the reader knows."""
+    source = input_path or getattr(reader, "path", "the input")
+    skipped = getattr(reader, "skipped", 0) if reader is not None else 0
+    why = getattr(reader, "no_scans_reason", None)
+    detail = why() if callable(why) else None
+    if detail is None and skipped:
+        detail = f"every scan was dropped ({skipped} bad line(s) skipped; first: {reader.warnings[0]})"
+    return FormatError(str(source), f"holds no usable scans{': ' + detail if detail else ''}")

@@ -31,7 +31,7 @@ def test_override_types_are_parsed():
 @pytest.mark.parametrize(
     "override, words",
     [
-        ("grid.resolution_m=-1", ["grid.resolution_m", "> 0"]),
+        ("grid.resolution_m=-1", ["grid.resolution_m", "≥ 0.005", "--set grid.resolution_m=-1"]),
         ("objects.tracking.delta_T_m=abc", ["objects.tracking.delta_T_m", "number"]),
         ("slam.matcher.name=magic", ["slam.matcher.name", "correlative", "icp"]),
         ("objects.shape.colour=red", ["objects.shape.colour", "unknown key"]),

@@ -173,7 +173,7 @@ def test_bad_exports_give_clear_errors(bag_run, tmp_path, capsys):
     with pytest.raises(ExportError, match="expected one of mcap, ros2, ros1"):
         export_run(bag_run, "zip")
     (tmp_path / "a_folder").mkdir()
-    assert main(["export", str(bag_run), "--format", "mcap", "--out", str(tmp_path / "a_folder")]) == 2
+    assert main(["export", str(bag_run), "--format", "mcap", "--out", str(tmp_path / "a_folder")]) == 1  # an output path that cannot be used: the environment, exit 1
     assert "a_folder: is a folder" in capsys.readouterr().err
     not_a_bag = tmp_path / "not_a_bag"
     not_a_bag.mkdir()

@@ -165,7 +165,7 @@ def test_override_text_round_trips(value):
     "text, expected",
     [
         (TINY.replace("grid.resolution_m:", "grid.resolutoin_m:"), ["grid.grid.resolutoin_m[0]", "unknown key"]),
-        (TINY.replace("[0.05, 0.1]", "[0.05, -0.1]"), ["grid.grid.resolution_m[1] = -0.1", "grid.resolution_m", "> 0"]),
+        (TINY.replace("[0.05, 0.1]", "[0.05, -0.1]"), ["grid.grid.resolution_m[1] = -0.1", "grid.resolution_m", "≥ 0.005"]),
         (TINY.replace("metrics:", "metircs:"), ["metircs", "unknown key"]),
         (TINY.replace("overrides: [", "overrides: [objects.tracking.delta_T_m=0, "), ["base", "objects.tracking.delta_T_m"]),
         (TINY.replace("log: intel.clf", "log: nowhere.clf"), ["datasets[1] (intel).log", "nowhere.clf", "does not exist"]),

@@ -184,6 +184,12 @@ def test_a_run_whose_log_is_gone_or_changed_still_draws(sim, tmp_path):
 def test_missing_or_bad_files_give_clear_errors(sim, tmp_path):
     broken = tmp_path / "broken"
     shutil.copytree(sim, broken)
+    # Files are rewritten by hand below: without run.json's record of what the
+    # run wrote (as before runs kept one), or the readers would refuse them as
+    # not the run's own (tests/test_hardening.py).
+    info = json.loads((broken / "run.json").read_text())
+    del info["files"]
+    (broken / "run.json").write_text(json.dumps(info))
     (broken / "map.yaml").unlink()
     with pytest.raises(RunFolderError, match=r"map\.yaml: missing"):
         fig_individuation(RunFolder(broken), tmp_path / "x.png")

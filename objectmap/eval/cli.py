@@ -76,10 +76,15 @@ def _trajectory(args) -> int:
         from objectmap.eval import absolute_trajectory_error, relative_pose_error
         from objectmap.io.tum import read_tum
 
+        from objectmap.errors import InputError
+
         est = read_tum(args.trajectory)
         ref = read_tum(args.reference)
-        ate = absolute_trajectory_error(*ref, *est, tolerance_s=args.tolerance_s)
-        rpe = relative_pose_error(*ref, *est, delta_m=1.0, tolerance_s=args.tolerance_s)
+        try:
+            ate = absolute_trajectory_error(*ref, *est, tolerance_s=args.tolerance_s)
+            rpe = relative_pose_error(*ref, *est, delta_m=1.0, tolerance_s=args.tolerance_s)
+        except ValueError as exc:  # no common stamps, or a trajectory shorter than the 1 m RPE step
+            raise InputError(f"{args.trajectory} vs {args.reference}: {exc}") from None
         text = ate.to_markdown() + "\n" + rpe.to_markdown()
         data = {"ate": ate.to_dict(), "rpe_1m": rpe.to_dict()}
     print(text, end="" if text.endswith("\n") else "\n")
@@ -88,7 +93,17 @@ def _trajectory(args) -> int:
     return 0
 
 
+def _check_outputs(args) -> None:
+    """--csv and --json are checked before any scoring, so a typo does not cost the whole evaluation."""
+    from objectmap.errors import check_output_file
+
+    for flag in ("csv", "json"):
+        if getattr(args, flag, None) is not None:
+            check_output_file(getattr(args, flag), f"--{flag} file")
+
+
 def run(args) -> int:
+    _check_outputs(args)
     if args.metric in ("relations", "ate"):
         return _trajectory(args)
     from objectmap.eval.all import write_metrics

@@ -162,9 +162,7 @@ def run_labels_against(run_dir: str | Path, truth: Truth, *, tolerance_s: float 
 
     Scans are paired by stamp; a paired scan must have the truth's beam count
     (the run read the simulator's own log)."""
-    from objectmap.run import (
-        read_labels,  # objectmap.run pulls in the whole pipeline (GTSAM)
-    )
+    from objectmap.runfolder import read_labels
 
     path = run_file(run_dir, "labels.npz")
     try:

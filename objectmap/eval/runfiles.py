@@ -25,16 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
-from objectmap.errors import InputError
 from objectmap.eval.trajectory import ATEResult, absolute_trajectory_error
+from objectmap.runfolder import RunFolderError, checked_file, read_manifest
 from objectmap.types import Pose
 
 #: Tracker states from which the shape model is complete (paper §Image Description).
 COMPLETE_STATES = ("complete", "classified", "uncertain")
 
 
-class RunFileError(InputError):
-    """A run folder that lacks a file evaluation needs, or holds a malformed one."""
+#: The one error type of run folders (:mod:`objectmap.runfolder`); the old name stays for callers.
+RunFileError = RunFolderError
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
@@ -48,7 +48,7 @@ def run_file(run_dir: str | Path, name: str) -> Path:
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise RunFileError(f"{run_dir}: no such run folder (expected the --out folder of `objectmap run`)")
-    path = run_dir / name
+    path = checked_file(run_dir, name, read_manifest(run_dir))
     if not path.is_file():
         raise RunFileError(f"{path}: no such file (expected a run folder written by `objectmap run`)")
     return path

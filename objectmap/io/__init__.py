@@ -42,21 +42,51 @@ def guess_format(path: str | Path) -> str:
     return "carmen"
 
 
-def open_log(path: str | Path, format: str | None = None, *, skip_bad_lines: bool = False, **options) -> LogReader:
+def sensor_options(sensor) -> dict:
+    """``open_log`` options from a run's ``sensor`` config section."""
+    return {
+        "min_range": sensor.min_range_m,
+        "max_range": sensor.max_range_m,
+        "physical_max_range": sensor.physical_max_range_m,
+        "detect_sentinels": sensor.no_return_sentinels,
+    }
+
+
+def open_log(
+    path: str | Path,
+    format: str | None = None,
+    *,
+    skip_bad_lines: bool = False,
+    physical_max_range: float | None = None,
+    detect_sentinels: bool = True,
+    **options,
+) -> LogReader:
     """Open a log for streaming, guessing its format unless ``format`` is given.
 
     ``options`` go to the reader (e.g. ``min_range``, ``max_range``; for bags
-    ``scan_topic``, ``odom_topic``)."""
+    ``scan_topic``, ``odom_topic``). A FIFO, a device or anything else that is
+    not a regular file or a bag folder is refused before any byte is read.
+
+    Scans come out through :class:`~objectmap.io.sentinel.NoReturnFilter`:
+    readings beyond ``physical_max_range`` and detected "no return" sentinel
+    values (unless ``detect_sentinels`` is false) are no-returns."""
+    from objectmap.runfolder import check_input_file
+
+    check_input_file(path)
     fmt = format or guess_format(path)
     if fmt == "carmen":
         from objectmap.io.carmen import CarmenReader
 
-        return _Closing(CarmenReader(str(path), skip_bad_lines=skip_bad_lines, **options))
-    if fmt == "rosbag":
+        reader = CarmenReader(str(path), skip_bad_lines=skip_bad_lines, **options)
+    elif fmt == "rosbag":
         from objectmap.io.rosbag import BagReader
 
-        return _Closing(BagReader(str(path), skip_bad_lines=skip_bad_lines, **options))
-    raise FormatError(str(path), f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
+        reader = BagReader(str(path), skip_bad_lines=skip_bad_lines, **options)
+    else:
+        raise FormatError(str(path), f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
+    from objectmap.io.sentinel import NoReturnFilter
+
+    return _Closing(NoReturnFilter(reader, physical_max_range=physical_max_range, detect_sentinels=detect_sentinels))
 
 
 class _Closing(contextlib.AbstractContextManager):
@@ -75,4 +105,4 @@ class _Closing(contextlib.AbstractContextManager):
         self._reader.close()
 
 
-__all__ = ["open_log", "guess_format", "LogReader", "LogSummary", "LogError", "LineError", "FormatError", "FORMATS"]
+__all__ = ["open_log", "sensor_options", "guess_format", "LogReader", "LogSummary", "LogError", "LineError", "FormatError", "FORMATS"]

@@ -46,9 +46,12 @@ def atomic_open(path: str | Path, mode: str = "w", *, fsync: bool = True) -> Ite
             if fsync:
                 os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None:
+            # a failed write() names no file; say which output it was
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
         raise
 
 

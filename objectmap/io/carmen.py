@@ -152,6 +152,14 @@ MAX_MESSAGE_NAMES = 64  # distinct message names counted before lumping into "(o
 _HEAD_BYTES = 4096  # what is sniffed to tell text from binary
 
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+#: Message names of CARMEN and its descendants (GMapping, the Radish logs) that
+#: carry nothing this reader uses; any other name is reported as unknown.
+KNOWN_MESSAGES = frozenset({
+    "ODOM", "PARAM", "TRUEPOS", "SYNC", "NEFF", "GPSNMEA", "GPS", "SONAR", "BUMPER", "IR", "VELOCITY",
+    "BASE_VELOCITY", "VECTORMOVE", "ROBOTVELOCITY", "POSITION", "SCANMARK", "POSITIONLASER", "SIMULATOR",
+    "REMISSIONFLASER", "REMISSIONRLASER", "REMISSIONLASER3", "REMISSIONLASER4", "LASER5", "RAWLASER5", "IMU",
+    "FIDUCIAL", "TIME", "COMMENT",
+})
 _PARAM_NAME = re.compile(r"[A-Za-z0-9_.\-]+\Z")
 _LASER_MESSAGES: dict[str, tuple[int, str]] = {
     "FLASER": (1, "old"),
@@ -376,6 +384,7 @@ class _Pass:
         self.lineno = 0
         self.name = ""  # message name of the line being parsed, for error messages
         self.other_lasers: dict[str, int] = {}
+        self.unknown: dict[str, list[int]] = {}  # message name -> [lines, first line number]
 
     # -------------------------------------------------------------- errors
     def err(self, message: str) -> CarmenLineError:
@@ -663,6 +672,15 @@ class _Pass:
             raise self.err(f"{name[:40]!r} is not a CARMEN message name (expected e.g. FLASER, ODOM, PARAM)")
         self.name = name
         self.count(name)
+        if name not in _LASER_MESSAGES and name not in KNOWN_MESSAGES:
+            # Not an error (logs carry sensors this reader does not use), but a
+            # typo or corruption must not vanish without a word.
+            seen = self.unknown.get(name)
+            if seen is not None:
+                seen[0] += 1
+            elif len(self.unknown) < MAX_MESSAGE_NAMES:
+                self.unknown[name] = [1, self.lineno]
+            return []
         if name in _LASER_MESSAGES:
             return self.parse_laser(name, tokens)
         if name == "ODOM":
@@ -784,6 +802,11 @@ class CarmenReader:
     def warnings(self) -> list[str]:
         """The first few skipped lines' error messages."""
         return list(self._pass.warnings) if self._pass else []
+
+    @property
+    def unknown_messages(self) -> dict[str, tuple[int, int]]:
+        """Lines ignored for an unknown message name: name -> (lines, first line number)."""
+        return {k: (v[0], v[1]) for k, v in self._pass.unknown.items()} if self._pass else {}
 
     @property
     def notes(self) -> list[str]:

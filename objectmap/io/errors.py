@@ -7,8 +7,10 @@ Each format has its own subclass so callers can tell them apart.
 
 from __future__ import annotations
 
+from objectmap.errors import InputError
 
-class LogError(Exception):
+
+class LogError(InputError):
     """Bad input in a log: names the source, the place in it, and what was expected."""
 
     def __init__(self, source: str, message: str, where: str | None = None) -> None:

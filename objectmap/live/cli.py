@@ -4,6 +4,7 @@ emulate`` (a log served as a serial laser on a pseudo-terminal)."""
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -61,13 +62,29 @@ def _say(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
 
+def _check_live_args(args) -> None:
+    from objectmap.errors import InputError
+
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise InputError(f"--duration {args.duration:g}: expected a number of seconds > 0")
+    if args.max_scans is not None and args.max_scans < 1:
+        raise InputError(f"--max-scans {args.max_scans}: expected at least 1")
+    if args.baud is not None and args.baud <= 0:
+        raise InputError(f"--baud {args.baud}: expected a positive baud rate")
+    if not args.port:
+        raise InputError("--port is empty; expected a serial device or a pyserial URL")
+
+
 def run_live(args) -> int:
     from objectmap.config import load_config
-    from objectmap.io.sensors import make_driver
+    from objectmap.io.sensors import SensorError, make_driver
     from objectmap.live.session import LiveSession
     from objectmap.pipeline import Pipeline
+    from objectmap.runfolder import prepare_out
 
+    _check_live_args(args)
     cfg = load_config(args.config, args.set)
+    prepare_out(args.out, check_only=True)  # a foreign or impossible --out fails before the port is opened
     live = cfg.live
     driver = make_driver(
         args.sensor,
@@ -80,8 +97,11 @@ def run_live(args) -> int:
         stall_s=live.stall_s,
         reconnect_max_s=live.reconnect_max_s,
     )
-    driver.open()
-    out = Path(args.out)
+    try:
+        driver.open()
+    except ValueError as exc:  # pyserial: an unknown URL scheme or a malformed URL
+        raise SensorError(args.port, f"not a port this machine can open: {exc}") from None
+    out = prepare_out(args.out)  # the previous run's outputs go (a recording never does)
     _say(f"live: {driver.protocol} on {args.port} at {driver.baud} baud; recording to {out / 'recording.clf'}; "
          "Ctrl-C or SIGTERM to stop")
     session = LiveSession(driver, Pipeline(cfg), out, config=live, max_scans=args.max_scans,

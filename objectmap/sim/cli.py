@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 
 def register(command) -> dict:
@@ -19,6 +20,18 @@ def register(command) -> dict:
     return {"simulate": run}
 
 
+#: The longest simulation a scenario may ask for (sim/scenario.py, ``Scenario.duration_s``).
+MAX_DURATION_S = 3600.0
+
+
+def check_duration(value: float | None, what: str) -> None:
+    """A duration given on the command line: finite, positive, at most :data:`MAX_DURATION_S`."""
+    from objectmap.sim.scenario import ScenarioError
+
+    if value is not None and not (math.isfinite(value) and 0.0 < value <= MAX_DURATION_S):
+        raise ScenarioError(f"{what} {value:g}: expected a number of seconds > 0 and ≤ {MAX_DURATION_S:g}")
+
+
 def run(args) -> int:
     from objectmap.sim.scenario import ScenarioError, builtin_scenarios, load_scenario
 
@@ -30,6 +43,10 @@ def run(args) -> int:
         return 0
     if args.scenario is None or args.out is None:
         raise ScenarioError("simulate: expected SCENARIO and --out DIR (or --list)")
+    from objectmap.errors import check_output_folder
+
+    check_duration(args.duration_s, "--duration-s")
+    check_output_folder(args.out, "simulation folder (--out)")
     from objectmap.sim.simulate import simulate
 
     summary = simulate(args.scenario, args.out, seed=args.seed, duration_s=args.duration_s)

@@ -363,6 +363,24 @@ class OccupancyGrid:
         if self._slot_owner is not None:
             self._slot[self._record_cells(self._slot_owner)] = np.arange(self._slot_owner.n, dtype=np.int32)
 
+    def _within_extent(self, pts: np.ndarray, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Keep the map within ``max_extent_m`` of the trajectory: returns
+        farther from the sensor are dropped, free points pulled in to it. The
+        array only grows to hold what is inserted, so this bounds its size
+        whatever a corrupt reading claims."""
+        limit = self.cfg.max_extent_m
+        if len(pts):
+            near = np.hypot(pts[:, 0], pts[:, 1]) <= limit
+            if not near.all():
+                pts = pts[near]
+        if len(free):
+            reach = np.hypot(free[:, 0], free[:, 1])
+            far = reach > limit
+            if far.any():
+                free = free.copy()
+                free[far] *= (limit / reach[far])[:, None]
+        return pts, free
+
     def _record_cells(self, rec: _Record) -> np.ndarray:
         """Linear array indices of a record's cells (on its reference lattice)."""
         return (rec.iy.astype(np.int64) - self._offset[0]) * self._logodds.shape[1] + (rec.ix - self._offset[1])
@@ -500,6 +518,7 @@ class OccupancyGrid:
             free[too_far] *= (self.cfg.max_range_clear_m / reach[too_far])[:, None]
         if bounded_free_sensor is not None:
             free = np.concatenate((free, _points("bounded_free_sensor", bounded_free_sensor)))
+        pts, free = self._within_extent(pts, free)
         if len(pts) + len(free) == 0:
             return  # no beam, no evidence (not even for the sensor's own cell)
         recs = self._records.setdefault(int(submap), [])

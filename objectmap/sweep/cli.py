@@ -33,6 +33,8 @@ def register(command) -> dict:
                    help="dask: an existing scheduler, e.g. tcp://host:8786 (default: a LocalCluster on 127.0.0.1)")
     p.add_argument("--workers", type=_positive, metavar="N", help="worker processes (local, or the LocalCluster; default: CPU count)")
     p.add_argument("--max-runs", type=_positive, metavar="N", help="start at most N runs now; the rest run next time")
+    p.add_argument("--max-configurations", type=_positive, metavar="N", default=10_000,
+                   help="refuse a sweep of more configurations than this (default 10000), before expanding it")
     p.add_argument("--dry-run", action="store_true", help="check the sweep file and list the runs without running any")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -59,7 +61,7 @@ def run(args, parser: argparse.ArgumentParser) -> int:
     from objectmap.sweep.runner import is_done, plan, run_sweep
     from objectmap.sweep.spec import load_sweep
 
-    sweep = load_sweep(args.spec, allow_missing=args.dry_run)
+    sweep = load_sweep(args.spec, allow_missing=args.dry_run, max_configurations=args.max_configurations)
     the_plan = plan(sweep, args.out or ".")
     if args.dry_run:
         return _dry_run(sweep, the_plan, args.out is not None, is_done)

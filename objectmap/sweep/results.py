@@ -27,7 +27,7 @@ from typing import Any
 
 from objectmap.io.atomic import atomic_open, write_text
 from objectmap.sweep.metrics import TIMING_PREFIX
-from objectmap.sweep.runner import (
+from objectmap.sweep.plan import (
     PLAN,
     PLAN_FORMAT,
     Plan,

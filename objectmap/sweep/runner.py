@@ -21,6 +21,7 @@ checksum of what made them; runs that need one start when it is ready.
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import concurrent.futures.process
 import contextlib
@@ -47,110 +48,24 @@ import objectmap
 from objectmap.io.atomic import write_json
 from objectmap.sweep.spec import Dataset, Point, Sweep, SweepError
 
-DONE = "done"
-ERROR = "error.json"
-METRICS = "metrics.json"
-PREPARED = "prepared.json"
-PLAN = "sweep.json"
-LOCK = ".sweep.lock"
-PLAN_FORMAT = "objectmap-sweep"
-
-
-# ----------------------------------------------------------------- tasks
-@dataclass(frozen=True)
-class PrepareTask:
-    """Make one per-seed dataset folder (picklable: it crosses to a worker)."""
-
-    key: str  # checksum of what makes the folder; the cache key
-    dataset: str
-    seed: int
-    folder: str
-    version: str
-    scenario: str | None = None
-    duration_s: float | None = None
-    log: str | None = None  # perturb_odometry: the corrected log
-    format: str | None = None
-    reader_options: tuple[tuple[str, Any], ...] = ()
-
-
-@dataclass(frozen=True)
-class PrepareOutcome:
-    key: str
-    ok: bool
-    error: str | None = None
-    cached: bool = False
-
-
-@dataclass(frozen=True)
-class RunTask:
-    """Everything a worker needs for one run, as plain data: the worker
-    re-validates the configuration itself and refuses a different package
-    version, so a remote worker cannot silently compute something else."""
-
-    run_id: str
-    run_dir: str
-    config_yaml: str
-    config_digest: str
-    version: str
-    log: str
-    format: str | None
-    reader_options: tuple[tuple[str, Any], ...]  # open_log keywords (topics, skip_bad_lines)
-    relations: str | None
-    reference: str | None
-    truth: str | None
-    bag_annotations: str | None
-    info: tuple[tuple[str, Any], ...]  # recorded in run.json under "sweep"
-
-
-@dataclass(frozen=True)
-class RunOutcome:
-    run_id: str
-    status: str  # "ok" | "failed"
-    metrics: dict
-    wall_s: float | None
-    error: str | None = None
-    skipped: bool = False  # found complete, not executed
-    host: str = ""
-    metric_errors: dict = dataclasses.field(default_factory=dict)  # metrics undefined for this run, and why
-
-
-@dataclass(frozen=True)
-class PlannedRun:
-    run_id: str
-    index: int  # row order: datasets, then configurations, then seeds, as in the sweep file
-    dataset: Dataset
-    point: Point
-    seed: int | None
-    task: RunTask
-    prepare: PrepareTask | None  # the dataset folder this run needs first
-
-    @property
-    def params(self) -> tuple[tuple[str, Any], ...]:
-        return self.point.values
-
-
-@dataclass(frozen=True)
-class Plan:
-    sweep: Sweep
-    out: Path
-    runs: tuple[PlannedRun, ...]
-    skipped_datasets: tuple[str, ...]  # missing files (dry runs only)
-
-    def describe(self) -> dict:
-        """The plan as JSON (``DIR/sweep.json``), enough for the tables and the report."""
-        return {
-            "format": PLAN_FORMAT,
-            "version": 1,
-            "spec": str(self.sweep.path),
-            "objectmap": objectmap.__version__,
-            "parameters": list(self.sweep.parameters),
-            "metrics": list(self.sweep.metrics),
-            "runs": [
-                {"run_id": r.run_id, "dataset": r.dataset.name, "seed": r.seed, "params": [[k, v] for k, v in r.params]}
-                for r in self.runs
-            ],
-        }
-
+from objectmap.sweep.plan import (  # noqa: F401 - the plan's types are part of this module's interface
+    DONE,
+    ERROR,
+    LOCK,
+    METRICS,
+    PLAN,
+    PLAN_FORMAT,
+    PREPARED,
+    Plan,
+    PlannedRun,
+    PrepareOutcome,
+    PrepareTask,
+    RunOutcome,
+    RunTask,
+    _read_json,
+    is_done,
+    outcome_from_disk,
+)
 
 # -------------------------------------------------------------- planning
 def _sha(obj: Any) -> str:
@@ -302,36 +217,9 @@ def plan(sweep: Sweep, out: str | Path) -> Plan:
     return Plan(sweep=sweep, out=out, runs=tuple(runs), skipped_datasets=tuple(skipped))
 
 
-def is_done(run_dir: str | Path) -> bool:
-    return (Path(run_dir) / DONE).is_file()
-
-
 # ------------------------------------------------------ worker functions
 def _host() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
-
-
-def _read_json(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def outcome_from_disk(run_id: str, run_dir: str | Path) -> RunOutcome | None:
-    """What a previous sweep left in a run folder: a complete run, a recorded
-    failure, or nothing (None)."""
-    run_dir = Path(run_dir)
-    if is_done(run_dir):
-        m = _read_json(run_dir / METRICS) or {}
-        return RunOutcome(
-            run_id, "ok", dict(m.get("metrics", {})), m.get("wall_s"), skipped=True, host=m.get("host", ""),
-            metric_errors=dict(m.get("metric_errors", {})),
-        )
-    err = _read_json(run_dir / ERROR)
-    if err is not None:
-        return RunOutcome(run_id, "failed", {}, err.get("wall_s"), error=err.get("error"), host=err.get("host", ""))
-    return None
 
 
 def record_failure(run_id: str, run_dir: str | Path, error: str, tb: str, wall_s: float | None, host: str) -> None:
@@ -384,7 +272,7 @@ def _execute(task: RunTask, run_dir: Path) -> tuple[dict, dict]:
     import yaml
 
     from objectmap.config import validate
-    from objectmap.io import open_log
+    from objectmap.io import open_log, sensor_options
     from objectmap.pipeline import Pipeline
     from objectmap.run import execute
     from objectmap.sweep import metrics
@@ -396,7 +284,7 @@ def _execute(task: RunTask, run_dir: Path) -> tuple[dict, dict]:
         raise SweepError(f"run {task.run_id}: the worker reads the configuration as {cfg.digest()}, not {task.config_digest}")
     pipe = Pipeline(cfg)
     opts = dict(task.reader_options)
-    with open_log(task.log, task.format, min_range=cfg.sensor.min_range_m, max_range=cfg.sensor.max_range_m, **opts) as reader:
+    with open_log(task.log, task.format, **sensor_options(cfg.sensor), **opts) as reader:
         execute(pipe, reader, run_dir, input_path=task.log, reader=reader, extra={"sweep": dict(task.info)})
 
     def path(p: str | None) -> Path | None:
@@ -759,6 +647,16 @@ def _dispatch(ex, todo: list[PlannedRun], table, out: Path, report: Progress) ->
             waiting.setdefault(r.prepare.key, []).append(r)
             preps[r.prepare.key] = r.prepare
     pending: dict[Any, tuple[str, Any]] = {}
+    # Runs are handed to the executor only as workers free up, so that after
+    # Ctrl-C nothing more starts: only the runs already running finish.
+    queue: collections.deque[PlannedRun] = collections.deque(ready)
+    # A Dask scheduler spreads work over a cluster of unknown size: it gets everything at once.
+    capacity = ex.workers if isinstance(ex, _LocalExecutor) else max(1, len(todo))
+
+    def fill() -> None:
+        while queue and sum(kind == "run" for kind, _ in pending.values()) < capacity:
+            r = queue.popleft()
+            pending[ex.submit(execute_run, r.task, f"run-{r.run_id}")] = ("run", r)
 
     def finish(run: PlannedRun, outcome: RunOutcome) -> None:
         table.set(run.run_id, outcome)
@@ -768,8 +666,7 @@ def _dispatch(ex, todo: list[PlannedRun], table, out: Path, report: Progress) ->
     try:
         for key, prep in preps.items():
             pending[ex.submit(prepare_dataset, prep, f"prepare-{prep.dataset}-{prep.seed}")] = ("prepare", key)
-        for r in ready:
-            pending[ex.submit(execute_run, r.task, f"run-{r.run_id}")] = ("run", r)
+        fill()
         while pending:
             for fut in ex.wait(set(pending)):
                 kind, what = pending.pop(fut)
@@ -784,7 +681,7 @@ def _dispatch(ex, todo: list[PlannedRun], table, out: Path, report: Progress) ->
                     error = crash or (None if result.ok else result.error)
                     for r in waiting.pop(what):
                         if error is None:
-                            pending[ex.submit(execute_run, r.task, f"run-{r.run_id}")] = ("run", r)
+                            queue.append(r)
                         else:
                             message = f"preparing dataset {r.dataset.name} seed {r.seed} failed: {error}"
                             Path(r.task.run_dir).mkdir(parents=True, exist_ok=True)
@@ -799,6 +696,7 @@ def _dispatch(ex, todo: list[PlannedRun], table, out: Path, report: Progress) ->
                     record_failure(run.run_id, run.task.run_dir, crash, "", None, "")
                     result = RunOutcome(run.run_id, "failed", {}, None, error=crash)
                 finish(run, result)
+            fill()
     finally:
         for fut in pending:  # only after an interruption: nothing more should start
             fut.cancel()

@@ -299,7 +299,19 @@ def _config(path: Path, where: str, base: Path | None, overrides: list[str]) -> 
         raise SweepError(f"{path}: {where}: {exc}") from None
 
 
-def _points(path: Path, spec: SweepSpec, base: Path | None) -> tuple[tuple[str, ...], tuple[Point, ...]]:
+#: Configurations (grid combinations × zip rows) a sweep may have unless the caller allows more.
+MAX_CONFIGURATIONS = 10_000
+
+
+def _points(path: Path, spec: SweepSpec, base: Path | None,
+            max_configurations: int = MAX_CONFIGURATIONS) -> tuple[tuple[str, ...], tuple[Point, ...]]:
+    # Counted before anything is expanded: 10 keys of 10 values are 10^10 configurations.
+    count = math.prod(len(v) for v in spec.grid.values()) * (min(map(len, spec.zip.values())) if spec.zip else 1)
+    if count > max_configurations:
+        sizes = " × ".join(f"{k} ({len(v)})" for k, v in spec.grid.items()) or "the zip"
+        raise SweepError(f"{path}: {sizes} make {count:,} configurations (× {len(spec.datasets)} datasets × "
+                         f"{len(spec.seeds)} seeds), more than the limit of {max_configurations:,}; split the sweep, or "
+                         "raise the limit with --max-configurations")
     base_overrides = list(spec.base.overrides)
     _config(path, "base", base, base_overrides)
     # Each value alone first: the error then names the one key and value at fault.
@@ -335,7 +347,7 @@ def _configs(path: Path, spec: SweepSpec, base: Path | None, points: tuple[Point
     return out
 
 
-def load_sweep(path: str | Path, *, allow_missing: bool = False) -> Sweep:
+def load_sweep(path: str | Path, *, allow_missing: bool = False, max_configurations: int = MAX_CONFIGURATIONS) -> Sweep:
     """Read and check a sweep file; every configuration is validated.
 
     With ``allow_missing`` (a dry run) dataset files that do not exist are
@@ -352,7 +364,7 @@ def load_sweep(path: str | Path, *, allow_missing: bool = False) -> Sweep:
         base = _resolve(path.parent, spec.base.config)
         if not base.is_file():
             raise SweepError(f"{path}: base.config: {base} does not exist")
-    parameters, points = _points(path, spec, base)
+    parameters, points = _points(path, spec, base, max_configurations)
     configs = _configs(path, spec, base, points)
     return Sweep(
         path=path,

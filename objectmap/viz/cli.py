@@ -33,16 +33,23 @@ def register(command) -> dict:
 
 
 def report(args) -> int:
+    from objectmap.errors import check_output_file, check_output_folder
     from objectmap.viz.report import write_report
 
+    check_output_file(args.out or f"{args.run_dir}/report.html", "report")
+    if args.figures is not None:
+        check_output_folder(args.figures, "--figures folder")
     path = write_report(args.run_dir, truth=args.truth, out=args.out, keep_figures=args.figures)
     print(path)
     return 0
 
 
 def export(args) -> int:
+    from objectmap.errors import check_output_file, check_output_folder
     from objectmap.viz.export import export_run
 
+    if args.out is not None:
+        (check_output_folder if args.format == "ros2" else check_output_file)(args.out, "export")
     result = export_run(args.run_dir, args.format, args.out)
     for note in result.notes:
         print(f"objectmap: note: {note}", file=sys.stderr)

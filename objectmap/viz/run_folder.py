@@ -29,13 +29,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from objectmap.errors import InputError
 from objectmap.objects.scene import StaticEnvironment
+from objectmap.runfolder import RunFolderError, checked_file, file_checksum, read_labels, read_manifest
 from objectmap.types import Pose, TrackStatus
-
-
-class RunFolderError(InputError):
-    """A run folder that lacks a file, or holds one that is not what a run writes."""
 
 
 def _ro(a, dtype=np.float64) -> np.ndarray:
@@ -240,16 +236,24 @@ class RunFolder:
             object.__setattr__(self, "truth", Path(self.truth))
         if not self.path.is_dir():
             raise RunFolderError(f"{self.path}: not a folder; expected the output folder of `objectmap run`")
+        # Every file at once, not each on first use: a report or export must
+        # not draw some panels from one run and some from another.
+        for name in self._manifest or ():
+            checked_file(self.path, name, self._manifest)
 
     def file(self, name: str) -> Path:
         """The path of one output, checked to exist."""
-        p = self.path / name
+        p = checked_file(self.path, name, self._manifest)
         if not p.is_file():
             switch = _SWITCHES.get(name)
             why = (f"the run writes it unless {switch} is off" if switch
                    else "every run folder of `objectmap run` holds it")
             raise RunFolderError(f"{p}: missing; {why}")
         return p
+
+    @functools.cached_property
+    def _manifest(self) -> dict | None:
+        return read_manifest(self.path)
 
     def has(self, name: str) -> bool:
         return (self.path / name).is_file()
@@ -502,8 +506,6 @@ class RunFolder:
     @functools.cached_property
     def labels(self) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """``labels.npz``: (stamps, per scan the label of every beam, −1 = no valid reading)."""
-        from objectmap.run import read_labels
-
         p = self.file("labels.npz")
         try:
             stamps, rows = read_labels(p)
@@ -524,8 +526,6 @@ class RunFolder:
     # ---------------------------------------------------------- the input log
     @functools.cached_property
     def _log(self) -> tuple[Path | None, str | None]:
-        from objectmap.run import file_checksum
-
         entry = self.info.get("input")
         if not isinstance(entry, dict) or not entry.get("path"):
             return None, "run.json does not name the input log"
@@ -552,12 +552,12 @@ class RunFolder:
     def scans(self) -> Iterator:
         """The input log's scans, read with the run's sensor settings.
         Raises RunFolderError when the log is unavailable (see :meth:`log_problem`)."""
-        from objectmap.io import open_log
+        from objectmap.io import open_log, sensor_options
 
         if self.log_path is None:
             raise RunFolderError(f"{self.path}: cannot re-read the input log: {self.log_problem}")
         sensor = self.config.sensor
-        with open_log(self.log_path, min_range=sensor.min_range_m, max_range=sensor.max_range_m) as reader:
+        with open_log(self.log_path, **sensor_options(sensor)) as reader:
             yield from reader
 
     def readings(self, indices: Iterable[int]) -> dict[int, ScanReadings]:

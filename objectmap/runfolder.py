@@ -1,0 +1,194 @@
+"""The run folder: which files it holds, and the checks that keep two runs apart.
+
+``objectmap run``, ``live`` and ``sweep`` write a run folder (through
+:func:`prepare_out` and :func:`objectmap.run.execute`); ``eval``, ``report``
+and ``export`` read it (through :func:`checked_file`, used by
+:mod:`objectmap.eval.runfiles` and :mod:`objectmap.viz.run_folder`). Every
+problem with a folder is one :class:`RunFolderError`.
+
+Two runs never mix. Before a run writes, :func:`prepare_out` refuses a
+non-empty folder that is not a run folder, removes the outputs of the run
+that was there before (and the files derived from them: eval, report,
+export), and removes temporary files a killed writer left. ``run.json``
+records the run's id and, per output, its size and modification time;
+a reader refuses a file that does not match (copied in from another run,
+or rewritten since).
+
+This module imports only the standard library (numpy when reading labels),
+so readers do not pull in the pipeline and GTSAM.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import stat
+import time
+import uuid
+from pathlib import Path
+
+from objectmap.errors import InputError, check_output_folder
+
+#: What a run writes (README, "Outputs of a run").
+OUTPUTS = (
+    "trajectory.tum", "map.pgm", "map.yaml", "graph.g2o", "tracks.jsonl", "scene.json", "objects.json",
+    "categories.json", "labels.npz", "config.yaml", "run.json",
+)
+#: Made from a run's outputs afterwards (eval, report, export); stale once the run is replaced.
+DERIVED = ("eval.md", "eval.csv", "eval.json", "report.html", "export.mcap", "export.bag")
+DERIVED_FOLDERS = ("export_ros2",)
+#: ``objectmap live`` keeps its recordings (``recording.clf``, set aside as ``recording-<time>.clf``).
+KEPT_PREFIXES = ("recording",)
+
+
+class RunFolderError(InputError):
+    """A run folder that lacks a file, holds one that is not what a run writes,
+    or mixes files of two runs; or an --out that cannot be a run folder."""
+
+
+def new_run_id() -> str:
+    return time.strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:8]
+
+
+def is_run_folder(path: Path) -> bool:
+    """A folder a run wrote: it has run.json, or (a run killed before writing
+    it) a config.yaml tagged with a run id."""
+    if (path / "run.json").is_file():
+        return True
+    try:
+        with open(path / "config.yaml", "rb") as fh:
+            return fh.read(10) == b"# run_id: "
+    except OSError:
+        return False
+
+
+def _is_temp(name: str) -> bool:
+    return name.startswith(".") and name.endswith(".tmp")
+
+
+def _ours(name: str, allow: tuple[str, ...]) -> bool:
+    return (name in OUTPUTS or name in DERIVED or name in DERIVED_FOLDERS or name in allow or _is_temp(name)
+            or name.startswith(KEPT_PREFIXES))
+
+
+def prepare_out(out: str | Path, *, allow: tuple[str, ...] = (), check_only: bool = False) -> Path:
+    """Make ``out`` ready for a new run and return it.
+
+    Refuses an empty path, a path that cannot be a folder, and a non-empty
+    folder that is not a run folder (entries named in ``allow`` excepted, e.g.
+    the demo's ``sim``) or, in a run folder, named like a run's files. Unless ``check_only``, it then creates the folder and
+    removes the previous run's outputs, what was derived from them, and stale
+    temporary files."""
+    out = check_output_folder(out, "--out folder")
+    if out.is_dir():
+        try:
+            names = [p.name for p in out.iterdir()]
+        except OSError as exc:
+            raise RunFolderError(f"{out}: cannot list the --out folder: {exc.strerror or exc}") from None
+        run = is_run_folder(out)
+        foreign = sorted(n for n in names if not (_ours(n, allow) if run else _is_temp(n) or n in allow))
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (" ..." if len(foreign) > 5 else "")
+            raise RunFolderError(
+                f"{out}: not empty and not a run folder (holds {shown}); give a new or empty folder for --out, "
+                "so that no file of yours is overwritten")
+    if check_only:
+        return out
+    out.mkdir(parents=True, exist_ok=True)
+    for name in os.listdir(out):
+        p = out / name
+        if name in OUTPUTS or name in DERIVED or _is_temp(name):
+            p.unlink(missing_ok=True) if not p.is_dir() or p.is_symlink() else None
+        elif name in DERIVED_FOLDERS and p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+    return out
+
+
+def manifest(out: Path, names: list[str]) -> dict[str, dict]:
+    """Per output file its size and modification time, as ``run.json`` records them."""
+    files = {}
+    for name in names:
+        try:
+            st = (out / name).stat()
+        except OSError:
+            continue
+        files[name] = {"bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+    return files
+
+
+def read_manifest(folder: Path) -> dict | None:
+    """``run.json``'s record of the files its run wrote (None when the folder
+    has no readable run.json or predates the record)."""
+    import json
+
+    try:
+        info = json.loads((Path(folder) / "run.json").read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None  # reported when run.json itself is read
+    files = info.get("files") if isinstance(info, dict) else None
+    return files if isinstance(files, dict) else None
+
+
+def checked_file(folder: Path, name: str, files: dict | None) -> Path:
+    """``folder/name`` after checking it is the file the folder's run wrote:
+    ``files`` is ``run.json``'s manifest (None for runs that predate it)."""
+    path = folder / name
+    if not files or name not in files or not isinstance(files[name], dict):
+        return path
+    want = files[name]
+    try:
+        st = path.stat()
+    except OSError:
+        return path  # the caller reports the missing file
+    if st.st_size != want.get("bytes") or st.st_mtime_ns != want.get("mtime_ns"):
+        raise RunFolderError(
+            f"{path}: not the file the run of {folder / 'run.json'} wrote (size or time differ: copied from another "
+            "run, or rewritten since); refusing to mix runs; re-run into a new folder")
+    return path
+
+
+def check_input_file(path: str | Path) -> Path:
+    """A log to read must be a regular file or a folder (ROS 2 bag): a FIFO,
+    a device (``/dev/zero``) or a socket would hang the checksum or drain it."""
+    from objectmap.io.errors import FormatError
+
+    path = Path(path)
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise FormatError(str(path), "no such file") from None
+    except OSError as exc:
+        raise FormatError(str(path), f"cannot read: {exc.strerror or exc}") from None
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        kind = ("a FIFO" if stat.S_ISFIFO(mode) else "a character device" if stat.S_ISCHR(mode)
+                else "a block device" if stat.S_ISBLK(mode) else "a socket" if stat.S_ISSOCK(mode) else "not a file")
+        raise FormatError(str(path), f"is {kind}, not a log file; save the stream to a file first")
+    if stat.S_ISREG(mode):
+        try:
+            open(path, "rb").close()  # noqa: SIM115 - only asks whether it can be opened
+        except OSError as exc:
+            raise FormatError(str(path), f"cannot read: {exc.strerror or exc}") from None
+    return path
+
+
+def file_checksum(path: str | Path) -> str:
+    """sha256 of a file, or of a folder's files in name order (ROS 2 bags)."""
+    path = Path(path)
+    digest = hashlib.sha256()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for f in files:
+        with f.open("rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
+
+
+def read_labels(path: str | Path):
+    """``(stamps, [labels of scan i])`` from a run's ``labels.npz`` (see
+    :class:`objectmap.run.LabelsWriter`)."""
+    import numpy as np
+
+    with np.load(path, allow_pickle=False) as z:
+        labels, offsets, stamps = z["labels"], z["offsets"], z["stamps"]
+    return stamps, [labels[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
