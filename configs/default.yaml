@@ -6,6 +6,8 @@
 sensor:
   min_range_m: 0.05          # readings at or below are invalid
   max_range_m: null          # null: take the log's max range
+  physical_max_range_m: 250.0  # farther readings are no-returns whatever the log says (counted in run.json)
+  no_return_sentinels: true  # a far value many beams repeat exactly (e.g. 32.767 m) is a no-return
 
 slam:
   use_odometry: true         # use the log's odometry when it has some
@@ -64,6 +66,7 @@ grid:
   free_margin_m: 0.1           # a beam's free part stops this short of its return (endpoint jitter)
   clear_flanked_no_returns: true  # a no-return beam between two returns clears up to min(r_L, r_R)·cos(gap) − free_margin_m
   neighbour_rule: true         # footnote 1: transient only if the 8 neighbours are unoccupied too
+  max_extent_m: 100.0          # beams are integrated at most this far from the sensor (bounds map growth)
   submap_keyframes: 20         # the grid is re-composed from per-submap records after loop closures
   recompose_every_keyframes: 10  # ... at most once per this many keyframes, and at the end
 
@@ -116,3 +119,6 @@ live:                        # `objectmap live`: a serial laser through the same
   stall_s: 1.0               # no byte for this long while streaming is a stall
   reconnect_max_s: 2.0       # longest wait between attempts to reopen a vanished port
   stamps: host               # host (receive time) | sensor (sensor clock + estimated offset)
+
+limits:
+  memory_budget_mb: 8192.0   # largest array a configuration may imply (search window, grid), checked at start

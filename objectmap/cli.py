@@ -162,6 +162,12 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
     if getattr(args, "categories", None):
         categories = _load_categories(Path(args.categories), cfg)
     pipe = Pipeline(cfg, categories=categories)
+
+    def save_categories() -> None:
+        # inside the run, so that run.json says "error" if the library cannot be written
+        if categories is not None and pipe.objects is not None:
+            pipe.objects.library.save(args.categories)
+
     reader = open_log(
         log_path,
         fmt,
@@ -172,18 +178,17 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
     bar = _progress(args.quiet or not cfg.output.progress)
     try:
         with reader:
-            summary = execute(pipe, reader, out, input_path=log_path, progress=bar, reader=reader, allow=allow)
+            summary = execute(pipe, reader, out, input_path=log_path, progress=bar, reader=reader, allow=allow,
+                              finish=save_categories)
     finally:
         if bar is not None:
             bar.close()
-    if categories is not None and pipe.objects is not None:
-        pipe.objects.library.save(args.categories)
     _warn_unknown_messages(reader, log_path)
     skipped = getattr(reader, "skipped", 0)
     if skipped:
         print(f"warning: skipped {skipped} bad line(s) in {log_path}; first: {reader.warnings[0]}", file=sys.stderr)
     print(
-        f"{summary.scans} scans in {summary.seconds:.1f} s ({summary.realtime_factor:.1f}x real time); "
+        f"{summary.scans} scans in {summary.seconds:.1f} s ({summary.realtime_factor:.3g}x real time); "
         f"{pipe.slam.counts.keyframes} keyframes, {pipe.slam.counts.loop_closures} loop closures"
     )
     if getattr(args, "profile", False):
@@ -235,10 +240,16 @@ def _demo(args) -> int:
     return status
 
 
-def _info(args) -> int:
-    from objectmap.io import open_log
+def _seconds(value: float, digits: int = 3) -> str:
+    """A duration for people: fixed-point when plausible, never 300 digits of a corrupt stamp."""
+    if abs(value) < 1e9:
+        return f"{value:.{digits}f} s"
+    return f"{value:.4g} s (implausible: check the log's stamps)"
 
+
+def _info(args) -> int:
     from objectmap.config import SensorConfig
+    from objectmap.io import open_log
 
     with open_log(args.log, args.format) as reader:
         s = reader.summary()
@@ -250,8 +261,8 @@ def _info(args) -> int:
         f"log:           {s.path}",
         f"format:        {s.format}",
         f"scans:         {s.scans}",
-        f"duration:      {s.duration_s:.3f} s",
-        f"rate:          {s.rate_hz:.2f} Hz",
+        f"duration:      {_seconds(s.duration_s)}",
+        f"rate:          {s.rate_hz:.4g} Hz",
         f"beams:         {beams}",
         f"field of view: {'-' if s.field_of_view_deg is None else f'{s.field_of_view_deg:.1f}°'}",
         f"max range:     {'-' if s.max_range_m is None else f'{s.max_range_m:.2f} m'}",
@@ -327,9 +338,24 @@ def _first_lines(text: str) -> str:
     return out if len(out) <= _MAX_MESSAGE_CHARS else out[:_MAX_MESSAGE_CHARS] + " ..."
 
 
+def _terminate(signum, frame) -> None:
+    # SIGTERM unwinds like Ctrl-C, so writers remove their temporary files
+    # and run.json records the interruption.
+    raise SystemExit(EXIT_TERMINATED)
+
+
+EXIT_TERMINATED = 143  # 128 + SIGTERM, as a shell reports a process killed by it
+
+
 def main(argv: list[str] | None = None) -> int:
     """The ``objectmap`` command: 0 done, 1 the environment failed (permission,
-    disk full, a file where a folder should be), 2 bad input, 130 interrupted."""
+    disk full, a file where a folder should be), 2 bad input, 130 interrupted
+    (143 terminated)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         return _main(argv)
     except KeyboardInterrupt:

@@ -193,13 +193,16 @@ def execute(
     reader=None,
     extra: dict | None = None,
     allow: tuple[str, ...] = (),
+    finish=None,
 ) -> RunSummary:
     """Run ``scans`` through ``pipe`` into ``out``; ``run.json`` records the
     outcome even when the run fails (then with status "error").
 
     ``out`` is prepared first (:func:`objectmap.runfolder.prepare_out`): a
     previous run's outputs there are removed, so that the folder never mixes
-    two runs; ``allow`` names other entries that may stay."""
+    two runs; ``allow`` names other entries that may stay. ``finish``, when
+    given, runs after the outputs are written and before ``run.json`` says
+    "ok" (e.g. saving the category library), so its failure fails the run."""
     out = prepare_out(out, allow=allow)
     cfg: Config = pipe.config
     run_id = new_run_id()
@@ -252,6 +255,8 @@ def execute(
             labels.commit()
             summary.files.append("labels.npz")
         summary.files += write_outputs(pipe, out)
+        if finish is not None:
+            finish()
         io_seconds["outputs"] += time.perf_counter() - t_out
         info["status"] = "ok"
     except BaseException as exc:

@@ -427,3 +427,56 @@ def test_a_sweep_grid_too_large_is_refused_before_it_is_expanded(tmp_path, log):
     spec.write_text(f"datasets:\n  - {{name: a, log: {log}}}\ngrid:\n{grid}\n")
     with pytest.raises(SweepError, match="10,000,000,000 configurations"):
         load_sweep(spec)
+
+
+@pytest.mark.parametrize("sig, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_mid_run_cleans_up_and_records_it(tmp_path, sig, code):
+    import signal
+    import time
+
+    out = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "objectmap", "run", str(DATA / "mit-csail-head.clf.gz"), "--out", str(out),
+                          "--quiet"], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not any(n.startswith(".tracks.jsonl") for n in (os.listdir(out) if out.is_dir() else [])):
+        assert p.poll() is None and time.monotonic() < deadline, "the run ended before it could be interrupted"
+        time.sleep(0.02)
+    p.send_signal(getattr(signal, sig))
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == code, err
+    assert "Traceback" not in err
+    assert not [n for n in os.listdir(out) if n.endswith(".tmp")]
+    assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
+
+
+def test_scenario_walls_must_be_finite(tmp_path, capsys):
+    from objectmap.sim.scenario import builtin_scenarios
+
+    text = Path(builtin_scenarios()["lab"]).read_text()
+    assert "[[0.0, 5.0], [0.0, -1.2]" in text
+    for bad in (".nan", ".inf"):
+        path = tmp_path / f"lab{bad}.yaml"
+        path.write_text(text.replace("[[0.0, 5.0], [0.0, -1.2]", f"[[0.0, {bad}], [0.0, -1.2]"))
+        assert main(["simulate", str(path), "--out", str(tmp_path / "s"), "--duration-s", "1"]) == EXIT_BAD_INPUT
+        assert "finite" in _one_line_error(capsys)
+
+
+def test_a_random_bag_is_not_a_codec_error(tmp_path, capsys):
+    import numpy as np
+
+    bag = tmp_path / "r.bag"
+    for seed in range(5):
+        bag.write_bytes(np.random.default_rng(seed).bytes(5000))
+        assert main(["info", str(bag)]) == EXIT_BAD_INPUT
+        err = _one_line_error(capsys)
+        assert "codec" not in err and ("not a ROS bag" in err or "cannot read the bag" in err)
+
+
+def test_absurd_stamps_print_short_durations(tmp_path, capsys):
+    log = tmp_path / "s.clf"
+    lines = [f"FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 {i * 1e298:.6g} host {i * 1e298:.6g}" for i in range(1, 4)]
+    log.write_text("\n".join(lines) + "\n")
+    assert main(["info", str(log)]) == 0
+    out = capsys.readouterr().out
+    assert "implausible" in out and max(len(line) for line in out.splitlines()) < 120

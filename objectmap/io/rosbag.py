@@ -231,6 +231,10 @@ def _open_any_reader(path: str | Path) -> tuple[Path, AnyReader]:
     try:
         reader = AnyReader([p], default_typestore=get_typestore(store))
         reader.open()
+    except UnicodeDecodeError:
+        # rosbags decodes a header field of whatever the file holds as text
+        raise BagFormatError(str(path), "not a ROS bag: its header does not read as one "
+                                        "(corrupt, truncated, or another kind of file)") from None
     except _READ_ERRORS as err:
         raise BagFormatError(str(path), f"cannot read the bag: {err}") from err
     return p, reader

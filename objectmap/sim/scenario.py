@@ -69,7 +69,8 @@ class ScenarioError(InputError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+    # No coordinate, time or speed of a scenario is meaningfully NaN or infinite (a wall at NaN would vanish).
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False)
 
 
 # ---------------------------------------------------------------------- world
