@@ -90,9 +90,11 @@ def prepare_out(out: str | Path, *, allow: tuple[str, ...] = (), check_only: boo
         foreign = sorted(n for n in names if not (_ours(n, allow) if run else _is_temp(n) or n in allow))
         if foreign:
             shown = ", ".join(foreign[:5]) + (" ..." if len(foreign) > 5 else "")
+            what = ("a run folder that also holds files no run writes" if run
+                    else "not empty and not a run folder")
             raise RunFolderError(
-                f"{out}: not empty and not a run folder (holds {shown}); give a new or empty folder for --out, "
-                "so that no file of yours is overwritten")
+                f"{out}: {what} (holds {shown}); give a new or empty folder for --out, "
+                "so that no file of yours is overwritten or mixed with a run's")
     if check_only:
         return out
     out.mkdir(parents=True, exist_ok=True)

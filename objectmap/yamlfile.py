@@ -79,6 +79,8 @@ def load_yaml_file(path: str | Path, error: type[Exception], what: str) -> objec
         if path.exists() and path.stat().st_size > MAX_BYTES:
             raise error(f"{path}: {path.stat().st_size:,} bytes; a {what} is at most {MAX_BYTES:,}")
         text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: byte {exc.start}: not UTF-8 text; expected the {what} as a YAML file") from None
+    except OSError as exc:
         raise error(f"{path}: cannot read the {what}: {getattr(exc, 'strerror', None) or exc}") from None
     return parse_yaml(text, str(path), error)

@@ -480,3 +480,46 @@ def test_absurd_stamps_print_short_durations(tmp_path, capsys):
     assert main(["info", str(log)]) == 0
     out = capsys.readouterr().out
     assert "implausible" in out and max(len(line) for line in out.splitlines()) < 120
+
+
+def test_a_sweep_hands_out_runs_only_as_workers_free_up_and_none_after_ctrl_c(tmp_path):
+    """SIGINT to the sweep's parent: nothing more starts; only the runs already running finish."""
+    import concurrent.futures
+    from types import SimpleNamespace
+
+    from objectmap.sweep import runner
+    from objectmap.sweep.plan import RunOutcome
+
+    class Executor(runner._LocalExecutor):
+        def __init__(self):
+            self.workers = 2
+            self.submitted = []
+            self.in_flight = 0
+            self.max_in_flight = 0
+            self.waits = 0
+
+        def submit(self, fn, arg, key):
+            self.submitted.append(key)
+            self.in_flight += 1
+            self.max_in_flight = max(self.max_in_flight, self.in_flight)
+            fut = concurrent.futures.Future()
+            fut.set_result(RunOutcome(arg.run_id, "ok", {}, 0.1))
+            return fut
+
+        def wait(self, pending):
+            self.waits += 1
+            if self.waits == 3:
+                raise KeyboardInterrupt
+            done = {next(iter(pending))}
+            self.in_flight -= 1
+            return done
+
+    runs = [SimpleNamespace(run_id=f"r{i}", prepare=None, task=SimpleNamespace(run_id=f"r{i}", run_dir=str(tmp_path / f"r{i}")))
+            for i in range(8)]
+    table = SimpleNamespace(set=lambda *a: None, write=lambda *a: None)
+    report = SimpleNamespace(update=lambda *a: None)
+    ex = Executor()
+    with pytest.raises(KeyboardInterrupt):
+        runner._dispatch(ex, runs, table, tmp_path, report)
+    assert ex.max_in_flight == 2
+    assert len(ex.submitted) == 4  # 2 at the start, one per finished run, none after the interrupt
