@@ -7,6 +7,7 @@ sensor:
   min_range_m: 0.05          # readings at or below are invalid
   max_range_m: null          # null: take the log's max range
   physical_max_range_m: 250.0  # farther readings are no-returns whatever the log says (counted in run.json)
+  max_beams: 20000           # a scan with more beams is refused (the densest 2D lasers give 3600)
   no_return_sentinels: true  # a far value many beams repeat exactly (e.g. 32.767 m) is a no-return
 
 slam:

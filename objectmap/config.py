@@ -48,6 +48,11 @@ class SensorConfig(_Section):
         "from farther), counted in run.json input_quality: one bogus reading at 1e8 m must not demand a map of "
         "gigabytes.",
     )
+    max_beams: int = Field(
+        20_000, ge=1, le=10_000_000,
+        description="A scan with more beams is refused (the densest 2D lasers give 3600 per turn): a corrupt "
+        "message of a million beams would otherwise take gigabytes and minutes per scan.",
+    )
     no_return_sentinels: bool = Field(
         True,
         description="Detect a fixed 'no return' value below max range (e.g. 32.767 m, int16 max in mm) that many "

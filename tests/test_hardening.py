@@ -523,3 +523,8 @@ def test_a_sweep_hands_out_runs_only_as_workers_free_up_and_none_after_ctrl_c(tm
         runner._dispatch(ex, runs, table, tmp_path, report)
     assert ex.max_in_flight == 2
     assert len(ex.submitted) == 4  # 2 at the start, one per finished run, none after the interrupt
+
+
+def test_a_scan_with_too_many_beams_is_refused(log, tmp_path, capsys):
+    assert main(["run", str(log), "--out", str(tmp_path / "o"), "--quiet", "--set", "sensor.max_beams=100"]) == EXIT_BAD_INPUT
+    assert "361 beams, more than sensor.max_beams = 100" in _one_line_error(capsys)

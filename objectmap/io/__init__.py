@@ -49,6 +49,7 @@ def sensor_options(sensor) -> dict:
         "max_range": sensor.max_range_m,
         "physical_max_range": sensor.physical_max_range_m,
         "detect_sentinels": sensor.no_return_sentinels,
+        "max_beams": sensor.max_beams,
     }
 
 
@@ -59,6 +60,7 @@ def open_log(
     skip_bad_lines: bool = False,
     physical_max_range: float | None = None,
     detect_sentinels: bool = True,
+    max_beams: int | None = None,
     **options,
 ) -> LogReader:
     """Open a log for streaming, guessing its format unless ``format`` is given.
@@ -69,7 +71,8 @@ def open_log(
 
     Scans come out through :class:`~objectmap.io.sentinel.NoReturnFilter`:
     readings beyond ``physical_max_range`` and detected "no return" sentinel
-    values (unless ``detect_sentinels`` is false) are no-returns."""
+    values (unless ``detect_sentinels`` is false) are no-returns; a scan of
+    more than ``max_beams`` beams is a :class:`FormatError`."""
     from objectmap.runfolder import check_input_file
 
     check_input_file(path)
@@ -86,7 +89,8 @@ def open_log(
         raise FormatError(str(path), f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
     from objectmap.io.sentinel import NoReturnFilter
 
-    return _Closing(NoReturnFilter(reader, physical_max_range=physical_max_range, detect_sentinels=detect_sentinels))
+    return _Closing(NoReturnFilter(reader, physical_max_range=physical_max_range, detect_sentinels=detect_sentinels,
+                                   max_beams=max_beams))
 
 
 class _Closing(contextlib.AbstractContextManager):

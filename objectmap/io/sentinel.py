@@ -33,6 +33,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from objectmap.io.errors import FormatError
 from objectmap.types import Scan
 
 PROBE_SCANS = 20
@@ -83,8 +84,10 @@ class NoReturnFilter:
     Everything else (``summary``, ``skipped``, ``warnings``, ``close`` ...)
     passes through to the wrapped reader."""
 
-    def __init__(self, reader, *, physical_max_range: float | None = None, detect_sentinels: bool = True) -> None:
+    def __init__(self, reader, *, physical_max_range: float | None = None, detect_sentinels: bool = True,
+                 max_beams: int | None = None) -> None:
         self._reader = reader
+        self.max_beams = max_beams
         self.physical_max_range = physical_max_range
         self.detect_sentinels = detect_sentinels
         self.sentinels: tuple[float, ...] = ()
@@ -120,7 +123,7 @@ class NoReturnFilter:
 
     def __iter__(self) -> Iterator[Scan]:
         self.sentinel_beams = self.beyond_physical_max = 0
-        it = iter(self._reader)
+        it = map(self._checked, iter(self._reader))
         held: list[Scan] = []
         if self.detect_sentinels:
             detector = SentinelDetector()
@@ -135,6 +138,13 @@ class NoReturnFilter:
         held.clear()
         for scan in it:
             yield self._convert(scan)
+
+    def _checked(self, scan: Scan) -> Scan:
+        if self.max_beams is not None and scan.num_beams > self.max_beams:
+            raise FormatError(str(getattr(self._reader, "path", "the log")),
+                              f"{scan.num_beams:,} beams, more than sensor.max_beams = {self.max_beams:,}",
+                              f"scan {scan.index}")
+        return scan
 
     def _convert(self, scan: Scan) -> Scan:
         r = scan.ranges
