@@ -299,14 +299,19 @@ def _error(text: str) -> None:
     print(f"objectmap: error: {text}", file=sys.stderr)
 
 
-def _main(argv: list[str] | None) -> int:
-    from objectmap.objects.categorization import LibraryFileError  # not an InputError: objects/ owns it
+def _is_library_error(exc: Exception) -> bool:
+    # LibraryFileError (objects/categorization.py) is not yet an InputError; it can
+    # only have been raised if its module was imported, so --help need not import it.
+    module = sys.modules.get("objectmap.objects.categorization")
+    return module is not None and isinstance(exc, module.LibraryFileError)
 
+
+def _main(argv: list[str] | None) -> int:
     handlers: dict = {}
     args = build_parser(handlers).parse_args(argv)
     try:
         return _dispatch(args, handlers)
-    except (InputError, LibraryFileError) as exc:
+    except InputError as exc:
         _error(_first_lines(str(exc)))
         return EXIT_BAD_INPUT
     except BrokenPipeError:
@@ -322,6 +327,11 @@ def _main(argv: list[str] | None) -> int:
     except MemoryError:
         _error("out of memory (a configuration or input that asks for more than this machine has)")
         return EXIT_ENVIRONMENT
+    except Exception as exc:
+        if not _is_library_error(exc):
+            raise  # a bug: its traceback is what a report needs
+        _error(_first_lines(str(exc)))
+        return EXIT_BAD_INPUT
 
 
 _MAX_MESSAGE_LINES = 30
