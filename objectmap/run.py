@@ -212,7 +212,8 @@ def execute(
         "run_id": run_id,
         "versions": versions(),
         "config_hash": cfg.digest(),
-        "input": None if input_path is None else {"path": str(Path(input_path).resolve()), "sha256": file_checksum(input_path)},
+        # the sha256 is filled in at the end: readers that can compute it while reading do
+        "input": None if input_path is None else {"path": str(Path(input_path).resolve()), "sha256": None},
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "command": sys.argv,
     }
@@ -284,6 +285,8 @@ def execute(
             if unknown:
                 info["input_quality"]["unknown_messages"] = {k: {"lines": n, "first_line": first}
                                                              for k, (n, first) in unknown.items()}
+        if input_path is not None and not failed:
+            info["input"]["sha256"] = _input_checksum(input_path, reader)
         info["outputs"] = summary.files + ["config.yaml", "run.json"]
         info["files"] = manifest(out, summary.files + ["config.yaml"])
         try:
@@ -293,6 +296,18 @@ def execute(
                 raise
             # e.g. a full disk: the error already on its way is the one to tell
     return summary
+
+
+def _input_checksum(input_path: str, reader) -> str | None:
+    """The input's sha256: from the reader when it hashed the bytes as it read
+    them (CARMEN), else by reading the file again (bags)."""
+    digest = getattr(reader, "input_sha256", None) if reader is not None else None
+    if digest is None:
+        try:
+            digest = file_checksum(input_path)
+        except OSError:
+            return None
+    return digest
 
 
 def _no_scans(input_path: str | None, reader) -> Exception:

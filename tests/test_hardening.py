@@ -528,3 +528,24 @@ def test_a_sweep_hands_out_runs_only_as_workers_free_up_and_none_after_ctrl_c(tm
 def test_a_scan_with_too_many_beams_is_refused(log, tmp_path, capsys):
     assert main(["run", str(log), "--out", str(tmp_path / "o"), "--quiet", "--set", "sensor.max_beams=100"]) == EXIT_BAD_INPUT
     assert "361 beams, more than sensor.max_beams = 100" in _one_line_error(capsys)
+
+
+def test_the_input_checksum_is_taken_while_reading(run_dir, log):
+    from objectmap.runfolder import file_checksum
+
+    info = json.loads((run_dir / "run.json").read_text())
+    assert info["input"]["sha256"] == file_checksum(log)
+
+
+def test_carmen_reader_hashes_gzip_and_plain_logs_as_it_reads(tmp_path):
+    from objectmap.io import open_log
+    from objectmap.runfolder import file_checksum
+
+    for path in (DATA / "mit-csail-head.clf.gz", DATA / "intel-head.log"):
+        with open_log(path) as reader:
+            it = iter(reader)
+            next(it)
+            assert reader.input_sha256 is None  # not read to the end yet
+            for _ in it:
+                pass
+            assert reader.input_sha256 == file_checksum(path)

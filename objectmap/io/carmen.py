@@ -102,6 +102,7 @@ from __future__ import annotations
 import codecs
 import contextlib
 import gzip
+import hashlib
 import io
 import math
 import os
@@ -285,18 +286,69 @@ def _param_table(laser: int) -> dict[str, str]:
 
 
 # ---------------------------------------------------------------- reading
-def _open_binary(path: str) -> IO[bytes]:
-    """Open plain or gzipped (told by the magic bytes, not the suffix)."""
+class _HashingRaw(io.RawIOBase):
+    """A file that computes the sha256 of its bytes as they are read, so a
+    run records the checksum of its input without reading it a second time.
+    Bytes read again after a seek back (sniffing the head) count once; the
+    digest is complete once the end of the file has been read."""
+
+    def __init__(self, raw) -> None:
+        self._raw = raw
+        self._digest = hashlib.sha256()
+        self._hashed = 0
+        self._skipped = False  # a seek forward past unread bytes: no whole-file digest
+        self.at_end = False
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._raw.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def readinto(self, buffer) -> int:
+        pos = self._raw.tell()
+        n = self._raw.readinto(buffer)
+        if n:
+            if pos > self._hashed:
+                self._skipped = True
+            elif pos + n > self._hashed:
+                self._digest.update(memoryview(buffer)[self._hashed - pos : n])
+                self._hashed = pos + n
+        elif pos >= self._hashed:
+            self.at_end = True
+        return n
+
+    def sha256(self) -> str | None:
+        return self._digest.hexdigest() if self.at_end and not self._skipped else None
+
+    def close(self) -> None:
+        self._raw.close()
+        super().close()
+
+
+def _open_binary(path: str, hashing: list | None = None) -> IO[bytes]:
+    """Open plain or gzipped (told by the magic bytes, not the suffix). With
+    ``hashing`` (a list), the :class:`_HashingRaw` under the stream is appended to it."""
     try:
-        fh = open(path, "rb")  # noqa: SIM115 - returned to the caller, who closes it
+        raw = open(path, "rb", buffering=0)  # noqa: SIM115 - returned to the caller, who closes it
     except OSError as exc:
         raise CarmenFormatError(path, f"cannot open the file: {exc.strerror or exc}") from None
+    hasher = _HashingRaw(raw)
+    fh = io.BufferedReader(hasher)
+    if hashing is not None:
+        hashing.append(hasher)
     try:
-        magic = fh.read(2)
+        magic = fh.peek(2)[:2]
         if magic == b"\x1f\x8b":
-            fh.close()
-            return gzip.open(path, "rb")
-        fh.seek(0)
+            gz = gzip.GzipFile(fileobj=fh, mode="rb")
+            gz.myfileobj = fh  # closing the gzip stream closes the file too
+            return gz  # type: ignore[return-value]
         return fh
     except OSError as exc:
         fh.close()
@@ -385,6 +437,7 @@ class _Pass:
         self.name = ""  # message name of the line being parsed, for error messages
         self.other_lasers: dict[str, int] = {}
         self.unknown: dict[str, list[int]] = {}  # message name -> [lines, first line number]
+        self.hasher: _HashingRaw | None = None
 
     # -------------------------------------------------------------- errors
     def err(self, message: str) -> CarmenLineError:
@@ -710,7 +763,9 @@ class _Pass:
         return scan
 
     def scans(self) -> Iterator[Scan]:
-        fh = _open_binary(self.src)
+        hashing: list[_HashingRaw] = []
+        fh = _open_binary(self.src, hashing)
+        self.hasher = hashing[0]
         self.reader._handles.add(fh)
         try:
             _sniff(self.src, fh)
@@ -802,6 +857,11 @@ class CarmenReader:
     def warnings(self) -> list[str]:
         """The first few skipped lines' error messages."""
         return list(self._pass.warnings) if self._pass else []
+
+    @property
+    def input_sha256(self) -> str | None:
+        """sha256 of the file's bytes, once the latest pass has read all of them (else None)."""
+        return self._pass.hasher.sha256() if self._pass and self._pass.hasher else None
 
     @property
     def unknown_messages(self) -> dict[str, tuple[int, int]]:
