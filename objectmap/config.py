@@ -57,7 +57,9 @@ class SensorConfig(_Section):
         True,
         description="Detect a fixed 'no return' value below max range (e.g. 32.767 m, int16 max in mm) that many "
         "beams repeat exactly in the first scans, far from the sensor, and treat it as no-return "
-        "(objectmap/io/sentinel.py); reported by `objectmap info` and in run.json.",
+        "(objectmap/io/sentinel.py); reported by `objectmap info` and in run.json. Of the shipped logs it fires "
+        "on acapulco only (51.15 m, the log's largest reading, 2.5 % of them), where ATE RMSE against the "
+        "corrected poses went 0.162 → 0.218 m (one run each).",
     )
 
 
