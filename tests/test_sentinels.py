@@ -1,4 +1,4 @@
-"""No-return sentinels (objectmap.io.sentinels): a fixed range below the
+"""No-return sentinels (objectmap.io.sentinel), pooled over scans: a fixed range below the
 maximum that means "no return" is found and read as a no-return; a real
 wall seen from a still robot, at one exact range in every scan, is not."""
 
@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from objectmap import open_log
-from objectmap.io.sentinels import SentinelDetector
+from objectmap.io.sentinel import SentinelDetector
 from objectmap.types import Scan
 
 
@@ -40,13 +40,25 @@ def test_a_sentinel_range_becomes_no_return_in_every_scan(tmp_path):
     path = _write_log(tmp_path / "s.clf", _moving_room())
     with open_log(path) as log:
         scans = list(log)
-        report = log.no_return_sentinels
-    assert report["values_m"] == [32.767]
-    assert report["beams"] > 0.3 * 80 * 181 * 0.9
+        report = log.quality
+    assert report["no_return_sentinels_m"] == [32.767]
+    assert report["sentinel_readings"] > 0.3 * 80 * 181 * 0.9
     for s in scans:  # the held-back warm-up scans too
         assert not np.any(s.valid & np.isclose(s.ranges, 32.767))
         assert np.all(s.no_return[np.isclose(s.ranges, 32.767)])
         assert s.valid.sum() > 0.5 * s.num_beams
+
+
+def test_a_sentinel_on_one_or_two_beams_a_scan_is_found_over_many_scans():
+    # ACES: 50.0 m on 1.5 beams a scan on average, in open space only.
+    rng = np.random.default_rng(4)
+    det = SentinelDetector()
+    angles = np.linspace(-math.pi / 2, math.pi / 2, 181)
+    for k in range(120):
+        r = 3.0 + 10.0 * rng.random(181)
+        r[rng.choice(181, rng.integers(0, 4), replace=False)] = 50.0
+        det.add(Scan.from_ranges(float(k), r, -math.pi / 2, math.pi / 180, 81.0))
+    assert det.sentinels() == (50.0,)
 
 
 def test_a_log_without_sentinels_is_untouched(tmp_path):
@@ -55,7 +67,7 @@ def test_a_log_without_sentinels_is_untouched(tmp_path):
     path = _write_log(tmp_path / "n.clf", ranges)
     with open_log(path) as log:
         scans = list(log)
-        assert log.no_return_sentinels == {"values_m": [], "beams": 0}
+        assert log.quality["no_return_sentinels_m"] == [] and log.quality["sentinel_readings"] == 0
     assert all(s.valid.all() for s in scans)
 
 
@@ -69,8 +81,8 @@ def test_a_still_robot_seeing_one_wall_at_one_exact_range_is_not_a_sentinel():
     base = np.round(base, 3)  # symmetric bearings repeat a value: twice, never at eight bearings
     for k in range(200):
         s = Scan.from_ranges(0.1 * k, base, -math.pi / 2, math.pi / 180, 5.6)
-        det.observe(s)
-    assert det.decide() == ()
+        det.add(s)
+    assert det.sentinels() == ()
 
 
 def test_run_json_reports_the_sentinels_and_info_prints_them(tmp_path, capsys):
@@ -82,9 +94,9 @@ def test_run_json_reports_the_sentinels_and_info_prints_them(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["run", str(path), "--out", str(out), "--set", "objects.enabled=false",
                  "--set", "slam.loop_closure.enabled=false", "--set", "output.progress=false"]) == 0  # fmt: skip
-    info = json.loads((out / "run.json").read_text())
-    assert info["no_return_sentinels"]["values_m"] == [32.767]
-    assert info["no_return_sentinels"]["beams"] > 0
+    info = json.loads((out / "run.json").read_text())["input_quality"]
+    assert info["no_return_sentinels_m"] == [32.767]
+    assert info["sentinel_readings"] > 0
     capsys.readouterr()
     assert main(["info", str(path)]) == 0
     assert "no-return sentinels: 32.767 m" in capsys.readouterr().out

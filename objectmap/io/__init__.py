@@ -42,48 +42,71 @@ def guess_format(path: str | Path) -> str:
     return "carmen"
 
 
-def open_log(path: str | Path, format: str | None = None, *, skip_bad_lines: bool = False, **options) -> LogReader:
+def sensor_options(sensor) -> dict:
+    """``open_log`` options from a run's ``sensor`` config section."""
+    return {
+        "min_range": sensor.min_range_m,
+        "max_range": sensor.max_range_m,
+        "physical_max_range": sensor.physical_max_range_m,
+        "detect_sentinels": sensor.no_return_sentinels,
+        "max_beams": sensor.max_beams,
+    }
+
+
+def open_log(
+    path: str | Path,
+    format: str | None = None,
+    *,
+    skip_bad_lines: bool = False,
+    physical_max_range: float | None = None,
+    detect_sentinels: bool = True,
+    max_beams: int | None = None,
+    **options,
+) -> LogReader:
     """Open a log for streaming, guessing its format unless ``format`` is given.
 
     ``options`` go to the reader (e.g. ``min_range``, ``max_range``; for bags
-    ``scan_topic``, ``odom_topic``)."""
+    ``scan_topic``, ``odom_topic``). A FIFO, a device or anything else that is
+    not a regular file or a bag folder is refused before any byte is read.
+
+    Scans come out through :class:`~objectmap.io.sentinel.NoReturnFilter`:
+    readings beyond ``physical_max_range`` and detected "no return" sentinel
+    values (unless ``detect_sentinels`` is false) are no-returns; a scan of
+    more than ``max_beams`` beams is a :class:`FormatError`."""
+    from objectmap.runfolder import check_input_file
+
+    check_input_file(path)
     fmt = format or guess_format(path)
     if fmt == "carmen":
         from objectmap.io.carmen import CarmenReader
 
-        return _Closing(CarmenReader(str(path), skip_bad_lines=skip_bad_lines, **options))
-    if fmt == "rosbag":
+        reader = CarmenReader(str(path), skip_bad_lines=skip_bad_lines, **options)
+    elif fmt == "rosbag":
         from objectmap.io.rosbag import BagReader
 
-        return _Closing(BagReader(str(path), skip_bad_lines=skip_bad_lines, **options))
-    raise FormatError(str(path), f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
+        reader = BagReader(str(path), skip_bad_lines=skip_bad_lines, **options)
+    else:
+        raise FormatError(str(path), f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
+    from objectmap.io.sentinel import NoReturnFilter
+
+    return _Closing(NoReturnFilter(reader, physical_max_range=physical_max_range, detect_sentinels=detect_sentinels,
+                                   max_beams=max_beams))
 
 
 class _Closing(contextlib.AbstractContextManager):
-    """Makes any reader a context manager while passing everything through,
-    and turns no-return sentinels into no-return beams on the way
-    (:mod:`objectmap.io.sentinels`)."""
+    """Makes any reader a context manager while passing everything through."""
 
     def __init__(self, reader) -> None:
-        from objectmap.io.sentinels import SentinelFilter
-
         self._reader = reader
-        self._filter = SentinelFilter(reader)
 
     def __getattr__(self, name):
         return getattr(self._reader, name)
 
     def __iter__(self):
-        self._filter = type(self._filter)(self._reader)  # each pass detects afresh
-        return iter(self._filter)
-
-    @property
-    def no_return_sentinels(self) -> dict:
-        """Sentinel ranges found in the latest pass and the beams they turned into no-returns."""
-        return self._filter.detector.report()
+        return iter(self._reader)
 
     def __exit__(self, *exc) -> None:
         self._reader.close()
 
 
-__all__ = ["open_log", "guess_format", "LogReader", "LogSummary", "LogError", "LineError", "FormatError", "FORMATS"]
+__all__ = ["open_log", "sensor_options", "guess_format", "LogReader", "LogSummary", "LogError", "LineError", "FormatError", "FORMATS"]

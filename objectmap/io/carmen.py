@@ -108,6 +108,7 @@ import dataclasses
 import codecs
 import contextlib
 import gzip
+import hashlib
 import io
 import math
 import os
@@ -158,6 +159,14 @@ MAX_MESSAGE_NAMES = 64  # distinct message names counted before lumping into "(o
 _HEAD_BYTES = 4096  # what is sniffed to tell text from binary
 
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+#: Message names of CARMEN and its descendants (GMapping, the Radish logs) that
+#: carry nothing this reader uses; any other name is reported as unknown.
+KNOWN_MESSAGES = frozenset({
+    "ODOM", "PARAM", "TRUEPOS", "SYNC", "NEFF", "GPSNMEA", "GPS", "SONAR", "BUMPER", "IR", "VELOCITY",
+    "BASE_VELOCITY", "VECTORMOVE", "ROBOTVELOCITY", "POSITION", "SCANMARK", "POSITIONLASER", "SIMULATOR",
+    "REMISSIONFLASER", "REMISSIONRLASER", "REMISSIONLASER3", "REMISSIONLASER4", "LASER5", "RAWLASER5", "IMU",
+    "FIDUCIAL", "TIME", "COMMENT",
+})
 _PARAM_NAME = re.compile(r"[A-Za-z0-9_.\-]+\Z")
 _LASER_MESSAGES: dict[str, tuple[int, str]] = {
     "FLASER": (1, "old"),
@@ -283,18 +292,69 @@ def _param_table(laser: int) -> dict[str, str]:
 
 
 # ---------------------------------------------------------------- reading
-def _open_binary(path: str) -> IO[bytes]:
-    """Open plain or gzipped (told by the magic bytes, not the suffix)."""
+class _HashingRaw(io.RawIOBase):
+    """A file that computes the sha256 of its bytes as they are read, so a
+    run records the checksum of its input without reading it a second time.
+    Bytes read again after a seek back (sniffing the head) count once; the
+    digest is complete once the end of the file has been read."""
+
+    def __init__(self, raw) -> None:
+        self._raw = raw
+        self._digest = hashlib.sha256()
+        self._hashed = 0
+        self._skipped = False  # a seek forward past unread bytes: no whole-file digest
+        self.at_end = False
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._raw.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def readinto(self, buffer) -> int:
+        pos = self._raw.tell()
+        n = self._raw.readinto(buffer)
+        if n:
+            if pos > self._hashed:
+                self._skipped = True
+            elif pos + n > self._hashed:
+                self._digest.update(memoryview(buffer)[self._hashed - pos : n])
+                self._hashed = pos + n
+        elif pos >= self._hashed:
+            self.at_end = True
+        return n
+
+    def sha256(self) -> str | None:
+        return self._digest.hexdigest() if self.at_end and not self._skipped else None
+
+    def close(self) -> None:
+        self._raw.close()
+        super().close()
+
+
+def _open_binary(path: str, hashing: list | None = None) -> IO[bytes]:
+    """Open plain or gzipped (told by the magic bytes, not the suffix). With
+    ``hashing`` (a list), the :class:`_HashingRaw` under the stream is appended to it."""
     try:
-        fh = open(path, "rb")  # noqa: SIM115 - returned to the caller, who closes it
+        raw = open(path, "rb", buffering=0)  # noqa: SIM115 - returned to the caller, who closes it
     except OSError as exc:
         raise CarmenFormatError(path, f"cannot open the file: {exc.strerror or exc}") from None
+    hasher = _HashingRaw(raw)
+    fh = io.BufferedReader(hasher)
+    if hashing is not None:
+        hashing.append(hasher)
     try:
-        magic = fh.read(2)
+        magic = fh.peek(2)[:2]
         if magic == b"\x1f\x8b":
-            fh.close()
-            return gzip.open(path, "rb")
-        fh.seek(0)
+            gz = gzip.GzipFile(fileobj=fh, mode="rb")
+            gz.myfileobj = fh  # closing the gzip stream closes the file too
+            return gz  # type: ignore[return-value]
         return fh
     except OSError as exc:
         fh.close()
@@ -383,6 +443,8 @@ class _Pass:
         self.lineno = 0
         self.name = ""  # message name of the line being parsed, for error messages
         self.other_lasers: dict[str, int] = {}
+        self.unknown: dict[str, list[int]] = {}  # message name -> [lines, first line number]
+        self.hasher: _HashingRaw | None = None
 
     # -------------------------------------------------------------- errors
     def err(self, message: str) -> CarmenLineError:
@@ -673,6 +735,15 @@ class _Pass:
             raise self.err(f"{name[:40]!r} is not a CARMEN message name (expected e.g. FLASER, ODOM, PARAM)")
         self.name = name
         self.count(name)
+        if name not in _LASER_MESSAGES and name not in KNOWN_MESSAGES:
+            # Not an error (logs carry sensors this reader does not use), but a
+            # typo or corruption must not vanish without a word.
+            seen = self.unknown.get(name)
+            if seen is not None:
+                seen[0] += 1
+            elif len(self.unknown) < MAX_MESSAGE_NAMES:
+                self.unknown[name] = [1, self.lineno]
+            return []
         if name in _LASER_MESSAGES:
             return self.parse_laser(name, tokens)
         if name == "ODOM":
@@ -702,7 +773,9 @@ class _Pass:
         return scan
 
     def scans(self) -> Iterator[Scan]:
-        fh = _open_binary(self.src)
+        hashing: list[_HashingRaw] = []
+        fh = _open_binary(self.src, hashing)
+        self.hasher = hashing[0]
         self.reader._handles.add(fh)
         try:
             _sniff(self.src, fh)
@@ -794,6 +867,16 @@ class CarmenReader:
     def warnings(self) -> list[str]:
         """The first few skipped lines' error messages."""
         return list(self._pass.warnings) if self._pass else []
+
+    @property
+    def input_sha256(self) -> str | None:
+        """sha256 of the file's bytes, once the latest pass has read all of them (else None)."""
+        return self._pass.hasher.sha256() if self._pass and self._pass.hasher else None
+
+    @property
+    def unknown_messages(self) -> dict[str, tuple[int, int]]:
+        """Lines ignored for an unknown message name: name -> (lines, first line number)."""
+        return {k: (v[0], v[1]) for k, v in self._pass.unknown.items()} if self._pass else {}
 
     @property
     def notes(self) -> list[str]:

@@ -42,6 +42,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from objectmap.config import CategorizationConfig
+from objectmap.errors import InputError
 from objectmap.io.atomic import write_json
 from objectmap.objects.image import StandardImage
 from objectmap.objects.dissimilarity import PointGroups, d_D_table, d_D_to_union
@@ -103,7 +104,7 @@ class Classification:
     candidates: tuple[int, ...]
 
 
-class LibraryFileError(ValueError):
+class LibraryFileError(InputError, ValueError):
     """A category file is unreadable or malformed; names the file and the field."""
 
     def __init__(self, path: str | Path, field: str, problem: str) -> None:
