@@ -314,9 +314,20 @@ class TrackerState(str, enum.Enum):
     ENDED = "ended"
 
 
+# What a track is, in the paper's ontology (Figure 5(d)): a mover (seen to move,
+# no stable shape model: a pedestrian), an object (still, or classified into a
+# shape category), or unknown (too young to say).
+TRACK_KINDS = ("mover", "object", "unknown")
+
+
 @dataclass(frozen=True)
 class TrackStatus:
-    """One tracker's state after a scan, as written to ``tracks.jsonl``."""
+    """One tracker's state after a scan, as written to ``tracks.jsonl``.
+
+    ``moving`` is "moving now"; ``kind`` is one of :data:`TRACK_KINDS`.
+    ``radius`` is the last snapshot's (kept through missed scans), so every
+    field written is finite.
+    """
 
     id: int
     x: float
@@ -329,16 +340,22 @@ class TrackStatus:
     vy: float | None = None
     age: int = 0
     missed: int = 0
+    kind: str = "unknown"
+
+    def __post_init__(self) -> None:
+        if self.kind not in TRACK_KINDS:
+            raise ValueError(f"track {self.id}: kind must be one of {TRACK_KINDS}, got {self.kind!r}")
 
     def to_json(self) -> dict:
         out = {
             "id": self.id,
             "x": round(self.x, 4),
             "y": round(self.y, 4),
-            "radius": round(self.radius, 4),
+            "radius": round(self.radius, 4) if math.isfinite(self.radius) else None,
             "moving": self.moving,
             "state": self.state,
             "category": self.category,
+            "kind": self.kind,
         }
         if self.vx is not None and self.vy is not None:
             out["vx"] = round(self.vx, 4)

@@ -18,6 +18,9 @@ from objectmap.types import Pose
 
 DATA = Path(__file__).parent / "data"
 BAG = DATA / "general_tracking_moving_head.bag"
+# This project's earlier protocol, which these hand-made runs (tracks on the nearest scan stamp) follow;
+# the benchmark's protocol is tested in test_eval_bag_benchmark.py.
+OLD = {"protocol": "objectmap", "people": "moving"}
 
 
 def _walk(n: int, start, step) -> np.ndarray:
@@ -163,7 +166,7 @@ def _hand_run(folder: Path, drop_scan: int | None = None, online_offset: Pose | 
 
 def test_bag_mot_perfect_hand_made_run(tmp_path):
     run = _hand_run(tmp_path / "run")
-    r = evaluate_bag_mot(run, BAG)
+    r = evaluate_bag_mot(run, BAG, **OLD)
     assert r.annotations == 62 and r.frames == 49
     assert (r.mota, r.id_switches, r.false_positives) == (1.0, 0, 0)
     assert r.motp_m < 1e-6
@@ -174,15 +177,15 @@ def test_bag_mot_pose_source(tmp_path):
     # tracks.jsonl recorded poses 0.5 m off the final trajectory: only the
     # online pose undoes the track positions exactly.
     run = _hand_run(tmp_path / "run", online_offset=Pose(0.5, 0.0, 0.0))
-    assert evaluate_bag_mot(run, BAG, pose_source="online").motp_m < 1e-6
-    assert evaluate_bag_mot(run, BAG, pose_source="trajectory").motp_m == pytest.approx(0.5, abs=1e-6)
+    assert evaluate_bag_mot(run, BAG, **OLD, pose_source="online").motp_m < 1e-6
+    assert evaluate_bag_mot(run, BAG, **OLD, pose_source="trajectory").motp_m == pytest.approx(0.5, abs=1e-6)
 
 
 def test_bag_mot_scan_missing_from_run_counts_as_misses(tmp_path):
     ann, scans = _bag_truth()
     i = int(np.argmin(np.abs(scans - ann[0][0])))
     run = _hand_run(tmp_path / "run", drop_scan=i)
-    r = evaluate_bag_mot(run, BAG)
+    r = evaluate_bag_mot(run, BAG, **OLD)
     lost = sum(abs(s - scans[i]) < 0.03 for s, *_ in ann)
     assert lost >= 1 and r.misses == lost and r.matches == 62 - lost
     assert r.extra["annotated scans missing from the run"] == 1
@@ -193,20 +196,20 @@ def test_bag_zip_is_extracted_and_unsafe_members_refused(tmp_path):
     good = tmp_path / "b.bag.zip"
     with zipfile.ZipFile(good, "w") as zf:
         zf.write(BAG, "folder/general_tracking_moving_head.bag")
-    assert evaluate_bag_mot(run, good).mota == 1.0
+    assert evaluate_bag_mot(run, good, **OLD).mota == 1.0
     evil = tmp_path / "evil.bag.zip"
     with zipfile.ZipFile(evil, "w") as zf:
         zf.writestr("../../evil.bag", b"x")
     with pytest.raises(BagEvalError, match="unsafe member"):
-        evaluate_bag_mot(run, evil)
+        evaluate_bag_mot(run, evil, **OLD)
     empty = tmp_path / "none.zip"
     with zipfile.ZipFile(empty, "w") as zf:
         zf.writestr("readme.txt", b"x")
     with pytest.raises(BagEvalError, match="exactly one .bag"):
-        evaluate_bag_mot(run, empty)
+        evaluate_bag_mot(run, empty, **OLD)
     (tmp_path / "junk.zip").write_bytes(b"not a zip")
     with pytest.raises(BagEvalError, match="not a readable zip"):
-        evaluate_bag_mot(run, tmp_path / "junk.zip")
+        evaluate_bag_mot(run, tmp_path / "junk.zip", **OLD)
 
 
 def test_bag_mot_on_a_real_run_of_the_excerpt(tmp_path, capsys):
@@ -217,11 +220,21 @@ def test_bag_mot_on_a_real_run_of_the_excerpt(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["run", str(BAG), "--out", str(out), "--quiet"]) == 0
     capsys.readouterr()
-    assert main(["eval", "mot", str(out), "--bag", str(BAG), "--csv", str(tmp_path / "m.csv")]) == 0
-    assert "| annotations | 62 |" in capsys.readouterr().out
+    assert main(["eval", "mot", str(out), "--bag", str(BAG), "--protocol", "objectmap",
+                 "--csv", str(tmp_path / "m.csv")]) == 0
+    text = capsys.readouterr().out
+    assert "| annotations | 62 |" in text and "does NOT match the paper's numbers" in text
     rows = dict(line.split(",") for line in (tmp_path / "m.csv").read_text().splitlines()[1:])
     assert float(rows["tracking.matches"]) + float(rows["tracking.misses"]) == 62
     assert float(rows["tracking.frames"]) == 49
+    n_scans = sum(1 for _ in read_messages(BAG, "/scan"))
+    assert main(["eval", "mot", str(out), "--bag", str(BAG), "--sector", "-80", "12",
+                 "--json", str(tmp_path / "m.json")]) == 0
+    text = capsys.readouterr().out
+    assert "protocol of the published numbers" in text and "sector -80…12°" in text
+    details = json.loads((tmp_path / "m.json").read_text())
+    assert details["tracking"]["frames"] == n_scans and details["tracking"]["protocol"] == "benchmark"
+    assert details["tracking"]["matches"] + details["tracking"]["misses"] == details["tracking"]["annotations"]
 
 
 def test_bag_mot_errors(tmp_path, capsys):

@@ -13,13 +13,35 @@ Which pose: by default the final optimized one (``trajectory.tum``);
 scan was processed — the pose the track positions were computed with, so it
 undoes them exactly even where a loop closure later moved the trajectory.
 
-Which scan an annotation belongs to: Person messages have no header; their
-receive time lies within ~10 ms of the header stamp of the scan they
-annotate (see :func:`objectmap.io.rosbag.read_messages`), so each is given to
-the nearest scan of the bag's LaserScan topic within half a scan period. A
-scan the run has no pose or tracks for (dropped, say, for lack of odometry)
-still counts: its annotations are misses. Annotations farther than half a
-period from any scan are left out and counted.
+Two protocols (``protocol=``):
+
+``"benchmark"`` (default) — exactly the benchmark's ``clear_mot.py`` and the
+launch files of ``general_tracking_*``, the protocol of the published numbers
+(Leigh et al. 2015, Table III):
+
+* the bag is read in receive order and every message between scan k and
+  scan k+1 belongs to **scan k** (annotations are written at the midpoint of
+  the two scans' receive times); annotations before the first scan are left
+  out and counted;
+* **every scan is a frame**: hypotheses on a scan without annotation are
+  false positives;
+* with ``sector_deg=(min, max)`` only annotations and hypotheses whose
+  bearing ``atan2(y, x)`` in the laser frame lies within ``[min, max]``
+  degrees count (``general_tracking_*``: −80…12);
+* counting with :func:`objectmap.eval.mot.clear_mot`'s ``rules="benchmark"``.
+
+``"objectmap"`` — this project's earlier protocol: each annotation goes to
+the scan whose header stamp is nearest its receive time (within half a scan
+period; which puts them one scan late on the benchmark bags), only annotated
+scans are frames, ``rules="objectmap"``.
+
+Which of the run's tracks are the tracker's people (``people=``): ``"mover"``
+— the tracks whose ``kind`` is ``"mover"`` (seen to move, no stable shape; the
+default, as leg_tracker reports a person once confirmed), ``"moving"`` — the
+tracks moving at that scan, ``"all"`` — every track.
+
+A scan the run has no pose or tracks for (dropped, say, for lack of
+odometry) still counts: its annotations are misses.
 
 A ``.bag.zip`` (how the benchmark distributes its bags) is extracted into a
 temporary folder first; only a member that is a plain relative ``.bag``
@@ -47,6 +69,10 @@ from objectmap.types import Pose
 
 ANNOTATION_TOPIC = "/ground_truth_people_tracks"
 POSE_SOURCES = ("trajectory", "online")
+PROTOCOLS = ("benchmark", "objectmap")
+PEOPLE = ("mover", "moving", "all")
+# The benchmark's launch files for general_tracking_* (constrain_to_specific_angle).
+GENERAL_TRACKING_SECTOR_DEG = (-80.0, 12.0)
 
 
 class BagEvalError(InputError):
@@ -87,11 +113,12 @@ def bag_file(path: str | os.PathLike) -> Iterator[Path]:
 
 
 def _annotations(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Receive time (s), id and laser-frame position of every annotation."""
     from objectmap.io.rosbag import read_messages
 
     stamps, ids, xy = [], [], []
     for stamp, msg in read_messages(path, ANNOTATION_TOPIC):
-        stamps.append(stamp)
+        stamps.append(stamp)  # Person has no header: this is the receive time
         ids.append(int(msg.id))
         xy.append((float(msg.pose.position.x), float(msg.pose.position.y)))
     if not stamps:
@@ -99,11 +126,11 @@ def _annotations(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array(stamps), np.array(ids, dtype=np.int64), np.array(xy).reshape(-1, 2)
 
 
-def _scan_stamps(path: Path, scan_topic: str | None) -> tuple[np.ndarray, bool]:
-    """The header stamps of the bag's scans, and whether the laser is mounted
-    upside down (the run then negated its beam angles, so the sensor frame is
-    the laser frame mirrored about its x axis)."""
-    from objectmap.io.rosbag import BagReader, read_messages
+def _scans(path: Path, scan_topic: str | None) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Header stamps and receive times of the bag's scans, in receive order,
+    and whether the laser is mounted upside down (the run then negated its
+    beam angles, so the sensor frame is the laser frame mirrored about x)."""
+    from objectmap.io.rosbag import BagReader, _open_any_reader, _stamp, _stream
 
     reader = BagReader(path, scan_topic=scan_topic)
     try:
@@ -112,23 +139,60 @@ def _scan_stamps(path: Path, scan_topic: str | None) -> tuple[np.ndarray, bool]:
         flipped = bool(getattr(reader, "_flip_angles", False))
     finally:
         reader.close()
-    stamps = np.array([s for s, _ in read_messages(path, topic)], dtype=np.float64)
-    return stamps, flipped
+    _, raw_reader = _open_any_reader(path)
+    header, receive = [], []
+    try:
+        conns = [c for c in raw_reader.connections if c.topic == topic]
+        for conn, t_ns, raw, _ in _stream(raw_reader, str(path), conns):
+            stamp = _stamp(raw_reader.deserialize(raw, conn.msgtype).header)
+            header.append(stamp if stamp > 0.0 else t_ns * 1e-9)  # as BagReader stamps the run's scans
+            receive.append(t_ns * 1e-9)
+    finally:
+        raw_reader.close()
+    return np.array(header, dtype=np.float64), np.array(receive, dtype=np.float64), flipped
+
+
+def _in_sector(xy: np.ndarray, sector_rad: tuple[float, float] | None) -> np.ndarray:
+    if sector_rad is None:
+        return np.ones(len(xy), dtype=bool)
+    bearing = np.arctan2(xy[:, 1], xy[:, 0])
+    return (bearing >= sector_rad[0]) & (bearing <= sector_rad[1])  # the script drops only a < min or a > max
+
+
+def _check_sector(sector_deg) -> tuple[float, float] | None:
+    if sector_deg is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in sector_deg)
+    except (TypeError, ValueError):
+        raise ValueError(f"sector must be two bearings (MIN MAX) in degrees, got {sector_deg!r}") from None
+    if not (-180.0 <= lo < hi <= 180.0):
+        raise ValueError(f"sector must satisfy -180 <= MIN < MAX <= 180 degrees, got {lo:g} {hi:g}")
+    return np.radians(lo), np.radians(hi)
 
 
 def evaluate_bag_mot(
     run_dir: str | os.PathLike,
     bag_path: str | os.PathLike,
     *,
+    protocol: str = "benchmark",
+    sector_deg: tuple[float, float] | None = None,
+    people: str = "mover",
     scan_topic: str | None = None,
     pose_source: str = "trajectory",
     gate_m: float = GATE_M,
     tolerance_s: float = 1e-3,
 ) -> MOTResult:
-    """CLEAR MOT of the run's moving tracks against the bag's annotated
-    people, in the laser frame of each annotated scan (module docstring)."""
+    """CLEAR MOT of the run's people (``people``) against the bag's annotated
+    people, in the laser frame of each scan, with the benchmark's or the
+    earlier ``protocol`` (module docstring)."""
     if pose_source not in POSE_SOURCES:
         raise ValueError(f"pose_source must be one of {POSE_SOURCES}, got {pose_source!r}")
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    if people not in PEOPLE:
+        raise ValueError(f"people must be one of {PEOPLE}, got {people!r}")
+    sector = _check_sector(sector_deg)
     tracks = read_tracks(run_file(run_dir, "tracks.jsonl"))
     if pose_source == "trajectory":
         pose_stamps, poses = read_tum(run_file(run_dir, "trajectory.tum"))
@@ -136,14 +200,27 @@ def evaluate_bag_mot(
         pose_stamps, poses = tracks.stamps, tracks.poses
     with bag_file(bag_path) as path:
         a_stamp, a_id, a_xy = _annotations(path)
-        scan_stamps, flipped = _scan_stamps(path, scan_topic)
+        scan_stamps, scan_received, flipped = _scans(path, scan_topic)
     if len(scan_stamps) == 0:
         raise BagEvalError(f"{bag_path}: the scan topic holds no message")
-    period = float(np.median(np.diff(np.sort(scan_stamps)))) if len(scan_stamps) > 1 else np.inf
-    a_scan, dt = nearest_stamps(a_stamp, scan_stamps)
-    keep = dt <= period / 2
-    unassigned = int((~keep).sum())
+    extra: dict[str, float] = {}
+    if protocol == "benchmark":
+        a_scan = np.searchsorted(scan_received, a_stamp, side="right") - 1
+        keep = a_scan >= 0
+        extra["annotations before the first scan (left out)"] = int((~keep).sum())
+        framed = np.arange(len(scan_stamps))
+    else:
+        period = float(np.median(np.diff(np.sort(scan_stamps)))) if len(scan_stamps) > 1 else np.inf
+        a_scan, dt = nearest_stamps(a_stamp, scan_stamps)
+        keep = dt <= period / 2
+        extra["annotations between scans (left out)"] = int((~keep).sum())
     a_scan, a_id, a_xy = a_scan[keep], a_id[keep], a_xy[keep]
+    if protocol == "objectmap":
+        framed = np.unique(a_scan)  # in time order: scan stamps of a bag increase
+    if sector is not None:
+        inside = _in_sector(a_xy, sector)
+        extra["annotations outside the sector"] = int((~inside).sum())
+        a_scan, a_id, a_xy = a_scan[inside], a_id[inside], a_xy[inside]
 
     # Bag scan -> tracks.jsonl record and pose row, by stamp.
     ib, it = associate(scan_stamps, tracks.stamps, tolerance_s)
@@ -152,30 +229,42 @@ def evaluate_bag_mot(
     ib, ip = associate(scan_stamps, pose_stamps, tolerance_s)
     scan_to_pose = np.full(len(scan_stamps), -1, dtype=np.int64)
     scan_to_pose[ib] = ip
-    annotated = np.unique(a_scan)
-    if not ((scan_to_rec[annotated] >= 0) & (scan_to_pose[annotated] >= 0)).any():
-        raise RunFileError(f"{run_dir}: no scan of the run lies within {tolerance_s} s of an annotated scan of "
+    if not ((scan_to_rec[framed] >= 0) & (scan_to_pose[framed] >= 0)).any():
+        raise RunFileError(f"{run_dir}: no scan of the run lies within {tolerance_s} s of a scan of "
                            f"{bag_path} (is it a run of this bag?)")
 
-    moving = np.flatnonzero(tracks.moving)
-    row_scan = tracks.scan[moving]
+    candidates = _people_rows(tracks, people, run_dir)
+    row_scan = tracks.scan[candidates]
+    order = np.argsort(a_scan, kind="stable")
+    a_scan, a_id, a_xy = a_scan[order], a_id[order], a_xy[order]
     frames = []
     not_in_run = 0
-    for s in annotated:  # in time order: scan stamps of a bag increase
-        sel = a_scan == s
+    for s in framed:
+        lo, hi = np.searchsorted(a_scan, s, "left"), np.searchsorted(a_scan, s, "right")
         rec, pose_row = scan_to_rec[s], scan_to_pose[s]
         if rec < 0 or pose_row < 0:
             not_in_run += 1
             hyp_ids, hyp_xy = np.zeros(0, np.int64), np.zeros((0, 2))
         else:
-            rows = moving[np.searchsorted(row_scan, rec, "left"):np.searchsorted(row_scan, rec, "right")]
+            rows = candidates[np.searchsorted(row_scan, rec, "left"):np.searchsorted(row_scan, rec, "right")]
             hyp_ids = tracks.track_id[rows]
             hyp_xy = Pose.from_array(poses[pose_row]).inverse().transform(tracks.xy[rows])
             if flipped:
                 hyp_xy[:, 1] *= -1.0
-        frames.append(MOTFrame(a_id[sel], a_xy[sel], hyp_ids, hyp_xy, float(scan_stamps[s])))
-    order = np.argsort([f.stamp for f in frames], kind="stable")
-    return clear_mot([frames[i] for i in order], gate_m=gate_m, extra={
-        "annotations between scans (left out)": unassigned,
-        "annotated scans missing from the run": not_in_run,
-    })
+            inside = _in_sector(hyp_xy, sector)
+            hyp_ids, hyp_xy = hyp_ids[inside], hyp_xy[inside]
+        frames.append(MOTFrame(a_id[lo:hi], a_xy[lo:hi], hyp_ids, hyp_xy, float(scan_stamps[s])))
+    extra["scans missing from the run" if protocol == "benchmark" else "annotated scans missing from the run"] = not_in_run
+    return clear_mot(frames, gate_m=gate_m, extra=extra, rules=protocol)
+
+
+def _people_rows(tracks, people: str, run_dir) -> np.ndarray:
+    """Row indices of ``tracks`` that are the tracker's people."""
+    if people == "all":
+        return np.arange(len(tracks.track_id))
+    if people == "moving":
+        return np.flatnonzero(tracks.moving)
+    if tracks.kind is None:
+        raise RunFileError(f"{run_dir}/tracks.jsonl: its tracks carry no \"kind\" (a run of an older objectmap); "
+                           "re-run it, or score people=\"moving\" (--people moving)")
+    return np.flatnonzero(tracks.kind == "mover")

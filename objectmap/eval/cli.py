@@ -47,7 +47,11 @@ def register(command) -> dict:
     q.add_argument("run_dir")
     q.add_argument("truth_dir")
     _add_outputs(q)
-    q = sub.add_parser("mot", help="CLEAR MOT of the moving tracks against a simulation (--truth) or an annotated bag (--bag)")
+    q = sub.add_parser("mot", help="CLEAR MOT of the tracked people against a simulation (--truth) or an annotated bag (--bag)",
+                       description="CLEAR MOT. With --bag the default --protocol benchmark is exactly the "
+                                   "leg_tracker benchmark's clear_mot.py (every scan a frame, annotations on the "
+                                   "scan before them), the protocol of the published numbers (Leigh et al. 2015, "
+                                   "Table III); general_tracking_* bags are scored there with --sector -80 12.")
     q.add_argument("run_dir")
     src = q.add_mutually_exclusive_group(required=True)
     src.add_argument("--bag", metavar="BAG", help="leg_tracker benchmark bag with /ground_truth_people_tracks (.bag or .bag.zip)")
@@ -56,6 +60,16 @@ def register(command) -> dict:
     q.add_argument("--pose", choices=["trajectory", "online"], default="trajectory",
                    help="--bag: sensor pose used to bring tracks into the laser frame: the final optimized one "
                         "(trajectory.tum, default) or the one recorded with the tracks (tracks.jsonl)")
+    q.add_argument("--protocol", choices=["benchmark", "objectmap"], default="benchmark",
+                   help="--bag: 'benchmark' (default) scores as the benchmark's clear_mot.py and matches the "
+                        "paper's numbers; 'objectmap' is this project's earlier protocol (annotated scans only, "
+                        "annotations on the nearest scan stamp), kept for comparison")
+    q.add_argument("--sector", nargs=2, type=float, metavar=("MIN", "MAX"),
+                   help="--bag: keep only annotations and tracks whose bearing in the laser frame lies within "
+                        "[MIN, MAX] degrees (the benchmark's general_tracking_* launch files: -80 12)")
+    q.add_argument("--people", choices=["mover", "moving", "all"],
+                   help="--bag: which tracks are the tracker's people: kind 'mover' (default with --protocol "
+                        "benchmark), moving at that scan (default with --protocol objectmap), or all")
     _add_outputs(q)
     return {"eval": run}
 
@@ -88,6 +102,19 @@ def _trajectory(args) -> int:
     return 0
 
 
+def _protocol_note(protocol: str, sector, people: str) -> str:
+    sector_text = "no sector" if sector is None else f"sector {sector[0]:g}…{sector[1]:g}°"
+    if protocol == "objectmap":
+        return (f"protocol: objectmap (annotated scans only, annotations on the nearest scan stamp, {sector_text}, "
+                f"people = {people}); this does NOT match the paper's numbers: --protocol benchmark does")
+    note = (f"protocol: benchmark (clear_mot.py of leg_tracker_benchmarks: every scan a frame, annotations on the "
+            f"scan before them, {sector_text}, people = {people}); this is the protocol of the published numbers "
+            f"(Leigh et al. 2015, Table III: Joint Leg tracker 10.2 % MOTA on the moving robot)")
+    if sector is None:
+        note += "; general_tracking_* bags are scored there with --sector -80 12"
+    return note
+
+
 def run(args) -> int:
     if args.metric in ("relations", "ate"):
         return _trajectory(args)
@@ -109,12 +136,18 @@ def run(args) -> int:
         if args.bag:
             from objectmap.eval.bag import evaluate_bag_mot
 
-            result = evaluate_bag_mot(args.run_dir, args.bag, scan_topic=args.scan_topic, pose_source=args.pose)
+            people = args.people or ("mover" if args.protocol == "benchmark" else "moving")
+            result = evaluate_bag_mot(args.run_dir, args.bag, scan_topic=args.scan_topic, pose_source=args.pose,
+                                      protocol=args.protocol, sector_deg=args.sector, people=people)
         else:
             from objectmap.eval.all import evaluate_tracking, pair_run_with_truth
 
             result = evaluate_tracking(pair_run_with_truth(args.run_dir, args.truth))
         text, metrics, details = result.to_markdown(), result.metrics(), {"tracking": result.to_dict()}
     print(text, end="" if text.endswith("\n") else "\n")
+    if args.metric == "mot" and args.bag:
+        print(_protocol_note(args.protocol, args.sector, people))
+        details["tracking"].update(protocol=args.protocol, people=people,
+                                   sector_deg=None if args.sector is None else list(args.sector))
     write_metrics(metrics, csv_path=args.csv, json_path=args.json, details=details)
     return 0

@@ -21,14 +21,33 @@ Scanners*, whose benchmark bags and script define the protocol used here):
 
 ``MOTA = 1 − (misses + false positives + id switches) / annotations`` and
 ``MOTP`` is the mean distance of the matches (metres; lower is better).
-Only frames with at least one annotation are evaluated; hypotheses in other
-frames are ignored.
+Gates are strict (``d < 0.75``).
 
-Two differences from the benchmark's own ``clear_mot.py``, both from the
-issue's protocol: it also counts false positives in scans with no
-annotation, and it additionally counts a switch when a hypothesis moves from
-one person to a person never matched before. Gates are strict (``d < 0.75``),
-as there.
+Two rule sets (``rules=``):
+
+``"benchmark"`` — exactly the counting of the benchmark's own
+``clear_mot/scripts/clear_mot.py`` (leg_tracker_benchmarks), which produced
+the published numbers (Leigh et al. 2015, Table III):
+
+* every frame counts, also one without annotation (its hypotheses are false
+  positives);
+* continuity: a correspondence hypothesis → person is remembered from the
+  frame where it was last made (not only from the previous frame) until the
+  hypothesis or the person is matched to someone else, and is kept whenever
+  both are present and within the gate;
+* the rest are assigned by the Hungarian method on the **raw** distances
+  (pairs involving an already matched side cost 99999), and a pair is a match
+  when its distance is within the gate — it minimises the summed distance, it
+  does not maximise the number of matches first;
+* a match is an id switch when its hypothesis was last matched to another
+  person, or, for a hypothesis without a remembered correspondence, when its
+  person is remembered with another hypothesis. ``matches − id switches`` is
+  the script's "correct" count.
+
+``"objectmap"`` — this project's earlier rules: frames without annotation are
+skipped; continuity only from the previous evaluated frame; the assignment
+maximises the number of in-gate matches before their summed distance; an id
+switch is a person matched to another hypothesis than at its last match.
 """
 
 from __future__ import annotations
@@ -41,6 +60,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 GATE_M = 0.75
+RULES = ("benchmark", "objectmap")
+# clear_mot.py's cost for a pair whose hypothesis or person is already matched.
+_TAKEN_COST = 99999.0
 
 
 def _ro(a, dtype) -> np.ndarray:
@@ -97,6 +119,7 @@ class MOTResult:
     gate_m: float
     distances_m: np.ndarray
     extra: Mapping[str, float] = field(default_factory=dict)
+    rules: str = "objectmap"
 
     def metrics(self, prefix: str = "tracking") -> dict[str, float]:
         """Flat ``{prefix.name: float}`` (the names listed in :mod:`objectmap.eval.all`)."""
@@ -109,6 +132,7 @@ class MOTResult:
             for k in ("frames", "skipped_frames", "annotations", "hypotheses", "matches", "misses",
                       "false_positives", "id_switches", "gate_m")
         }
+        out["rules"] = self.rules
         out["mota"] = None if math.isnan(self.mota) else self.mota
         out["motp_m"] = None if math.isnan(self.motp_m) else self.motp_m
         out.update({k: float(v) for k, v in self.extra.items()})
@@ -122,6 +146,7 @@ class MOTResult:
             ("misses", self.misses), ("false positives", self.false_positives), ("id switches", self.id_switches),
             ("evaluated frames", f"{self.frames} (skipped without annotation: {self.skipped_frames})"),
             ("hypotheses in them", self.hypotheses), ("gate", f"{self.gate_m:g} m"),
+            ("counting rules", self.rules),
         ]
         rows += [(k.replace("_", " "), f"{v:g}") for k, v in self.extra.items()]
         return "| CLEAR MOT | value |\n| --- | --- |\n" + "".join(f"| {k} | {v} |\n" for k, v in rows)
@@ -132,11 +157,17 @@ def clear_mot(
     *,
     gate_m: float = GATE_M,
     extra: Mapping[str, float] | None = None,
+    rules: str = "objectmap",
 ) -> MOTResult:
     """Score a sequence of frames, each a :class:`MOTFrame` or a tuple
-    ``(gt_ids, gt_xy, hyp_ids, hyp_xy)``, in time order."""
+    ``(gt_ids, gt_xy, hyp_ids, hyp_xy)``, in time order, with the ``rules``
+    of the module docstring."""
     if not (gate_m > 0 and math.isfinite(gate_m)):
         raise ValueError(f"gate_m must be a positive distance, got {gate_m}")
+    if rules not in RULES:
+        raise ValueError(f"rules must be one of {RULES}, got {rules!r}")
+    if rules == "benchmark":
+        return _clear_mot_benchmark(frames, gate_m, dict(extra or {}))
     previous: dict[int, int] = {}  # gt id -> hyp id, correspondences of the last evaluated frame
     last_match: dict[int, int] = {}  # gt id -> hyp id at its most recent match
     n_frames = skipped = annotations = hypotheses = misses = fps = switches = 0
@@ -197,4 +228,64 @@ def clear_mot(
         gate_m=float(gate_m),
         distances_m=_ro(dist, np.float64),
         extra=dict(extra or {}),
+    )
+
+
+def _clear_mot_benchmark(frames: Iterable[MOTFrame | Sequence], gate_m: float, extra: dict) -> MOTResult:
+    remembered: dict[int, int] = {}  # hyp id -> gt id of its last match, until either side re-matches
+    n_frames = annotations = hypotheses = misses = fps = switches = 0
+    distances: list[np.ndarray] = []
+    for f in frames:
+        if not isinstance(f, MOTFrame):
+            f = MOTFrame(*f)
+        n_gt, n_hyp = len(f.gt_ids), len(f.hyp_ids)
+        n_frames += 1
+        annotations += n_gt
+        hypotheses += n_hyp
+        d = np.hypot(f.gt_xy[:, None, 0] - f.hyp_xy[None, :, 0], f.gt_xy[:, None, 1] - f.hyp_xy[None, :, 1])
+        match = np.full(n_hyp, -1, dtype=np.int64)  # gt index per hypothesis
+        gt_pos = {int(g): i for i, g in enumerate(f.gt_ids)}
+        for j, h in enumerate(f.hyp_ids):
+            i = gt_pos.get(remembered.get(int(h), -1))
+            if i is not None and d[i, j] < gate_m:
+                match[j] = i
+        if n_gt and n_hyp:
+            gt_taken = np.zeros(n_gt, dtype=bool)
+            gt_taken[match[match >= 0]] = True
+            cost = np.where((match >= 0)[None, :] | gt_taken[:, None], _TAKEN_COST, d)
+            r, c = linear_sum_assignment(cost)
+            ok = cost[r, c] < gate_m
+            match[c[ok]] = r[ok]
+        matched = np.flatnonzero(match >= 0)
+        misses += n_gt - len(matched)
+        fps += n_hyp - len(matched)
+        distances.append(d[match[matched], matched])
+        pairs = [(int(f.hyp_ids[j]), int(f.gt_ids[match[j]])) for j in matched]
+        remembered_gt = set(remembered.values())
+        for h, g in pairs:
+            if h in remembered:
+                switches += remembered[h] != g
+            elif g in remembered_gt:
+                switches += 1
+        hyp_now, gt_now = {h for h, _ in pairs}, {g for _, g in pairs}
+        remembered = {h: g for h, g in remembered.items() if h not in hyp_now and g not in gt_now}
+        remembered.update(pairs)
+    dist = np.concatenate(distances) if distances else np.zeros(0)
+    n_match = len(dist)
+    extra.setdefault("correct assignments (matches - id switches)", n_match - switches)
+    return MOTResult(
+        frames=n_frames,
+        skipped_frames=0,
+        annotations=annotations,
+        hypotheses=hypotheses,
+        matches=n_match,
+        misses=misses,
+        false_positives=fps,
+        id_switches=switches,
+        mota=1.0 - (misses + fps + switches) / annotations if annotations else math.nan,
+        motp_m=float(dist.mean()) if n_match else math.nan,
+        gate_m=float(gate_m),
+        distances_m=_ro(dist, np.float64),
+        extra=extra,
+        rules="benchmark",
     )

@@ -27,7 +27,7 @@ import numpy as np
 
 from objectmap.errors import InputError
 from objectmap.eval.trajectory import ATEResult, absolute_trajectory_error
-from objectmap.types import Pose
+from objectmap.types import TRACK_KINDS, Pose
 
 #: Tracker states from which the shape model is complete (paper §Image Description).
 COMPLETE_STATES = ("complete", "classified", "uncertain")
@@ -62,8 +62,9 @@ class TrackRows:
     the map frame when the scan was processed). Per row ``k`` (one tracker at
     one scan): ``scan[k]`` indexes the scan, ``track_id[k]``, ``xy[k]`` (map
     frame unless moved with :meth:`transformed`), ``moving[k]``, ``state[k]``
-    and ``category[k]`` (−1 for none). Rows are in file order, so each
-    tracker's rows are in time order.
+    and ``category[k]`` (−1 for none), ``kind[k]`` (``"mover"``, ``"object"``
+    or ``"unknown"``; ``kind`` is None for a run written before tracks carried
+    it). Rows are in file order, so each tracker's rows are in time order.
     """
 
     stamps: np.ndarray
@@ -74,6 +75,7 @@ class TrackRows:
     moving: np.ndarray
     state: np.ndarray
     category: np.ndarray
+    kind: np.ndarray | None = None
 
     @property
     def scans(self) -> int:
@@ -82,7 +84,7 @@ class TrackRows:
     def transformed(self, T: Pose) -> TrackRows:
         """The same rows with positions mapped by ``T`` (e.g. map → world)."""
         return TrackRows(self.stamps, self.poses, self.scan, self.track_id, _ro(T.transform(self.xy)),
-                         self.moving, self.state, self.category)
+                         self.moving, self.state, self.category, self.kind)
 
 
 def read_tracks(path: str | Path) -> TrackRows:
@@ -96,6 +98,7 @@ def read_tracks(path: str | Path) -> TrackRows:
     moving: list[bool] = []
     state: list[str] = []
     category: list[int] = []
+    kind: list[str] = []
     try:
         fh = path.open()
     except OSError as exc:
@@ -122,6 +125,10 @@ def read_tracks(path: str | Path) -> TrackRows:
                     moving.append(row[3])
                     state.append(row[4])
                     category.append(row[5])
+                    k = t.get("kind", "")
+                    if k not in TRACK_KINDS and k != "":
+                        raise ValueError(f"kind must be one of {TRACK_KINDS}, got {k!r}")
+                    kind.append(k)
                     scan.append(s)
             except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as exc:
                 raise RunFileError(
@@ -141,6 +148,7 @@ def read_tracks(path: str | Path) -> TrackRows:
         moving=_ro(np.array(moving, dtype=bool)),
         state=_ro(np.array(state, dtype=str)),
         category=_ro(np.array(category, dtype=np.int64)),
+        kind=_ro(np.array(kind, dtype=str)) if any(kind) else None,
     )
 
 
