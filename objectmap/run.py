@@ -67,7 +67,7 @@ class TracksWriter:
             "pose": [round(pose.x, 5), round(pose.y, 5), round(pose.theta, 6)],
             "tracks": [t.to_json() for t in result.tracks],
         }
-        self._fh.write(json.dumps(record, separators=(",", ":")) + "\n")
+        self._fh.write(json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n")
 
     def snapshot(self) -> None:
         """An atomic copy of what has been written so far under the final

@@ -382,6 +382,8 @@ class TrackObservation:
     started: bool = False
     missed: int = 0
     age: int = 0
+    mover: bool = False  # seen to move (a confirmed mover); stays true while it stands, until the track ends
+    young: bool = True  # younger than the moving window: too young to say whether it moves
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", _frozen(self.position))

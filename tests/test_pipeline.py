@@ -73,13 +73,17 @@ def test_run_outputs_contract(tmp_path):
     assert len(stamps) == 60 == summary.scans
     line = (tmp_path / "trajectory.tum").read_text().splitlines()[0].split()
     assert len(line) == 8 and len(line[0].split(".")[1]) >= 6
-    records = [json.loads(x) for x in (tmp_path / "tracks.jsonl").read_text().splitlines()]
+    def strict(token):
+        raise AssertionError(f"tracks.jsonl is not strict JSON: {token}")
+
+    records = [json.loads(x, parse_constant=strict) for x in (tmp_path / "tracks.jsonl").read_text().splitlines()]
     assert len(records) == 60
     np.testing.assert_allclose([r["stamp"] for r in records], stamps, atol=1e-6)
     for r in records:
         assert set(r) == {"stamp", "pose", "tracks"} and len(r["pose"]) == 3
         for t in r["tracks"]:
-            assert {"id", "x", "y", "radius", "moving", "state", "category"} <= set(t)
+            assert {"id", "x", "y", "radius", "moving", "state", "category", "kind"} <= set(t)
+            assert t["kind"] in ("mover", "object", "unknown") and t["radius"] is not None
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["status"] == "ok" and run["counts"]["scans"] == 60
     assert len(run["input"]["sha256"]) == 64 and run["versions"]["gtsam"] != "not installed"

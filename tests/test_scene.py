@@ -18,6 +18,7 @@ from objectmap.objects.scene import (
     categories_json,
     convex_hull,
     objects_json,
+    track_kind,
 )
 from objectmap.objects.shape import ModelStatus
 from objectmap.types import CellLabel, Pose, Snapshot, TrackingStep, TrackObservation
@@ -126,3 +127,26 @@ def test_categories_json():
     assert cat["id"] == 0 and cat["members"] == [7] and cat["rotation_rad"] == 0.25
     assert cat["snapshots"] == [[[-0.2, -0.2], [0.2, -0.2]], [[0.2, 0.2], [-0.2, 0.2]]]
     assert len(cat["hull"]) == 4 and doc["epsilon_m"] == 0.1 and doc["delta_C"] == 0.33
+
+
+def test_track_kind_follows_the_papers_ontology():
+    # (mover, young, category, complete model) -> kind
+    assert track_kind(False, True, None, False) == "unknown"  # too young to say
+    assert track_kind(False, False, None, False) == "object"  # still for a whole window
+    assert track_kind(True, True, None, False) == "mover"
+    assert track_kind(True, False, None, False) == "mover"  # stays a mover while it stands
+    assert track_kind(True, False, 3, False) == "object"  # classified into a shape category
+    assert track_kind(True, False, None, True) == "object"  # a stable (complete) shape model
+
+
+def test_a_mover_that_stands_is_still_in_the_scene_as_a_mover():
+    hist = TrackHistory()
+    for k in range(4):
+        hist.update(TrackingStep(float(k), k, (TrackObservation(1, _snap(1.0, 0.0), k == 1, np.array([1.0, 0.0]),
+                                                                mover=k >= 1, young=k < 2),)))
+        assert hist.kind_of(1) == ("unknown" if k == 0 else "mover")
+    (rec,) = hist.records()
+    assert rec.kind == "mover" and not rec.moving
+    scene = build_scene(np.full((2, 2), T), (0.0, 0.0), 0.1, Pose(), [rec])
+    assert [r.track_id for r in scene.moving] == [1] and not scene.other
+    assert objects_json([rec])["objects"][0]["kind"] == "mover"

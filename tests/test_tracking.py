@@ -206,6 +206,11 @@ def test_moving_flag_for_a_walker_and_a_still_object():
     # 0.24 m at k=2, 0.36 m at k=3 … then after the stop |p_k − p_{k−8}| is
     # 0.36 m at k=15 and 0.24 m at k=16.
     assert walker == [False] * 3 + [True] * 13 + [False] * 8
+    # Seen to move from k=3 on, it stays a (confirmed) mover after it stops; the still object never is.
+    assert [obs_by_id(s)[1].mover for s in steps] == [False] * 3 + [True] * 21
+    assert not any(obs_by_id(s)[2].mover for s in steps)
+    # Too young to say until one moving window (8 frames) has passed.
+    assert [obs_by_id(s)[2].young for s in steps] == [True] * 8 + [False] * 16
 
 
 def test_track_ids_and_output_are_deterministic():

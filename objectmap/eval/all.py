@@ -8,8 +8,9 @@ truth.json, truth.tum) and scores, in the run's own order of stages:
   ``trajectory.tum`` against ``truth.tum``; the alignment is also the map →
   world transform every later stage uses (:func:`~objectmap.eval.runfiles.map_to_world`);
 * **individuation** — the dynamic label per reading (:mod:`objectmap.eval.labels`);
-* **tracking** — CLEAR MOT (:mod:`objectmap.eval.mot`) of the moving tracks
-  (``tracks.jsonl`` entries with ``"moving": true``) against the true movers;
+* **tracking** — CLEAR MOT (:mod:`objectmap.eval.mot`) of the movers
+  (``tracks.jsonl`` entries with ``"kind": "mover"``; ``"moving": true`` for
+  a run written before tracks had a kind) against the true movers;
 * **shape models and categories** (:mod:`objectmap.eval.categories`).
 
 True movers, per scan: a **person** while in the world, an **object** while
@@ -42,7 +43,7 @@ sensor, not the tracker. Three beams is also the default
 ``tracking.mota``                         CLEAR MOT accuracy (1 is perfect; may be < 0)
 ``tracking.motp_m``                       mean distance of matches (m)
 ``tracking.misses``                       annotations without a track
-``tracking.false_positives``              moving tracks without a true mover
+``tracking.false_positives``              movers without a true mover
 ``tracking.id_switches``                  〃
 ``tracking.matches``                      〃
 ``tracking.annotations``                  true movers summed over evaluated scans
@@ -208,10 +209,10 @@ def true_movers(truth: Truth, *, min_beams: int = MIN_MOVER_BEAMS) -> np.ndarray
 
 def tracking_frames(pair: RunVsTruth, *, min_beams: int = MIN_MOVER_BEAMS) -> list[MOTFrame]:
     """One :class:`MOTFrame` per truth scan (world frame): the true movers and
-    the run's moving tracks of the same scan (none when the run lacks it)."""
+    the run's movers of the same scan (none when the run lacks it)."""
     truth, tracks = pair.truth, pair.tracks
     movers = true_movers(truth, min_beams=min_beams)
-    moving_rows = np.flatnonzero(tracks.moving)
+    moving_rows = tracks.people("mover" if tracks.kind is not None else "moving")
     row_scan = tracks.scan[moving_rows]  # sorted: tracks.jsonl is in scan order
     lo = np.searchsorted(row_scan, pair.truth_to_run, side="left")
     hi = np.searchsorted(row_scan, pair.truth_to_run, side="right")

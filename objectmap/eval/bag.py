@@ -233,7 +233,7 @@ def evaluate_bag_mot(
         raise RunFileError(f"{run_dir}: no scan of the run lies within {tolerance_s} s of a scan of "
                            f"{bag_path} (is it a run of this bag?)")
 
-    candidates = _people_rows(tracks, people, run_dir)
+    candidates = tracks.people(people, f"{run_dir}/tracks.jsonl")
     row_scan = tracks.scan[candidates]
     order = np.argsort(a_scan, kind="stable")
     a_scan, a_id, a_xy = a_scan[order], a_id[order], a_xy[order]
@@ -257,14 +257,3 @@ def evaluate_bag_mot(
     extra["scans missing from the run" if protocol == "benchmark" else "annotated scans missing from the run"] = not_in_run
     return clear_mot(frames, gate_m=gate_m, extra=extra, rules=protocol)
 
-
-def _people_rows(tracks, people: str, run_dir) -> np.ndarray:
-    """Row indices of ``tracks`` that are the tracker's people."""
-    if people == "all":
-        return np.arange(len(tracks.track_id))
-    if people == "moving":
-        return np.flatnonzero(tracks.moving)
-    if tracks.kind is None:
-        raise RunFileError(f"{run_dir}/tracks.jsonl: its tracks carry no \"kind\" (a run of an older objectmap); "
-                           "re-run it, or score people=\"moving\" (--people moving)")
-    return np.flatnonzero(tracks.kind == "mover")

@@ -81,6 +81,20 @@ class TrackRows:
     def scans(self) -> int:
         return len(self.stamps)
 
+    def people(self, which: str = "mover", where: str = "tracks.jsonl") -> np.ndarray:
+        """Row indices of the tracker's people: ``"mover"`` (kind mover), ``"moving"`` (moving at that
+        scan) or ``"all"``. A run without ``kind`` cannot name its movers: :class:`RunFileError`."""
+        if which == "all":
+            return np.arange(len(self.track_id))
+        if which == "moving":
+            return np.flatnonzero(self.moving)
+        if which != "mover":
+            raise ValueError(f"people must be 'mover', 'moving' or 'all', got {which!r}")
+        if self.kind is None:
+            raise RunFileError(f"{where}: its tracks carry no \"kind\" (a run of an older objectmap); "
+                               "re-run it, or score the tracks moving at each scan (--people moving)")
+        return np.flatnonzero(self.kind == "mover")
+
     def transformed(self, T: Pose) -> TrackRows:
         """The same rows with positions mapped by ``T`` (e.g. map → world)."""
         return TrackRows(self.stamps, self.poses, self.scan, self.track_id, _ro(T.transform(self.xy)),

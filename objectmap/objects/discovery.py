@@ -59,6 +59,7 @@ class ObjectDiscovery:
         self._classifications: dict[str, int] = defaultdict(int)
         self._snapshots = 0
         self._last: LocalizedScan | None = None
+        self._radius: dict[int, float] = {}  # last snapshot radius per live tracker, reported through misses
 
     def step(self, scan: LocalizedScan) -> ObjectsStep:
         t0 = time.perf_counter()
@@ -110,11 +111,15 @@ class ObjectDiscovery:
 
     def _statuses(self, tracking: TrackingStep, models: dict[int, ModelStatus]) -> tuple[TrackStatus, ...]:
         out = []
+        for tid in tracking.ended:
+            self._radius.pop(tid, None)
         for obs in tracking.observations:
             if obs.track_id in tracking.ended:
                 continue
             m = models.get(obs.track_id)
             snap = obs.snapshot
+            if snap is not None:
+                self._radius[obs.track_id] = float(snap.radius)
             category = self.description.category_of(obs.track_id)
             state = "classified" if category is not None else (m.state if m is not None else "tracking")
             velocity = obs.velocity
@@ -123,7 +128,7 @@ class ObjectDiscovery:
                     id=obs.track_id,
                     x=float(obs.position[0]),
                     y=float(obs.position[1]),
-                    radius=float(snap.radius) if snap is not None else float("nan"),
+                    radius=self._radius[obs.track_id],
                     moving=bool(obs.moving),
                     state=state,
                     category=category,
@@ -131,6 +136,7 @@ class ObjectDiscovery:
                     vy=None if velocity is None else float(velocity[1]),
                     age=obs.age,
                     missed=obs.missed,
+                    kind=self.history.kind_of(obs.track_id),
                 )
             )
         return tuple(out)

@@ -6,8 +6,10 @@ surroundings, made of the kinds of entity the earlier stages discovered:
 * the **static environment** – the permanent cells of the occupancy grid,
   shown for reference;
 * the **robot** – its pose;
-* **amorphous moving objects** – trackers that move and have no class, with
-  their trajectories (the pedestrian of Figure 5);
+* **amorphous moving objects** – movers: trackers that have been seen to
+  move and have no stable shape model (no class, no complete model), with
+  their trajectories (the pedestrian of Figure 5); a mover stays one while it
+  stands, for as long as it is tracked;
 * **classified objects** – drawn as the convex hull of their shape model
   with their category (the ATRV-Jr); a classified object keeps its place in
   the description after its tracker ends (object permanence of a known
@@ -38,6 +40,19 @@ from objectmap.objects.shape import ModelStatus
 from objectmap.types import CellLabel, Pose, TrackerState, TrackingStep
 
 DECIMALS = 4  # 0.1 mm: far below laser noise, keeps the JSON small
+
+
+def track_kind(mover: bool, young: bool, category: int | None, complete: bool) -> str:
+    """A track's place in the paper's ontology (Figure 5(d)), one of
+    :data:`objectmap.types.TRACK_KINDS`: ``"object"`` once classified into a
+    shape category, or with a stable (complete) shape model; ``"mover"`` once
+    it has been seen to move (``mover``) and has no stable shape; else
+    ``"unknown"`` while too young to say (``young``), ``"object"`` after."""
+    if category is not None or complete:
+        return "object"
+    if mover:
+        return "mover"
+    return "unknown" if young else "object"
 
 
 def _ro(a) -> np.ndarray:
@@ -78,6 +93,7 @@ class TrackRecord:
 
     ``trajectory`` rows are (stamp, x, y); ``state`` is a TrackerState value
     (the last live one; ``ended`` says whether the tracker has ended);
+    ``kind`` is the last :func:`track_kind`;
     ``shape_points`` are the shape model's points (map frame) and
     ``snapshot_points`` the most recent snapshot's. ``shape_sizes`` splits
     ``shape_points`` back into the model's snapshots, in the order they
@@ -95,6 +111,7 @@ class TrackRecord:
     shape_points: np.ndarray | None = None
     snapshot_points: np.ndarray | None = None
     shape_sizes: tuple[int, ...] | None = None
+    kind: str = "unknown"
 
     def __post_init__(self) -> None:
         t = np.asarray(self.trajectory, dtype=np.float64)
@@ -137,6 +154,7 @@ class _Acc:
     shape: np.ndarray | None = None
     sizes: tuple[int, ...] | None = None
     snapshot: np.ndarray | None = None
+    kind: str = "unknown"
 
 
 class TrackHistory:
@@ -166,13 +184,20 @@ class TrackHistory:
                     acc.shape = acc.sizes = None
             else:
                 acc.state = (TrackerState.MOVING if obs.moving else TrackerState.TRACKING).value
+            acc.kind = track_kind(obs.mover, obs.young, acc.category, status is not None and status.complete)
         for tid in tracking.ended:
             if tid in self._acc:
                 self._acc[tid].ended = True
 
+    def kind_of(self, track_id: int) -> str:
+        """The tracker's kind after the latest :meth:`update` it was in."""
+        acc = self._acc.get(track_id)
+        return acc.kind if acc is not None else "unknown"
+
     def records(self) -> tuple[TrackRecord, ...]:
         return tuple(
-            TrackRecord(tid, np.array(a.rows), a.state, a.moving, a.ended, a.category, a.shape, a.snapshot, a.sizes)
+            TrackRecord(tid, np.array(a.rows), a.state, a.moving, a.ended, a.category, a.shape, a.snapshot, a.sizes,
+                        a.kind)
             for tid, a in sorted(self._acc.items())
             if a.rows
         )
@@ -272,15 +297,15 @@ def build_scene(cell_labels: np.ndarray, origin: Sequence[float], resolution_m: 
                 tracks: Sequence[TrackRecord], stamp: float | None = None) -> Scene:
     """Sort trackers into the description's kinds of entity (see module doc).
 
-    Classified: has a category (ended or not). Moving: live, moving, no
-    category. Other: live, still, no category. Ended unclassified trackers
-    are history only (see :func:`objects_json`).
+    Classified: has a category (ended or not). Moving: live movers (or
+    moving now), no category. Other: live, the rest, no category. Ended
+    unclassified trackers are history only (see :func:`objects_json`).
     """
     static = StaticEnvironment.from_labels(cell_labels, origin, resolution_m)
     classified = tuple(r for r in tracks if r.category is not None)
     live = [r for r in tracks if r.category is None and not r.ended]
-    return Scene(stamp, robot_pose, static, tuple(r for r in live if r.moving), classified,
-                 tuple(r for r in live if not r.moving))
+    moving = tuple(r for r in live if r.moving or r.kind == "mover")
+    return Scene(stamp, robot_pose, static, moving, classified, tuple(r for r in live if r not in moving))
 
 
 def objects_json(tracks: Sequence[TrackRecord]) -> dict:
@@ -296,6 +321,7 @@ def objects_json(tracks: Sequence[TrackRecord]) -> dict:
                 "state": TrackerState.ENDED.value if r.ended else r.state,
                 "last_state": r.state,
                 "moving": r.moving,
+                "kind": r.kind,
                 "category": r.category,
                 "trajectory": _pts(r.trajectory),
                 "shape_model": _pts(r.shape_points),

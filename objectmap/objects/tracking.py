@@ -240,7 +240,9 @@ class _Tracker:
         "id",
         "last",
         "missed",
+        "mover",
         "moving",
+        "start_stamp",
         "window",
     )
 
@@ -253,6 +255,8 @@ class _Tracker:
         self.filter_stamp = stamp
         self.window: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (stamp, position, snapshot points)
         self.moving = False
+        self.mover = False  # has been moving at some frame of this track
+        self.start_stamp = stamp
         self.h_stamps: list[float] = []
         self.h_indices: list[int] = []
         self.h_snapshots: list[Snapshot | None] = []
@@ -281,6 +285,7 @@ class _Tracker:
         if self.moving and displaced is not None:
             epsilon_m, delta_M = displaced
             self.moving = shape_d_D(self.last.points, ref_points, epsilon_m) > delta_M
+        self.mover |= self.moving
 
     def record(self, stamp: float, scan_index: int, snapshot: Snapshot | None) -> None:
         self.h_stamps.append(stamp)
@@ -451,6 +456,8 @@ class _SuccessorTracking:
             started=started,
             missed=t.missed,
             age=t.age,
+            mover=t.mover,
+            young=t.h_stamps[-1] - t.start_stamp < self.cfg.moving_window_s,
         )
 
     def _end(self, t: _Tracker, reason: EndReason, stamp: float) -> None:
