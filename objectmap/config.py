@@ -144,6 +144,17 @@ class GridConfig(_Section):
     neighbour_rule: bool = Field(
         True, description="Footnote 1: a cell turns transient only if its 8 neighbours are unoccupied too."
     )
+    rim_rule: Literal["simultaneous", "ever_free", "permanent_only"] = Field(
+        "simultaneous",
+        description="How footnote 1's 'may also require unoccupied neighbours' is read (with neighbour_rule): "
+        "'simultaneous' — every neighbour below the threshold at the same moment (the plain reading); 'ever_free' — "
+        "every neighbour below it now or at some earlier moment; 'permanent_only' — the rim lies only next to "
+        "permanent cells: a cell qualifies unless a neighbour was observed and never unoccupied.",
+    )
+    rim_width_m: float | None = Field(
+        None, gt=0.0, description="Neighbourhood of the rim rule in metres, rounded to whole cells, at most 2 cells "
+        "(None: the 8 neighbours, one cell, whatever the resolution).",
+    )
     submap_keyframes: int = Field(20, ge=1, description="Keyframes per submap; the grid is re-composed from them.")
     recompose_every_keyframes: int = Field(
         10, ge=1, description="After loop closures, re-compose the grid at most once per this many keyframes (and at the end)."
@@ -162,6 +173,12 @@ class SlamConfig(_Section):
 # ------------------------------------------------------------------- objects
 class IndividuationConfig(_Section):
     delta_I_m: float = Field(0.5, gt=0.0, description="δ_I: two dynamic endpoints are close below this (paper §Individuation).")
+    pose_aware: bool = Field(
+        False,
+        description="A scan whose SLAM pose is not CONSTRAINED (LocalizedScan.pose_quality: a degenerate or failed "
+        "match) gives no dynamic evidence: no snapshots, and tracking holds (no miss counted, no tracker started). "
+        "A reading that lands on free space because the pose is off is not motion.",
+    )
 
 
 class SmoothingConfig(_Section):
@@ -188,6 +205,31 @@ class TrackingConfig(_Section):
         "that shifts because another part of a still object became visible or dynamic is not motion.",
     )
     gate_sigma: float = Field(3.0, gt=0.0, description="kalman_gated: Mahalanobis gate on the prediction.")
+    mover_min_travel_m: float = Field(
+        0.0, ge=0.0, description="A tracker becomes a mover (kind 'mover', for good) at a moving verdict only once it "
+        "has been this far from where it started (0: the first moving verdict, the plain reading). Clutter that "
+        "jitters into 'moving' stays near its start; a person walks away from it.",
+    )
+    mover_missing_frames_tolerated: int | None = Field(
+        None, ge=0, description="Missed frames a mover survives (None: missing_frames_tolerated). A standing person "
+        "whose legs blink in and out keeps its track.",
+    )
+    movers_survive_merges: bool = Field(
+        False, description="A mover whose successor is claimed by other trackers too (a merge) or is ambiguous (a "
+        "split, e.g. two legs) continues on its nearest snapshot instead of ending; in a merge the other claimants "
+        "that are movers miss the frame, the rest end as in the paper.",
+    )
+    mover_filter: bool = Field(
+        False, description="Bootstrap-learned mover filter: learn online, without labels, what the snapshots of "
+        "confidently moving trackers look like (log radius, log number of returns, speed) and confirm a tracker as "
+        "a mover only when its recent snapshots fit that model (within mover_filter_sigma); until enough is "
+        "learned, every moving tracker qualifies.",
+    )
+    mover_filter_confident_travel_m: float = Field(
+        1.5, gt=0.0, description="mover_filter: a moving tracker this far from its start teaches the filter."
+    )
+    mover_filter_min_samples: int = Field(30, ge=2, description="mover_filter: snapshots learned before it filters.")
+    mover_filter_sigma: float = Field(3.0, gt=0.0, description="mover_filter: accepted distance from the learned mean, in standard deviations per feature.")
     smoothing: SmoothingConfig = SmoothingConfig()
 
 

@@ -464,6 +464,42 @@ def test_no_return_beams_clear_nothing_with_a_zero_limit():
     assert g.stats().cells_observed <= 1
 
 
+@pytest.mark.parametrize("rim_rule", ["simultaneous", "ever_free", "permanent_only"])
+def test_every_rim_rule_keeps_a_rim_along_a_wall_and_the_width_is_in_metres(rim_rule):
+    wall = [[-3.0, 1.02, 3.0, 1.02]]
+    sensor = Pose(0.0, 0.05, math.pi / 2)
+    pts, free = simulate(sensor, wall, fov=math.radians(140))
+    xs = np.arange(-0.5, 0.5, 0.1) + 0.05
+    for width, rim_rows in ((None, (0.95,)), (0.2, (0.95, 0.85))):
+        g = make(rim_rule=rim_rule, rim_width_m=width)
+        for _ in range(6):
+            g.insert(0, Pose(), sensor, pts, free)
+        lab = g.cell_labels()
+        for y in rim_rows:  # within the rim width of the wall
+            assert (lab[g.world_to_cell(np.column_stack((xs, np.full_like(xs, y))))] == CellLabel.RIM).all(), y
+        y = rim_rows[-1] - 0.1
+        assert (lab[g.world_to_cell(np.column_stack((xs, np.full_like(xs, y))))] == CellLabel.TRANSIENT).all(), y
+    with pytest.raises(ValueError, match="rim_width_m"):
+        make(rim_width_m=0.5)
+
+
+@pytest.mark.parametrize(("rim_rule", "label"), [("simultaneous", CellLabel.RIM), ("ever_free", CellLabel.TRANSIENT),
+                                                 ("permanent_only", CellLabel.TRANSIENT)])
+def test_a_cell_left_by_a_shifting_person_is_rim_only_under_the_simultaneous_rule(rim_rule, label):
+    # A small obstacle in cell A (x in [-0.1, 0)), seen free around; it then shifts into cell B next to it
+    # (x in [0, 0.1)), which had been seen free. A's neighbour B is occupied now but was unoccupied before.
+    g = make(rim_rule=rim_rule)
+    sensor = Pose(0.0, 0.05, math.pi / 2)
+    wall = [[-3.0, 3.02, 3.0, 3.02]]
+    for obstacle, scans in ((box(-0.08, 1.02, -0.02, 1.08), 6), (box(0.02, 1.02, 0.08, 1.08), 16)):
+        pts, free = simulate(sensor, wall + obstacle, fov=math.radians(140))
+        for _ in range(scans):
+            g.insert(0, Pose(), sensor, pts, free)
+    a = g.world_to_cell(np.array([[-0.05, 1.05]]))
+    assert g.probability()[a][0] < 0.2  # A has been seen free since
+    assert g.cell_labels()[a][0] == label
+
+
 # ------------------------------------------------- no-return beams bounded by neighbours
 def _line_ranges(angles, rho, phi):
     """Ranges along ``angles`` to the line {p : p·(cos φ, sin φ) = ρ} (inf where the beam misses it)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -357,3 +359,93 @@ def test_a_cluster_that_gains_and_loses_readings_is_not_moving_unless_its_snapsh
     # A snapshot that leaves its old position behind still moves.
     walker = [[snap(0.12 * k, 0.0)] for k in range(12)]
     assert [s.observations[0].moving for s in run(paper(), walker)][3:] == [True] * 9
+
+
+# ------------------------------------------------- movers on real lasers (issue 13)
+def _walk_then(kw, extra_frames):
+    """A walker doing 0.12 m per frame for 10 frames (a mover from frame 3 on), then ``extra_frames``."""
+    frames = [[snap(0.12 * k, 0.0)] for k in range(11)] + extra_frames
+    tr = paper(moving_window_s=1.0, moving_displacement_m=0.3, **kw)
+    return tr, run(tr, frames)
+
+
+def test_a_mover_needs_to_travel_when_asked():
+    # Jitter of ±0.2 m about a fixed point: moving now and then, never 0.5 m from its start.
+    rng = np.random.default_rng(5)
+    frames = [[snap(*(np.array([3.0, 0.0]) + rng.choice([-0.2, 0.2], 2)))] for _ in range(30)]
+    plain = run(paper(moving_needs_displaced_snapshot=False), frames)
+    assert any(s.observations[0].moving for s in plain) and plain[-1].observations[0].mover
+    strict = run(paper(moving_needs_displaced_snapshot=False, mover_min_travel_m=0.8), frames)
+    assert any(s.observations[0].moving for s in strict) and not any(s.observations[0].mover for s in strict)
+    # A walker gets there: 0.12 m per frame.
+    _, steps = _walk_then({"mover_min_travel_m": 0.8}, [])
+    assert [s.observations[0].mover for s in steps].index(True) == 7  # 0.84 m from the start at frame 7
+
+
+def test_movers_tolerate_their_own_number_of_missed_frames():
+    tr, steps = _walk_then({"missing_frames_tolerated": 1, "mover_missing_frames_tolerated": 3}, [[], [], [], []])
+    assert [len(s.observations) for s in steps[11:]] == [1, 1, 1, 0]
+    assert steps[14].ended == (1,)
+    tr, steps = _walk_then({"missing_frames_tolerated": 1}, [[], []])
+    assert steps[12].ended == (1,)
+
+
+def test_a_mover_survives_a_merge_and_a_split_of_its_legs():
+    # Frame 11: a still object (tracker 2, not a mover) comes so close that one snapshot holds both;
+    # frame 12: two snapshots equally near the mover (its legs): a split for the paper's tracker.
+    still = snap(1.6, 0.0, 0.1)
+    frames = [[snap(0.12 * k, 0.0), still] for k in range(11)]
+    merged = [snap(1.4, 0.0, 0.3, n=16)]
+    legs = [snap(1.3, 0.1, 0.1), snap(1.3, -0.1, 0.1)]
+    plain = paper(moving_window_s=1.0, moving_displacement_m=0.3)
+    steps = run(plain, frames + [merged, legs])
+    assert steps[11].ended == (1, 2)  # the paper: a merge ends both
+    tr = paper(moving_window_s=1.0, moving_displacement_m=0.3, movers_survive_merges=True)
+    steps = run(tr, frames + [merged, legs])
+    assert steps[10].observations[0].mover and not steps[10].observations[1].mover
+    assert steps[11].ended == (2,)  # the non-mover ends, the mover continues on the merged snapshot
+    assert obs_by_id(steps[11])[1].snapshot.size == 16
+    assert 1 in obs_by_id(steps[12]) and 1 not in steps[12].ended  # the split: on the nearer leg
+    assert obs_by_id(steps[12])[1].snapshot is not None
+
+
+def test_held_frames_count_no_miss_and_start_nothing():
+    tr = paper(missing_frames_tolerated=0)
+    steps = [tr.step((snap(0, 0),), 0.0, 0)]
+    steps += [tr.step((), DT * k, k, hold=True) for k in (1, 2, 3)]
+    assert [o.missed for o in steps[-1].observations] == [0] and steps[-1].ended == ()
+    assert tr.step((snap(0.05, 0),), 4 * DT, 4).observations[0].snapshot is not None
+    with pytest.raises(ValueError, match="held frame"):
+        tr.step((snap(0, 0),), 5 * DT, 5, hold=True)
+
+
+def test_mover_model_learns_from_confident_movers_and_rejects_what_does_not_look_like_them():
+    from objectmap.objects.tracking import MoverModel
+
+    m = MoverModel(min_samples=5, sigma=3.0)
+    assert m.accepts([(math.log(2.0), math.log(80))], 0.5)  # nothing learned yet
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        m.learn(math.log(0.1) + rng.normal(0, 0.1), math.log(4) + rng.normal(0, 0.1), 1.0 + rng.normal(0, 0.1))
+    assert m.accepts([(math.log(0.1), math.log(4))], 1.0)
+    assert not m.accepts([(math.log(1.2), math.log(4))], 1.0)  # a wall patch: far too large
+    assert not m.accepts([(math.log(0.1), math.log(60))], 1.0)  # far too many returns
+    assert not m.accepts([(math.log(0.1), math.log(4))], 4.0)  # jumps faster than anything learned
+
+
+def test_mover_filter_in_the_tracker_rejects_a_large_jittering_cluster_after_learning():
+    # A walker crosses 8 m (teaches the filter), then a 1 m wide cluster jumps about: moving, never a mover.
+    walker = [snap(0.15 * k, 0.0, 0.1, n=4) for k in range(60)]
+    rng = np.random.default_rng(2)
+    blob = [snap(*(np.array([20.0, 0.0]) + rng.choice([-0.3, 0.3], 2)), r=1.0, n=40) for _ in range(60)]
+    frames = [[w] + ([b] if k >= 30 else []) for k, (w, b) in enumerate(zip(walker, blob))]
+    kw = {"moving_needs_displaced_snapshot": False, "mover_filter": True, "mover_filter_min_samples": 10,
+          "mover_filter_confident_travel_m": 1.5}
+    tr = paper(**kw)
+    steps = run(tr, frames)
+    assert tr.mover_model.n >= 10
+    blob_obs = [o for s in steps[30:] for o in s.observations if o.track_id != 1]
+    assert any(o.moving for o in blob_obs) and not any(o.mover for o in blob_obs)
+    assert steps[-1].observations[0].mover  # the walker
+    plain = run(paper(**{**kw, "mover_filter": False}), frames)
+    assert any(o.mover for s in plain[30:] for o in s.observations if o.track_id != 1)

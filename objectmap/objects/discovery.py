@@ -65,7 +65,8 @@ class ObjectDiscovery:
         t0 = time.perf_counter()
         snapshots = self.individuation.step(scan)
         t1 = time.perf_counter()
-        tracking = self.tracking.step(snapshots, scan.scan.stamp, scan.scan.index)
+        tracking = self.tracking.step(snapshots, scan.scan.stamp, scan.scan.index,
+                                      hold=not self.individuation.trusts(scan))
         t2 = time.perf_counter()
         models = self.description.step(tracking, scan)
         t3 = time.perf_counter()

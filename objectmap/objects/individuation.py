@@ -26,7 +26,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from objectmap.config import IndividuationConfig
-from objectmap.types import LocalizedScan, ReadingLabel, Snapshot
+from objectmap.types import LocalizedScan, PoseQuality, ReadingLabel, Snapshot
 
 # cKDTree compares squared distances, which can round a pair lying a hair
 # under δ away from ``query_pairs``; query slightly wider, then apply the
@@ -110,8 +110,14 @@ class Individuation:
     def __init__(self, cfg: IndividuationConfig) -> None:
         self.cfg = cfg
 
+    def trusts(self, scan: LocalizedScan) -> bool:
+        """Whether the scan's readings may count as dynamic evidence: always,
+        or with ``pose_aware`` only where SLAM pinned the pose."""
+        return not self.cfg.pose_aware or scan.pose_quality == PoseQuality.CONSTRAINED
+
     def step(self, scan: LocalizedScan) -> tuple[Snapshot, ...]:
-        """Snapshots of the scan's dynamic readings, ordered by their first beam."""
+        """Snapshots of the scan's dynamic readings, ordered by their first
+        beam; none for a scan it does not :meth:`trust <trusts>`."""
         n = len(scan.labels)
         if scan.endpoints.shape != (n, 2) or scan.beams.shape != (n,):
             raise ValueError(
@@ -119,7 +125,7 @@ class Individuation:
                 f"beams {scan.beams.shape} and labels {scan.labels.shape} must describe the same readings"
             )
         dynamic = np.flatnonzero(scan.labels == ReadingLabel.DYNAMIC)
-        if len(dynamic) == 0:
+        if len(dynamic) == 0 or not self.trusts(scan):
             return ()
         # Order the readings by beam so that cluster numbering — and hence the
         # snapshot order — is by the smallest beam index in each cluster.

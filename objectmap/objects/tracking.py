@@ -215,7 +215,7 @@ class Tracking(Protocol):
 
     name: str
 
-    def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int) -> TrackingStep: ...
+    def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int, hold: bool = False) -> TrackingStep: ...
 
     def active(self) -> tuple[TrackObservation, ...]: ...
 
@@ -230,6 +230,7 @@ class _Tracker:
 
     __slots__ = (
         "age",
+        "features",
         "filter",
         "filter_stamp",
         "h_indices",
@@ -242,7 +243,10 @@ class _Tracker:
         "missed",
         "mover",
         "moving",
+        "speed",
+        "start_pos",
         "start_stamp",
+        "travel",
         "window",
     )
 
@@ -255,8 +259,12 @@ class _Tracker:
         self.filter_stamp = stamp
         self.window: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (stamp, position, snapshot points)
         self.moving = False
-        self.mover = False  # has been moving at some frame of this track
+        self.mover = False  # confirmed mover: stays one until the track ends
         self.start_stamp = stamp
+        self.start_pos: np.ndarray | None = None
+        self.travel = 0.0  # farthest distance from start_pos so far
+        self.speed = 0.0  # displacement over the moving window / its duration
+        self.features: deque[tuple[float, float]] = deque(maxlen=_FEATURE_HISTORY)
         self.h_stamps: list[float] = []
         self.h_indices: list[int] = []
         self.h_snapshots: list[Snapshot | None] = []
@@ -280,12 +288,13 @@ class _Tracker:
         cutoff = stamp - window_s
         while len(w) >= 2 and w[1][0] <= cutoff:
             w.popleft()
-        _, ref, ref_points = w[0]
-        self.moving = math.hypot(position[0] - ref[0], position[1] - ref[1]) > threshold_m
+        ref_stamp, ref, ref_points = w[0]
+        shift = math.hypot(position[0] - ref[0], position[1] - ref[1])
+        self.speed = shift / (stamp - ref_stamp) if stamp > ref_stamp else 0.0
+        self.moving = shift > threshold_m
         if self.moving and displaced is not None:
             epsilon_m, delta_M = displaced
             self.moving = shape_d_D(self.last.points, ref_points, epsilon_m) > delta_M
-        self.mover |= self.moving
 
     def record(self, stamp: float, scan_index: int, snapshot: Snapshot | None) -> None:
         self.h_stamps.append(stamp)
@@ -294,6 +303,56 @@ class _Tracker:
         self.h_moving.append(self.moving)
         if self.filter is not None:
             self.h_states.append(self.filter.state)
+
+
+_FEATURE_HISTORY = 8  # recent snapshots whose median features the mover filter judges
+
+
+def _features(snapshot: Snapshot) -> tuple[float, float]:
+    # Logs: sizes and radii vary multiplicatively with range; 1 cm floors a one-reading snapshot.
+    return math.log(max(snapshot.radius, 0.01)), math.log(snapshot.size)
+
+
+class MoverModel:
+    """What movers' snapshots look like, learned online without labels.
+
+    The bootstrap step in the paper's spirit: trackers that have moved far
+    (``mover_filter_confident_travel_m``) are movers beyond doubt, and their
+    snapshots teach the model, a running mean and variance (Welford) of log
+    radius, log number of returns and speed. A tracker that turns moving is
+    then confirmed a mover only when the median of its recent snapshots' log
+    radius and log returns lies within ``sigma`` standard deviations of the
+    learned means and its speed is not above mean + ``sigma``·std: wall
+    patches and clutter that jitter into "moving" are larger, carry more
+    returns or jump faster than people do. Until ``min_samples`` snapshots
+    are learned it accepts everything (there is nothing to compare with).
+    """
+
+    def __init__(self, min_samples: int, sigma: float) -> None:
+        self.min_samples = min_samples
+        self.sigma = sigma
+        self.n = 0
+        self.mean = np.zeros(3)
+        self._m2 = np.zeros(3)
+
+    def learn(self, log_radius: float, log_size: float, speed: float) -> None:
+        x = np.array([log_radius, log_size, speed])
+        self.n += 1
+        d = x - self.mean
+        self.mean += d / self.n
+        self._m2 += d * (x - self.mean)
+
+    @property
+    def std(self) -> np.ndarray:
+        # A floor keeps a model learned from near-identical snapshots from rejecting everything else.
+        return np.maximum(np.sqrt(self._m2 / max(self.n - 1, 1)), (0.1, 0.1, 0.05))
+
+    def accepts(self, features, speed: float) -> bool:
+        if self.n < self.min_samples or not features:
+            return True
+        z_shape = np.abs(np.median(np.asarray(features), axis=0) - self.mean[:2]) / self.std[:2]
+        z_speed = (speed - self.mean[2]) / self.std[2]
+        return bool(np.all(z_shape <= self.sigma) and z_speed <= self.sigma)
 
 
 class _SuccessorTracking:
@@ -316,10 +375,15 @@ class _SuccessorTracking:
         self._finished: list[FinishedTrack] = []
         self._observations: tuple[TrackObservation, ...] = ()
         self._last_stamp = -math.inf
+        self.mover_model = MoverModel(cfg.mover_filter_min_samples, cfg.mover_filter_sigma) if cfg.mover_filter else None
 
     # ------------------------------------------------------------ interface
-    def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int) -> TrackingStep:
-        """Extend every live tracker into this frame and start new ones."""
+    def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int, hold: bool = False) -> TrackingStep:
+        """Extend every live tracker into this frame and start new ones.
+
+        ``hold``: the frame carries no evidence (its pose is not trusted):
+        ``snapshots`` must be empty, every tracker keeps its state without
+        counting a miss, and none starts."""
         stamp = float(stamp)
         if not math.isfinite(stamp):
             raise ValueError(f"tracking step for scan {scan_index}: stamp must be finite, got {stamp!r}")
@@ -343,14 +407,37 @@ class _SuccessorTracking:
             for t in live:
                 t.filter.predict(stamp - t.filter_stamp)
                 t.filter_stamp = stamp
-        best, status = self._successors(live, centres, radii)
+        if hold:
+            if N:
+                raise ValueError(f"tracking step for scan {scan_index}: a held frame has no snapshots, got {N}")
+            for t in live:
+                t.age += 1
+                self._advance(t, stamp, scan_index, None)
+            self._observations = tuple(self._observe(t, None, False) for t in live)
+            return TrackingStep(stamp, scan_index, self._observations, ())
+        best, status, D = self._successors(live, centres, radii)
 
+        survive = self.cfg.movers_survive_merges
+        mover = np.array([t.mover for t in live], dtype=bool)
+        if survive:
+            # A mover's split (two legs) continues on the nearer part.
+            status = np.where((status == Succession.AMBIGUOUS) & mover, Succession.CLEAR, status)
         clear = status == Succession.CLEAR
         merged = np.zeros(len(live), dtype=bool)
+        held = np.zeros(len(live), dtype=bool)  # movers that lost a merge: a missed frame, not an end
         if N:
             claims = np.bincount(best[clear], minlength=N)
             merged = clear & (claims[best] >= 2)
-        continuing = clear & ~merged
+            if survive and merged.any():
+                for j in np.unique(best[merged]):
+                    rows = np.flatnonzero(merged & (best == j))
+                    movers = rows[mover[rows]]
+                    if len(movers):
+                        winner = movers[np.argmin(D[movers, j])]
+                        merged[winner] = False
+                        held[movers[movers != winner]] = True
+                        merged[movers] = False
+        continuing = clear & ~merged & ~held
         explained = np.zeros(N, dtype=bool)
         explained[best[continuing]] = True
 
@@ -375,7 +462,10 @@ class _SuccessorTracking:
                 continue
             else:
                 t.missed += 1
-                if t.missed > cfg.missing_frames_tolerated:
+                limit = cfg.missing_frames_tolerated
+                if t.mover and cfg.mover_missing_frames_tolerated is not None:
+                    limit = cfg.mover_missing_frames_tolerated
+                if t.missed > limit:
                     self._end(t, EndReason.MISSED, stamp)
                     ended.append(t.id)
                     continue
@@ -424,7 +514,7 @@ class _SuccessorTracking:
         """u.c.s. of every live tracker's last snapshot among this frame's snapshots."""
         K, N = len(live), len(centres)
         if K == 0 or N == 0:
-            return np.zeros(K, dtype=np.int64), np.full(K, Succession.NONE, dtype=np.int8)
+            return np.zeros(K, dtype=np.int64), np.full(K, Succession.NONE, dtype=np.int8), np.zeros((K, N))
         if self._predicted_reference:
             ref = np.array([t.filter.position for t in live])
         else:
@@ -437,13 +527,25 @@ class _SuccessorTracking:
             y = centres[None, :, :] - ref[:, None, :]
             m2 = np.einsum("kni,kij,knj->kn", y, S_inv, y)
             D[m2 > self.cfg.gate_sigma**2] = np.inf
-        return unique_clear_successors(D, self.cfg.delta_T_m, self.cfg.delta_R_m)
+        return (*unique_clear_successors(D, self.cfg.delta_T_m, self.cfg.delta_R_m), D)
 
     def _position(self, t: _Tracker) -> np.ndarray:
         return t.filter.position if self._report_filtered else np.asarray(t.last.centre)
 
     def _advance(self, t: _Tracker, stamp: float, scan_index: int, snapshot: Snapshot | None) -> None:
-        t.update_moving(stamp, self._position(t), self.cfg.moving_window_s, self.cfg.moving_displacement_m, self._displaced)
+        cfg = self.cfg
+        position = self._position(t)
+        if t.start_pos is None:
+            t.start_pos = np.array(position, dtype=np.float64)
+        t.update_moving(stamp, position, cfg.moving_window_s, cfg.moving_displacement_m, self._displaced)
+        t.travel = max(t.travel, math.hypot(position[0] - t.start_pos[0], position[1] - t.start_pos[1]))
+        if snapshot is not None:
+            t.features.append(_features(snapshot))
+        model = self.mover_model
+        if t.moving and not t.mover and t.travel >= cfg.mover_min_travel_m:
+            t.mover = model is None or model.accepts(t.features, t.speed)
+        if model is not None and t.moving and snapshot is not None and t.travel >= cfg.mover_filter_confident_travel_m:
+            model.learn(*_features(snapshot), t.speed)
         t.record(stamp, scan_index, snapshot)
 
     def _observe(self, t: _Tracker, snapshot: Snapshot | None, started: bool) -> TrackObservation:

@@ -39,7 +39,15 @@ stays transient for good; an observed cell that never did is *permanent*.
 Footnote 1 adds, against small localization errors, that a cell turns
 transient only if all its 8 neighbours are below the threshold at the same
 moment; a cell that was below the threshold alone is left on the thin *rim*
-of unlabelled cells around permanent structure. Only the cells a scan touches
+of unlabelled cells around permanent structure. The footnote says a cell
+"may also require" this, and ``grid.rim_rule`` chooses among readings of it:
+the neighbours below the threshold at the same moment (``simultaneous``), or
+each now or at some earlier moment (``ever_free``: a person standing where
+the robot once saw free space fills some neighbours back in, which would
+keep their cells on the rim), or the rim only next to permanent cells
+(``permanent_only``: a neighbour blocks only when it was observed and never
+unoccupied); ``grid.rim_width_m`` sets the neighbourhood in metres rather than
+in cells. Only the cells a scan touches
 are checked, so labelling costs as much as the scan, never the map.
 
 A reading is *static* when its endpoint lies in a permanent cell, *dynamic* in
@@ -315,6 +323,11 @@ class OccupancyGrid:
         self._records: dict[int, list[_Record]] = {}
         self._seq = 0
         self._counts = np.zeros(3, dtype=np.int64)  # cells with OBSERVED, WAS_FREE, TRANSIENT
+        rim = 1 if cfg.rim_width_m is None else max(1, round(cfg.rim_width_m / self.resolution))
+        if rim > _MARGIN_CELLS:
+            raise ValueError(f"grid.rim_width_m = {cfg.rim_width_m} m is {rim} cells at {self.resolution} m; "
+                             f"at most {_MARGIN_CELLS} cells ({_MARGIN_CELLS * self.resolution:g} m) are supported")
+        self._rim_cells = rim
 
     # --------------------------------------------------------------- geometry
     @property
@@ -557,14 +570,8 @@ class OccupancyGrid:
         lo[touched] = after
         below = after < self._l_unoccupied
         if self.cfg.neighbour_rule:
-            # Footnote 1: the cell and its 8 neighbours must all be below the
-            # threshold now. The margin keeps every neighbour inside the array.
-            cand = touched[below]
-            ok = np.ones(len(cand), dtype=bool)
-            for step in (-w - 1, -w, -w + 1, -1, 1, w - 1, w, w + 1):
-                ok &= lo[cand + step] < self._l_unoccupied
             qualifies = np.zeros(len(touched), dtype=bool)
-            qualifies[below] = ok
+            qualifies[below] = self._rim_ok(touched[below], lo, fl, w)
         else:
             qualifies = below
         seen = np.full(len(touched), _OBSERVED, dtype=np.uint8)
@@ -591,6 +598,26 @@ class OccupancyGrid:
             entry[fresh] = rec.add_cells(r + oy, c + ox)
             self._slot[touched[fresh]] = entry[fresh]
         rec.accumulate(entry, after - before, recorded)
+
+    def _rim_ok(self, cand: np.ndarray, lo: np.ndarray, fl: np.ndarray, w: int) -> np.ndarray:
+        """Footnote 1 for the flat cell indices ``cand`` (below the threshold
+        now): whether their neighbourhood lets them turn transient, under
+        ``grid.rim_rule``. The array margin keeps every neighbour inside."""
+        r = self._rim_cells
+        rule = self.cfg.rim_rule
+        ok = np.ones(len(cand), dtype=bool)
+        for dy in range(-r, r + 1):
+            for dx in range(-r, r + 1):
+                if dy == 0 and dx == 0:
+                    continue
+                n = cand + dy * w + dx
+                if rule == "simultaneous":
+                    ok &= lo[n] < self._l_unoccupied
+                elif rule == "ever_free":
+                    ok &= (lo[n] < self._l_unoccupied) | ((fl[n] & _WAS_FREE) != 0)
+                else:  # permanent_only: observed and never unoccupied blocks; unknown does not
+                    ok &= ~(((fl[n] & _OBSERVED) != 0) & ((fl[n] & _WAS_FREE) == 0) & (lo[n] >= self._l_unoccupied))
+        return ok
 
     # ------------------------------------------------------- follow the graph
     def update_anchors(self, anchors: dict[int, Pose]) -> bool:
