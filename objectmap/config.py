@@ -204,11 +204,22 @@ class TrackingConfig(_Section):
         description="Moving also needs d_D(snapshot now, snapshot at the window start) > δ_M (objects.shape): a centre "
         "that shifts because another part of a still object became visible or dynamic is not motion.",
     )
+    displaced_both_ways: bool = Field(
+        False, description="With moving_needs_displaced_snapshot, the old snapshot must be unexplained by the new one "
+        "too: min(d_D(new, old), d_D(old, new)) > δ_M. A cluster that grows or shrinks (more of a still object comes "
+        "into view or turns dynamic as the robot approaches) contains its old self, and its centre slides without "
+        "anything moving; a walking person leaves the old snapshot behind.",
+    )
     gate_sigma: float = Field(3.0, gt=0.0, description="kalman_gated: Mahalanobis gate on the prediction.")
     mover_min_travel_m: float = Field(
         0.0, ge=0.0, description="A tracker becomes a mover (kind 'mover', for good) at a moving verdict only once it "
         "has been this far from where it started (0: the first moving verdict, the plain reading). Clutter that "
         "jitters into 'moving' stays near its start; a person walks away from it.",
+    )
+    mover_min_moving_frames: int = Field(
+        1, ge=1, description="A tracker becomes a mover only after this many consecutive moving verdicts (1: the "
+        "first). A still object the robot circles shifts its centre now and then as new sides come into view; a "
+        "person walks for many frames in a row.",
     )
     mover_missing_frames_tolerated: int | None = Field(
         None, ge=0, description="Missed frames a mover survives (None: missing_frames_tolerated). A standing person "

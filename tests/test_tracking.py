@@ -449,3 +449,15 @@ def test_mover_filter_in_the_tracker_rejects_a_large_jittering_cluster_after_lea
     assert steps[-1].observations[0].mover  # the walker
     plain = run(paper(**{**kw, "mover_filter": False}), frames)
     assert any(o.mover for s in plain[30:] for o in s.observations if o.track_id != 1)
+
+
+def test_a_mover_needs_consecutive_moving_verdicts_when_asked():
+    # The walker is moving from frame 3 on: with 4 verdicts in a row it is a mover at frame 6.
+    _, steps = _walk_then({"mover_min_moving_frames": 4}, [])
+    assert [s.observations[0].mover for s in steps].index(True) == 6
+    # A still object whose centre jumps once (a new side in view): one moving verdict, no mover.
+    frames = [[snap(0.0, 0.0)]] * 10 + [[snap(0.5, 0.0)]] + [[snap(0.5, 0.0)]] * 10
+    cfg = {"moving_needs_displaced_snapshot": False, "moving_window_s": 0.25}
+    once = run(paper(**cfg), frames)
+    assert sum(s.observations[0].moving for s in once) >= 1 and once[-1].observations[0].mover
+    assert not run(paper(mover_min_moving_frames=4, **cfg), frames)[-1].observations[0].mover

@@ -70,7 +70,21 @@ shape section). A centre also shifts when another part of a still object
 comes into view or turns dynamic (a wall segment revealed as the robot drives
 past, a cluster that loses or gains a few readings); the new snapshot then
 lies mostly on the old one and d_D stays small, while a walking person's
-snapshot leaves its old one behind.
+snapshot leaves its old one behind. d_D(new, old) sees only the new points
+the old snapshot does not explain, so a cluster that *grows* (more of a still
+object turning dynamic as the robot approaches) passes it; with
+``displaced_both_ways`` the old snapshot must also be unexplained by the new.
+
+Movers
+------
+A tracker is a *mover* (``TrackObservation.mover``, kind "mover") from its
+first moving verdict to its end, standing or not. On real lasers switches
+make that verdict harder to earn for clutter: ``mover_min_moving_frames``
+moving verdicts in a row, ``mover_min_travel_m`` from where it started, and with ``mover_filter``
+its recent snapshots must look like those of trackers that moved far
+(:class:`MoverModel`, learned online without labels). Once earned, a mover
+survives ``mover_missing_frames_tolerated`` missed frames and, with
+``movers_survive_merges``, merges and splits of its legs.
 
 Variants
 --------
@@ -243,6 +257,7 @@ class _Tracker:
         "missed",
         "mover",
         "moving",
+        "moving_run",
         "speed",
         "start_pos",
         "start_stamp",
@@ -259,6 +274,7 @@ class _Tracker:
         self.filter_stamp = stamp
         self.window: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (stamp, position, snapshot points)
         self.moving = False
+        self.moving_run = 0  # consecutive frames moving, up to now
         self.mover = False  # confirmed mover: stays one until the track ends
         self.start_stamp = stamp
         self.start_pos: np.ndarray | None = None
@@ -273,10 +289,11 @@ class _Tracker:
 
     def update_moving(
         self, stamp: float, position: np.ndarray, window_s: float, threshold_m: float,
-        displaced: tuple[float, float] | None = None,
+        displaced: tuple[float, float, bool] | None = None,
     ) -> None:
         """Moving ⇔ displacement since the newest sample at or before ``stamp − window_s`` exceeds the threshold
-        (and, with ``displaced = (ε, δ_M)``, d_D(last snapshot, that sample's snapshot) > δ_M).
+        (and, with ``displaced = (ε, δ_M, both_ways)``, d_D(last snapshot, that sample's snapshot) > δ_M, and
+        with ``both_ways`` also d_D(that sample's snapshot, last snapshot) > δ_M).
 
         The deque keeps one sample at or before the window start and the ones
         after it, so it holds about window × frame rate entries; each sample
@@ -293,8 +310,10 @@ class _Tracker:
         self.speed = shift / (stamp - ref_stamp) if stamp > ref_stamp else 0.0
         self.moving = shift > threshold_m
         if self.moving and displaced is not None:
-            epsilon_m, delta_M = displaced
+            epsilon_m, delta_M, both_ways = displaced
             self.moving = shape_d_D(self.last.points, ref_points, epsilon_m) > delta_M
+            if self.moving and both_ways:
+                self.moving = shape_d_D(ref_points, self.last.points, epsilon_m) > delta_M
 
     def record(self, stamp: float, scan_index: int, snapshot: Snapshot | None) -> None:
         self.h_stamps.append(stamp)
@@ -364,8 +383,9 @@ class _SuccessorTracking:
     def __init__(self, cfg: TrackingConfig, shape: ShapeConfig | None = None) -> None:
         self.cfg = cfg
         shape = shape or ShapeConfig()
-        # (ε, δ_M) of the displaced-snapshot test, or None without it.
-        self._displaced = (shape.epsilon_m, shape.delta_M) if cfg.moving_needs_displaced_snapshot else None
+        # (ε, δ_M, both ways) of the displaced-snapshot test, or None without it.
+        self._displaced = ((shape.epsilon_m, shape.delta_M, cfg.displaced_both_ways)
+                           if cfg.moving_needs_displaced_snapshot else None)
         sm = cfg.smoothing
         self._report_filtered = sm.enabled
         self._predicted_reference = self._gated or (sm.enabled and sm.predict_in_dS)
@@ -538,11 +558,12 @@ class _SuccessorTracking:
         if t.start_pos is None:
             t.start_pos = np.array(position, dtype=np.float64)
         t.update_moving(stamp, position, cfg.moving_window_s, cfg.moving_displacement_m, self._displaced)
+        t.moving_run = t.moving_run + 1 if t.moving else 0
         t.travel = max(t.travel, math.hypot(position[0] - t.start_pos[0], position[1] - t.start_pos[1]))
         if snapshot is not None:
             t.features.append(_features(snapshot))
         model = self.mover_model
-        if t.moving and not t.mover and t.travel >= cfg.mover_min_travel_m:
+        if t.moving_run >= cfg.mover_min_moving_frames and not t.mover and t.travel >= cfg.mover_min_travel_m:
             t.mover = model is None or model.accepts(t.features, t.speed)
         if model is not None and t.moving and snapshot is not None and t.travel >= cfg.mover_filter_confident_travel_m:
             model.learn(*_features(snapshot), t.speed)

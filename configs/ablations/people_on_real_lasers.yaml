@@ -1,0 +1,40 @@
+# Ablation (issue 13): the switches for people on real lasers, one at a time against the paper's
+# behaviour (row 0: every switch off), then all together (last row).
+#   grid.rim_rule / grid.rim_width_m           footnote 1's rim: simultaneous (paper), ever_free, permanent_only
+#   objects.individuation.pose_aware           no dynamic evidence from scans whose SLAM pose is not CONSTRAINED
+#   objects.tracking.displaced_both_ways       moving needs the old snapshot unexplained by the new one too
+#   objects.tracking.mover_min_moving_frames   consecutive moving verdicts before a tracker is a mover
+#   objects.tracking.mover_min_travel_m        distance from its start before a tracker is a mover
+#   objects.tracking.mover_missing_frames_tolerated, movers_survive_merges   a mover's track through
+#                                              missed frames, merges and leg splits
+#   objects.tracking.mover_filter              the bootstrap-learned mover filter
+# Run: objectmap sweep configs/ablations/people_on_real_lasers.yaml --out out/ablations/people
+#      objectmap sweep report out/ablations/people
+# The annotated bag ships zipped, which a sweep cannot read; score it per row as the benchmark does:
+#   unzip ../shared/data/rosbag/general_tracking_moving_1.bag.zip -d /tmp
+#   objectmap run /tmp/general_tracking_moving_1.bag --out out/m1 --set KEY=VALUE ...
+#   objectmap eval mot out/m1 --bag /tmp/general_tracking_moving_1.bag --sector -80 12
+# Paths are relative to this file; ../../../shared/data is /work/shared/data next to the checkout.
+base:
+  config: ../default.yaml
+zip:
+  grid.rim_rule:                                   [simultaneous, simultaneous, ever_free, permanent_only, simultaneous, simultaneous, simultaneous, simultaneous, simultaneous, ever_free]
+  objects.individuation.pose_aware:                [false, true, false, false, false, false, false, false, false, true]
+  objects.tracking.displaced_both_ways:            [false, false, false, false, true, false, false, false, false, true]
+  objects.tracking.mover_min_moving_frames:        [1, 1, 1, 1, 1, 4, 1, 1, 1, 4]
+  objects.tracking.mover_min_travel_m:             [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.5]
+  objects.tracking.mover_missing_frames_tolerated: [null, null, null, null, null, null, null, 3, null, 3]
+  objects.tracking.movers_survive_merges:          [false, false, false, false, false, false, false, true, false, true]
+  objects.tracking.mover_filter:                   [false, false, false, false, false, false, false, false, true, true]
+seeds: [0]
+metrics: ["individuation.*", "tracking.*", "categories.purity", "run.readings_dynamic_fraction", "run.trackers"]
+datasets:
+  - {name: lab, scenario: lab}
+  - {name: follow, scenario: follow, overrides: [slam.use_odometry=false]}
+  - {name: hallway, scenario: hallway}
+  - {name: crowd, scenario: crowd}
+  - {name: long_loop, scenario: long_loop}
+  - name: mit-csail                # walls: the dynamic fraction must stay small
+    log: ../../../shared/data/carmen/mit-csail.clf
+  - name: leg-tracker-stationary
+    log: ../../../shared/data/rosbag/leg_tracker_demo_stationary.bag
