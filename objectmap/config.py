@@ -233,8 +233,9 @@ class TrackingConfig(_Section):
     mover_filter: bool = Field(
         False, description="Bootstrap-learned mover filter: learn online, without labels, what the snapshots of "
         "confidently moving trackers look like (log radius, log number of returns, speed) and confirm a tracker as "
-        "a mover only when its recent snapshots fit that model (within mover_filter_sigma); until enough is "
-        "learned, every moving tracker qualifies.",
+        "a mover only when its recent snapshots fit that model (within mover_filter_sigma), at its first moving "
+        "verdict (mover_min_moving_frames applies until the model has learned); a mover whose shape stops fitting "
+        "is no longer one. Until enough is learned, every moving tracker qualifies.",
     )
     mover_filter_confident_travel_m: float = Field(
         1.5, gt=0.0, description="mover_filter: a moving tracker this far from its start teaches the filter."

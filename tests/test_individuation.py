@@ -14,7 +14,7 @@ from objectmap.objects.individuation import (
     cluster_extents,
     snapshot_extent,
 )
-from objectmap.types import LocalizedScan, Pose, ReadingLabel, Scan
+from objectmap.types import LocalizedScan, Pose, PoseQuality, ReadingLabel, Scan
 
 D, S, U = ReadingLabel.DYNAMIC, ReadingLabel.STATIC, ReadingLabel.UNLABELLED
 
@@ -168,3 +168,15 @@ def test_mismatched_readings_are_rejected():
     bad = LocalizedScan(scan.scan, scan.pose, scan.key, scan.relative, scan.endpoints, scan.beams, np.array([D], np.int8))
     with pytest.raises(ValueError, match="same readings"):
         Individuation(IndividuationConfig()).step(bad)
+
+
+@pytest.mark.parametrize("quality", list(PoseQuality))
+def test_pose_aware_individuation_takes_no_dynamic_evidence_from_a_poorly_pinned_scan(quality):
+    from dataclasses import replace
+
+    scan = replace(make_scan([[2.0, 0.0], [2.0, 0.2], [2.2, 0.1]], [D, D, D]), pose_quality=quality)
+    plain, aware = Individuation(IndividuationConfig()), Individuation(IndividuationConfig(pose_aware=True))
+    assert len(plain.step(scan)) == 1 and plain.trusts(scan)
+    trusted = quality == PoseQuality.CONSTRAINED
+    assert aware.trusts(scan) == trusted
+    assert len(aware.step(scan)) == (1 if trusted else 0)

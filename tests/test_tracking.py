@@ -461,3 +461,14 @@ def test_a_mover_needs_consecutive_moving_verdicts_when_asked():
     once = run(paper(**cfg), frames)
     assert sum(s.observations[0].moving for s in once) >= 1 and once[-1].observations[0].mover
     assert not run(paper(mover_min_moving_frames=4, **cfg), frames)[-1].observations[0].mover
+
+
+def test_mover_filter_revises_a_mover_confirmed_before_it_had_learned():
+    # A large cluster jumps about from the start (a mover: nothing learned yet); a walker then crosses 9 m.
+    rng = np.random.default_rng(4)
+    blob = [snap(*(np.array([20.0, 0.0]) + rng.choice([-0.3, 0.3], 2)), r=1.0, n=40) for _ in range(70)]
+    frames = [[blob[k]] + ([snap(0.15 * (k - 10), 0.0, 0.1, n=4)] if k >= 10 else []) for k in range(70)]
+    tr = paper(moving_needs_displaced_snapshot=False, mover_filter=True, mover_filter_min_samples=10)
+    steps = run(tr, frames)
+    assert obs_by_id(steps[9])[1].mover  # confirmed while the model was empty
+    assert not obs_by_id(steps[-1])[1].mover and obs_by_id(steps[-1])[2].mover

@@ -341,7 +341,12 @@ class MoverModel:
     radius, log number of returns and speed. A tracker that turns moving is
     then confirmed a mover only when the median of its recent snapshots' log
     radius and log returns lies within ``sigma`` standard deviations of the
-    learned means and its speed is not above mean + ``sigma``·std: wall
+    learned means and its speed is not above mean + ``sigma``·std, and a mover
+    confirmed before the model had learned enough loses the verdict when its
+    shape does not fit (its speed is not held against it: people stand). Once
+    learned, the model also accepts a young tracker at its first moving
+    verdict, where ``mover_min_moving_frames`` asks an unvouched one for
+    several in a row. Wall
     patches and clutter that jitter into "moving" are larger, carry more
     returns or jump faster than people do. Until ``min_samples`` snapshots
     are learned it accepts everything (there is nothing to compare with).
@@ -362,12 +367,16 @@ class MoverModel:
         self._m2 += d * (x - self.mean)
 
     @property
+    def ready(self) -> bool:
+        return self.n >= self.min_samples
+
+    @property
     def std(self) -> np.ndarray:
         # A floor keeps a model learned from near-identical snapshots from rejecting everything else.
         return np.maximum(np.sqrt(self._m2 / max(self.n - 1, 1)), (0.1, 0.1, 0.05))
 
     def accepts(self, features, speed: float) -> bool:
-        if self.n < self.min_samples or not features:
+        if not self.ready or not features:
             return True
         z_shape = np.abs(np.median(np.asarray(features), axis=0) - self.mean[:2]) / self.std[:2]
         z_speed = (speed - self.mean[2]) / self.std[2]
@@ -563,8 +572,16 @@ class _SuccessorTracking:
         if snapshot is not None:
             t.features.append(_features(snapshot))
         model = self.mover_model
-        if t.moving_run >= cfg.mover_min_moving_frames and not t.mover and t.travel >= cfg.mover_min_travel_m:
+        # The learned model, once it knows what movers look like, vouches for a young tracker at its first
+        # moving verdict; without it (or before it has learned) the verdict must be repeated.
+        learned = model is not None and model.ready
+        need = 1 if learned else cfg.mover_min_moving_frames
+        if t.moving_run >= need and not t.mover and t.travel >= cfg.mover_min_travel_m:
             t.mover = model is None or model.accepts(t.features, t.speed)
+        elif t.mover and model is not None and snapshot is not None and not model.accepts(t.features, 0.0):
+            # Confirmed before the model knew what movers look like (a still object circled early in the log):
+            # the verdict is revised by shape alone, so a person who stands keeps it.
+            t.mover = False
         if model is not None and t.moving and snapshot is not None and t.travel >= cfg.mover_filter_confident_travel_m:
             model.learn(*_features(snapshot), t.speed)
         t.record(stamp, scan_index, snapshot)
