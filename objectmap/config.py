@@ -174,10 +174,11 @@ class SlamConfig(_Section):
 class IndividuationConfig(_Section):
     delta_I_m: float = Field(0.5, gt=0.0, description="δ_I: two dynamic endpoints are close below this (paper §Individuation).")
     pose_aware: bool = Field(
-        False,
+        True,
         description="A scan whose SLAM pose is not CONSTRAINED (LocalizedScan.pose_quality: a degenerate or failed "
         "match) gives no dynamic evidence: no snapshots, and tracking holds (no miss counted, no tracker started). "
-        "A reading that lands on free space because the pose is off is not motion.",
+        "A reading that lands on free space because the pose is off is not motion. (general_tracking_moving_1, "
+        "benchmark protocol: MOTA -89.5 % -> -72.2 %; false to read the paper plainly.)",
     )
 
 
@@ -205,10 +206,11 @@ class TrackingConfig(_Section):
         "that shifts because another part of a still object became visible or dynamic is not motion.",
     )
     displaced_both_ways: bool = Field(
-        False, description="With moving_needs_displaced_snapshot, the old snapshot must be unexplained by the new one "
+        True, description="With moving_needs_displaced_snapshot, the old snapshot must be unexplained by the new one "
         "too: min(d_D(new, old), d_D(old, new)) > δ_M. A cluster that grows or shrinks (more of a still object comes "
         "into view or turns dynamic as the robot approaches) contains its old self, and its centre slides without "
-        "anything moving; a walking person leaves the old snapshot behind.",
+        "anything moving; a walking person leaves the old snapshot behind. (general_tracking_moving_1: false "
+        "positives 136 -> 113, matches unchanged; false: the paper's one-way d_D.)",
     )
     gate_sigma: float = Field(3.0, gt=0.0, description="kalman_gated: Mahalanobis gate on the prediction.")
     mover_min_travel_m: float = Field(
@@ -217,9 +219,10 @@ class TrackingConfig(_Section):
         "jitters into 'moving' stays near its start; a person walks away from it.",
     )
     mover_min_moving_frames: int = Field(
-        1, ge=1, description="A tracker becomes a mover only after this many consecutive moving verdicts (1: the "
-        "first). A still object the robot circles shifts its centre now and then as new sides come into view; a "
-        "person walks for many frames in a row.",
+        2, ge=1, description="A tracker becomes a mover only after this many consecutive moving verdicts (1: the "
+        "first, the plain reading). A still object the robot circles shifts its centre now and then as new sides "
+        "come into view; a person walks for many frames in a row. (Simulated lab, movers scored: MOTA 35.6 % with "
+        "1, 86.4 % with 2, 81.4 % with 4.)",
     )
     mover_missing_frames_tolerated: int | None = Field(
         None, ge=0, description="Missed frames a mover survives (None: missing_frames_tolerated). A standing person "

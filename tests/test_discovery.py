@@ -287,7 +287,8 @@ def test_pedestrian_is_an_amorphous_mover(room_run):
     # The moving test compares the position one moving_window_s ago: at
     # 0.5 m/s the tracker is moving from its third scan (1 s, 0.5 m) on.
     assert all(t.moving and t.state == "moving" for _, t in life[2:])
-    assert all(t.kind == "mover" for _, t in life[2:])
+    # A mover after two moving verdicts in a row (objects.tracking.mover_min_moving_frames), to the end.
+    assert all(t.kind == "mover" for _, t in life[3:])
     assert all(t.category is None and t.state != "classified" for _, t in life)
     assert all(person not in c.members for c in run.pipe.objects.library.categories)
 

@@ -208,8 +208,9 @@ def test_moving_flag_for_a_walker_and_a_still_object():
     # 0.24 m at k=2, 0.36 m at k=3 … then after the stop |p_k − p_{k−8}| is
     # 0.36 m at k=15 and 0.24 m at k=16.
     assert walker == [False] * 3 + [True] * 13 + [False] * 8
-    # Seen to move from k=3 on, it stays a (confirmed) mover after it stops; the still object never is.
-    assert [obs_by_id(s)[1].mover for s in steps] == [False] * 3 + [True] * 21
+    # Moving from k=3 on, a mover after two moving verdicts in a row (mover_min_moving_frames), and it stays
+    # one after it stops; the still object never is.
+    assert [obs_by_id(s)[1].mover for s in steps] == [False] * 4 + [True] * 20
     assert not any(obs_by_id(s)[2].mover for s in steps)
     # Too young to say until one moving window (8 frames) has passed.
     assert [obs_by_id(s)[2].young for s in steps] == [True] * 8 + [False] * 16
@@ -373,9 +374,9 @@ def test_a_mover_needs_to_travel_when_asked():
     # Jitter of ±0.2 m about a fixed point: moving now and then, never 0.5 m from its start.
     rng = np.random.default_rng(5)
     frames = [[snap(*(np.array([3.0, 0.0]) + rng.choice([-0.2, 0.2], 2)))] for _ in range(30)]
-    plain = run(paper(moving_needs_displaced_snapshot=False), frames)
+    plain = run(paper(moving_needs_displaced_snapshot=False, mover_min_moving_frames=1), frames)
     assert any(s.observations[0].moving for s in plain) and plain[-1].observations[0].mover
-    strict = run(paper(moving_needs_displaced_snapshot=False, mover_min_travel_m=0.8), frames)
+    strict = run(paper(moving_needs_displaced_snapshot=False, mover_min_moving_frames=1, mover_min_travel_m=0.8), frames)
     assert any(s.observations[0].moving for s in strict) and not any(s.observations[0].mover for s in strict)
     # A walker gets there: 0.12 m per frame.
     _, steps = _walk_then({"mover_min_travel_m": 0.8}, [])
@@ -457,10 +458,10 @@ def test_a_mover_needs_consecutive_moving_verdicts_when_asked():
     assert [s.observations[0].mover for s in steps].index(True) == 6
     # A still object whose centre jumps once (a new side in view): one moving verdict, no mover.
     frames = [[snap(0.0, 0.0)]] * 10 + [[snap(0.5, 0.0)]] + [[snap(0.5, 0.0)]] * 10
-    cfg = {"moving_needs_displaced_snapshot": False, "moving_window_s": 0.25}
+    cfg = {"moving_needs_displaced_snapshot": False, "moving_window_s": 0.25, "mover_min_moving_frames": 1}
     once = run(paper(**cfg), frames)
     assert sum(s.observations[0].moving for s in once) >= 1 and once[-1].observations[0].mover
-    assert not run(paper(mover_min_moving_frames=4, **cfg), frames)[-1].observations[0].mover
+    assert not run(paper(**{**cfg, "mover_min_moving_frames": 4}), frames)[-1].observations[0].mover
 
 
 def test_mover_filter_revises_a_mover_confirmed_before_it_had_learned():
