@@ -174,11 +174,13 @@ class SlamConfig(_Section):
 class IndividuationConfig(_Section):
     delta_I_m: float = Field(0.5, gt=0.0, description="δ_I: two dynamic endpoints are close below this (paper §Individuation).")
     pose_aware: bool = Field(
-        True,
+        False,
         description="A scan whose SLAM pose is not CONSTRAINED (LocalizedScan.pose_quality: a degenerate or failed "
         "match) gives no dynamic evidence: no snapshots, and tracking holds (no miss counted, no tracker started). "
-        "A reading that lands on free space because the pose is off is not motion. (general_tracking_moving_1, "
-        "benchmark protocol: MOTA -89.5 % -> -72.2 %; false to read the paper plainly.)",
+        "A reading that lands on free space because the pose is off is not motion. Off by default: in a corridor "
+        "most matches are degenerate along its axis and it discards most evidence (simulated 'follow': 337 of 451 "
+        "scans, matches 31 -> 5); on general_tracking_moving_1 (149 of 873 degenerate) it removes false positives "
+        "(benchmark protocol, paper otherwise: MOTA -89.5 % -> -72.2 %).",
     )
 
 

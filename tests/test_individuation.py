@@ -175,7 +175,7 @@ def test_pose_aware_individuation_takes_no_dynamic_evidence_from_a_poorly_pinned
     from dataclasses import replace
 
     scan = replace(make_scan([[2.0, 0.0], [2.0, 0.2], [2.2, 0.1]], [D, D, D]), pose_quality=quality)
-    plain, aware = Individuation(IndividuationConfig(pose_aware=False)), Individuation(IndividuationConfig())
+    plain, aware = Individuation(IndividuationConfig()), Individuation(IndividuationConfig(pose_aware=True))
     assert len(plain.step(scan)) == 1 and plain.trusts(scan)
     trusted = quality == PoseQuality.CONSTRAINED
     assert aware.trusts(scan) == trusted
