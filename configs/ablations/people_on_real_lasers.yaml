@@ -1,5 +1,5 @@
 # Ablation (issue 13): the switches for people on real lasers, one at a time against the paper's
-# behaviour (row 0: every switch off), then all together (last row).
+# behaviour (row 0: every switch off), then all together, then the shipped defaults (last row).
 #   grid.rim_rule / grid.rim_width_m           footnote 1's rim: simultaneous (paper), ever_free, permanent_only
 #   objects.individuation.pose_aware           no dynamic evidence from scans whose SLAM pose is not CONSTRAINED
 #   objects.tracking.displaced_both_ways       moving needs the old snapshot unexplained by the new one too
@@ -18,14 +18,14 @@
 base:
   config: ../default.yaml
 zip:
-  grid.rim_rule:                                   [simultaneous, simultaneous, ever_free, permanent_only, simultaneous, simultaneous, simultaneous, simultaneous, simultaneous, ever_free]
-  objects.individuation.pose_aware:                [false, true, false, false, false, false, false, false, false, true]
-  objects.tracking.displaced_both_ways:            [false, false, false, false, true, false, false, false, false, true]
-  objects.tracking.mover_min_moving_frames:        [1, 1, 1, 1, 1, 4, 1, 1, 1, 4]
-  objects.tracking.mover_min_travel_m:             [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.5]
-  objects.tracking.mover_missing_frames_tolerated: [null, null, null, null, null, null, null, 3, null, 3]
-  objects.tracking.movers_survive_merges:          [false, false, false, false, false, false, false, true, false, true]
-  objects.tracking.mover_filter:                   [false, false, false, false, false, false, false, false, true, true]
+  grid.rim_rule:                                   [simultaneous, simultaneous, ever_free, permanent_only, simultaneous, simultaneous, simultaneous, simultaneous, simultaneous, ever_free, simultaneous]
+  objects.individuation.pose_aware:                [false, true, false, false, false, false, false, false, false, true, false]
+  objects.tracking.displaced_both_ways:            [false, false, false, false, true, false, false, false, false, true, true]
+  objects.tracking.mover_min_moving_frames:        [1, 1, 1, 1, 1, 4, 1, 1, 1, 4, 2]
+  objects.tracking.mover_min_travel_m:             [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.5, 0.0]
+  objects.tracking.mover_missing_frames_tolerated: [null, null, null, null, null, null, null, 3, null, 3, null]
+  objects.tracking.movers_survive_merges:          [false, false, false, false, false, false, false, true, false, true, false]
+  objects.tracking.mover_filter:                   [false, false, false, false, false, false, false, false, true, true, false]
 seeds: [0]
 metrics: ["individuation.*", "tracking.*", "categories.purity", "run.readings_dynamic_fraction", "run.trackers"]
 datasets:
