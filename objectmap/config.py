@@ -230,6 +230,17 @@ class GridConfig(_Section):
         "part stops here), so the map stays within this distance of the trajectory and one far reading cannot "
         "grow it by gigabytes. Above every real max range (MIT CSAIL 81.9 m).",
     )
+    rim_rule: Literal["simultaneous", "ever_free", "permanent_only"] = Field(
+        "simultaneous",
+        description="How footnote 1's 'may also require unoccupied neighbours' is read (with neighbour_rule): "
+        "'simultaneous' — every neighbour below the threshold at the same moment (the plain reading); 'ever_free' — "
+        "every neighbour below it now or at some earlier moment; 'permanent_only' — the rim lies only next to "
+        "permanent cells: a cell qualifies unless a neighbour was observed and never unoccupied.",
+    )
+    rim_width_m: float | None = Field(
+        None, gt=0.0, le=1.0, description="Neighbourhood of the rim rule in metres, rounded to whole cells, at most 2 cells "
+        "(None: the 8 neighbours, one cell, whatever the resolution).",
+    )
     submap_keyframes: int = Field(20, ge=1, le=100_000, description="Keyframes per submap; the grid is re-composed from them.")
     recompose_every_keyframes: int = Field(
         10, ge=1, le=1_000_000, description="After loop closures, re-compose the grid at most once per this many keyframes (and at the end)."
@@ -248,6 +259,15 @@ class SlamConfig(_Section):
 # ------------------------------------------------------------------- objects
 class IndividuationConfig(_Section):
     delta_I_m: float = Field(0.5, gt=0.0, le=100.0, description="δ_I: two dynamic endpoints are close below this (paper §Individuation).")
+    pose_aware: bool = Field(
+        False,
+        description="A scan whose SLAM pose is not CONSTRAINED (LocalizedScan.pose_quality: a degenerate or failed "
+        "match) gives no dynamic evidence: no snapshots, and tracking holds (no miss counted, no tracker started). "
+        "A reading that lands on free space because the pose is off is not motion. Off by default: in a corridor "
+        "most matches are degenerate along its axis and it discards most evidence (simulated 'follow': 337 of 451 "
+        "scans, matches 31 -> 5); on general_tracking_moving_1 (149 of 873 degenerate) it removes false positives "
+        "(benchmark protocol, paper otherwise: MOTA -89.5 % -> -72.2 %).",
+    )
 
 
 class SmoothingConfig(_Section):
@@ -273,7 +293,46 @@ class TrackingConfig(_Section):
         description="Moving also needs d_D(snapshot now, snapshot at the window start) > δ_M (objects.shape): a centre "
         "that shifts because another part of a still object became visible or dynamic is not motion.",
     )
+    displaced_both_ways: bool = Field(
+        True, description="With moving_needs_displaced_snapshot, the old snapshot must be unexplained by the new one "
+        "too: min(d_D(new, old), d_D(old, new)) > δ_M. A cluster that grows or shrinks (more of a still object comes "
+        "into view or turns dynamic as the robot approaches) contains its old self, and its centre slides without "
+        "anything moving; a walking person leaves the old snapshot behind. (general_tracking_moving_1: false "
+        "positives 136 -> 113, matches unchanged; false: the paper's one-way d_D.)",
+    )
     gate_sigma: float = Field(3.0, gt=0.0, le=1000.0, description="kalman_gated: Mahalanobis gate on the prediction.")
+    mover_min_travel_m: float = Field(
+        0.0, ge=0.0, le=100.0, description="A tracker becomes a mover (kind 'mover', for good) at a moving verdict only once it "
+        "has been this far from where it started (0: the first moving verdict, the plain reading). Clutter that "
+        "jitters into 'moving' stays near its start; a person walks away from it.",
+    )
+    mover_min_moving_frames: int = Field(
+        2, ge=1, le=1000, description="A tracker becomes a mover only after this many consecutive moving verdicts (1: the "
+        "first, the plain reading). A still object the robot circles shifts its centre now and then as new sides "
+        "come into view; a person walks for many frames in a row. (Simulated lab, movers scored: MOTA 35.6 % with "
+        "1, 86.4 % with 2, 81.4 % with 4.)",
+    )
+    mover_missing_frames_tolerated: int | None = Field(
+        None, ge=0, le=1000, description="Missed frames a mover survives (None: missing_frames_tolerated). A standing person "
+        "whose legs blink in and out keeps its track.",
+    )
+    movers_survive_merges: bool = Field(
+        False, description="A mover whose successor is claimed by other trackers too (a merge) or is ambiguous (a "
+        "split, e.g. two legs) continues on its nearest snapshot instead of ending; in a merge the other claimants "
+        "that are movers miss the frame, the rest end as in the paper.",
+    )
+    mover_filter: bool = Field(
+        False, description="Bootstrap-learned mover filter: learn online, without labels, what the snapshots of "
+        "confidently moving trackers look like (log radius, log number of returns, speed) and confirm a tracker as "
+        "a mover only when its recent snapshots fit that model (within mover_filter_sigma), at its first moving "
+        "verdict (mover_min_moving_frames applies until the model has learned); a mover whose shape stops fitting "
+        "is no longer one. Until enough is learned, every moving tracker qualifies.",
+    )
+    mover_filter_confident_travel_m: float = Field(
+        1.5, gt=0.0, le=100.0, description="mover_filter: a moving tracker this far from its start teaches the filter."
+    )
+    mover_filter_min_samples: int = Field(30, ge=2, le=1_000_000, description="mover_filter: snapshots learned before it filters.")
+    mover_filter_sigma: float = Field(3.0, gt=0.0, le=100.0, description="mover_filter: accepted distance from the learned mean, in standard deviations per feature.")
     smoothing: SmoothingConfig = SmoothingConfig()
 
 

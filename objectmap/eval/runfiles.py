@@ -28,7 +28,7 @@ import numpy as np
 from objectmap.eval.trajectory import ATEResult, absolute_trajectory_error
 from objectmap.geometry import readonly
 from objectmap.runfolder import RunFolderError, checked_file, read_manifest
-from objectmap.types import Pose
+from objectmap.types import TRACK_KINDS, Pose
 
 #: Tracker states from which the shape model is complete (paper §Image Description).
 COMPLETE_STATES = ("complete", "classified", "uncertain")
@@ -61,8 +61,9 @@ class TrackRows:
     the map frame when the scan was processed). Per row ``k`` (one tracker at
     one scan): ``scan[k]`` indexes the scan, ``track_id[k]``, ``xy[k]`` (map
     frame unless moved with :meth:`transformed`), ``moving[k]``, ``state[k]``
-    and ``category[k]`` (−1 for none). Rows are in file order, so each
-    tracker's rows are in time order.
+    and ``category[k]`` (−1 for none), ``kind[k]`` (``"mover"``, ``"object"``
+    or ``"unknown"``; ``kind`` is None for a run written before tracks carried
+    it). Rows are in file order, so each tracker's rows are in time order.
     """
 
     stamps: np.ndarray
@@ -73,15 +74,30 @@ class TrackRows:
     moving: np.ndarray
     state: np.ndarray
     category: np.ndarray
+    kind: np.ndarray | None = None
 
     @property
     def scans(self) -> int:
         return len(self.stamps)
 
+    def people(self, which: str = "mover", where: str = "tracks.jsonl") -> np.ndarray:
+        """Row indices of the tracker's people: ``"mover"`` (kind mover), ``"moving"`` (moving at that
+        scan) or ``"all"``. A run without ``kind`` cannot name its movers: :class:`RunFileError`."""
+        if which == "all":
+            return np.arange(len(self.track_id))
+        if which == "moving":
+            return np.flatnonzero(self.moving)
+        if which != "mover":
+            raise ValueError(f"people must be 'mover', 'moving' or 'all', got {which!r}")
+        if self.kind is None:
+            raise RunFileError(f"{where}: its tracks carry no \"kind\" (a run of an older objectmap); "
+                               "re-run it, or score the tracks moving at each scan (--people moving)")
+        return np.flatnonzero(self.kind == "mover")
+
     def transformed(self, T: Pose) -> TrackRows:
         """The same rows with positions mapped by ``T`` (e.g. map → world)."""
         return TrackRows(self.stamps, self.poses, self.scan, self.track_id, _frozen(T.transform(self.xy)),
-                         self.moving, self.state, self.category)
+                         self.moving, self.state, self.category, self.kind)
 
 
 def read_tracks(path: str | Path) -> TrackRows:
@@ -95,6 +111,7 @@ def read_tracks(path: str | Path) -> TrackRows:
     moving: list[bool] = []
     state: list[str] = []
     category: list[int] = []
+    kind: list[str] = []
     try:
         fh = path.open()
     except OSError as exc:
@@ -121,6 +138,10 @@ def read_tracks(path: str | Path) -> TrackRows:
                     moving.append(row[3])
                     state.append(row[4])
                     category.append(row[5])
+                    k = t.get("kind", "")
+                    if k not in TRACK_KINDS and k != "":
+                        raise ValueError(f"kind must be one of {TRACK_KINDS}, got {k!r}")
+                    kind.append(k)
                     scan.append(s)
             except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as exc:
                 raise RunFileError(
@@ -140,6 +161,7 @@ def read_tracks(path: str | Path) -> TrackRows:
         moving=_frozen(np.array(moving, dtype=bool)),
         state=_frozen(np.array(state, dtype=str)),
         category=_frozen(np.array(category, dtype=np.int64)),
+        kind=_frozen(np.array(kind, dtype=str)) if any(kind) else None,
     )
 
 
