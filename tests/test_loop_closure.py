@@ -432,7 +432,7 @@ def test_candidates_the_graph_already_knows_are_not_matched():
     assert closer.detect(45, g) and fake.calls
     # with every relative pose known better than the threshold, nothing is matched
     fake.calls.clear()
-    closer = LoopCloser(LoopClosureConfig(**base, informative_sigma_m=100.0, informative_sigma_deg=360.0), fake)
+    closer = LoopCloser(LoopClosureConfig(**base, informative_sigma_m=10.0, informative_sigma_deg=180.0), fake)
     for k in range(len(truth)):
         closer.add_keyframe(k, some_points())
     assert closer.detect(45, g) == [] and fake.calls == []

@@ -281,7 +281,7 @@ def _clear_mot_benchmark(frames: Iterable[MOTFrame | Sequence], gate_m: float, e
         mota=1.0 - (misses + fps + switches) / annotations if annotations else math.nan,
         motp_m=float(dist.mean()) if n_match else math.nan,
         gate_m=float(gate_m),
-        distances_m=_ro(dist, np.float64),
+        distances_m=readonly(dist, np.float64),
         extra=extra,
         rules="benchmark",
     )

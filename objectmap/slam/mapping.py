@@ -223,17 +223,27 @@ class Slam:
             pose = self._last_pose.compose(step)
             cov = _in_map_axes(_odometry_covariance(step, self.cfg.motion), self._last_pose.theta)
             guesses.append(_Guess(pose, cov, "odometry"))
+        motion = None
         if self.cfg.motion.model == "constant_velocity":
             step = self._motion_step(scan.stamp)
             if step is not None:
                 pose = self._last_pose.compose(step)
-                guesses.append(_Guess(pose, _in_map_axes(_motion_covariance(step), self._last_pose.theta), "motion"))
+                motion = _Guess(pose, _in_map_axes(_motion_covariance(step), self._last_pose.theta), "motion")
+                guesses.append(motion)
         if not guesses or guesses[0].source != "odometry":
             # Odometry stalls and then jumps (MIT CSAIL: 0 for four scans, then
             # 50° at once); the motion model covers that, standing still
-            # only a log without odometry.
-            guesses.append(_Guess(self._last_pose, _motion_covariance(self._last_step), "stationary"))
+            # only a log without odometry, and only when "where it was" lies
+            # outside the motion guess's own window (else it searched there).
+            still = _Guess(self._last_pose, _motion_covariance(self._last_step), "stationary")
+            if motion is None or not self._inside_window(still.pose, motion):
+                guesses.append(still)
         return guesses
+
+    def _inside_window(self, pose: Pose, guess: _Guess) -> bool:
+        xy_m, theta_deg = self._window(guess)
+        d = guess.pose.between(pose)
+        return max(abs(d.x), abs(d.y)) <= 0.5 * xy_m and abs(math.degrees(d.theta)) <= 0.5 * theta_deg
 
     def _motion_step(self, stamp: float) -> Pose | None:
         """The constant-velocity step to ``stamp``: velocity × Δt with usable
