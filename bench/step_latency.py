@@ -43,6 +43,7 @@ def measure(log: Path, overrides=()) -> dict:
         "p50_ms": 1e3 * float(np.median(a)),
         "p99_ms": 1e3 * float(np.percentile(a, 99)),
         "max_ms": 1e3 * float(a.max()),
+        "sum_s": float(a.sum()),
         "finish_s": time.perf_counter() - t0,
         "slowest": [{"scan": i, "ms": round(1e3 * t, 1), "stages_ms": p} for t, i, p in slowest],
         "failed": c.matches_failed,

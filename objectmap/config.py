@@ -242,6 +242,11 @@ class GridConfig(_Section):
         "(None: the 8 neighbours, one cell, whatever the resolution).",
     )
     submap_keyframes: int = Field(20, ge=1, le=100_000, description="Keyframes per submap; the grid is re-composed from them.")
+    recompose_cells_per_scan: int = Field(
+        1_000_000, ge=0, le=1_000_000_000, description="After loop closures the grid is re-composed into a shadow "
+        "buffer, about this many cells per scan, and swapped in when done, so no scan pays for the whole map (0: at "
+        "once). MIT CSAIL: the slowest scan 1.25 s at once, of which 0.97 s re-composition."
+    )
     recompose_every_keyframes: int = Field(
         10, ge=1, le=1_000_000, description="After loop closures, re-compose the grid at most once per this many keyframes (and at the end)."
     )

@@ -558,3 +558,62 @@ def test_bounded_free_points_clear_even_when_no_return_beams_clear_nothing():
         g.insert(0, Pose(), sensor, NONE, NONE, far)
     assert g.probability()[r, c] < 0.2
     assert g.cell_labels()[r, c] == CellLabel.TRANSIENT
+
+
+# ------------------------------------------------------ re-composing a bit at a time
+def _same_grid(a: OccupancyGrid, b: OccupancyGrid) -> None:
+    """The same cells, labels and probabilities on the world lattice (the
+    arrays may have grown differently)."""
+
+    def cells(g):
+        ys, xs = np.nonzero(g.observed())
+        oy, ox = round(g.origin[1] / g.resolution), round(g.origin[0] / g.resolution)
+        order = np.lexsort((xs + ox, ys + oy))
+        ys, xs = ys[order], xs[order]
+        return np.column_stack((ys + oy, xs + ox)), g.cell_labels()[ys, xs], g.probability()[ys, xs]
+
+    (ca, la, pa), (cb, lb, pb) = cells(a), cells(b)
+    np.testing.assert_array_equal(ca, cb)
+    np.testing.assert_array_equal(la, lb)
+    np.testing.assert_array_equal(pa, pb)
+    sa, sb = a.stats(), b.stats()
+    assert (sa.cells_observed, sa.cells_transient, sa.cells_rim) == (sb.cells_observed, sb.cells_transient, sb.cells_rim)
+
+
+def test_a_deferred_recomposition_ends_in_the_grid_update_anchors_gives():
+    at_once, deferred = build(WRONG, TRUE), build(WRONG, TRUE)
+    assert at_once.update_anchors(TRUE) is True
+    before = deferred.cell_labels().copy()
+    assert deferred.request_recompose(TRUE) is True and deferred.recomposing
+    steps = 0
+    while deferred.recomposing:
+        np.testing.assert_array_equal(deferred.cell_labels(), before)  # readers see the old grid until the swap
+        swapped = deferred.advance(max_cells=50)
+        steps += 1
+        assert swapped == (not deferred.recomposing)
+    assert steps >= 1
+    _same_grid(deferred, at_once)
+
+
+def test_scans_inserted_while_recomposing_are_in_the_swapped_grid():
+    at_once, deferred = build(WRONG, TRUE), build(WRONG, TRUE)
+    extra = [Pose(0.05 * k, -0.02 * k, -0.03 * k) for k in range(3)]
+    at_once.update_anchors(TRUE)
+    deferred.request_recompose(TRUE)
+    deferred.advance(max_cells=1)  # one record replayed, the rest pending
+    for g in (at_once, deferred):
+        for rel in extra:
+            pts, free = simulate(TRUE[1].compose(rel), ROOM, fov=2 * math.pi)
+            g.insert(1, TRUE[1], rel, pts, free)
+    while deferred.recomposing:
+        deferred.advance(max_cells=1)
+    # update_anchors at the end replays everything once more: the same grid
+    at_once.update_anchors(TRUE)
+    _same_grid(deferred, at_once)
+    # and a final update_anchors (the end of a log) finishes a pending one at once
+    g = build(WRONG, TRUE)
+    g.request_recompose(TRUE)
+    assert g.update_anchors(TRUE) is True and not g.recomposing
+    reference = build(WRONG, TRUE)
+    reference.update_anchors(TRUE)
+    _same_grid(g, reference)

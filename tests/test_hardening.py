@@ -435,9 +435,13 @@ def test_a_signal_mid_run_cleans_up_and_records_it(tmp_path, sig, code):
     import time
 
     out = tmp_path / "o"
+    # A job started in the background by a non-interactive shell inherits
+    # SIGINT ignored, and Python then keeps ignoring it: restore the default
+    # so the child behaves as at a terminal wherever the suite runs.
     p = subprocess.Popen([sys.executable, "-m", "objectmap", "run", str(DATA / "mit-csail-head.clf.gz"), "--out", str(out),
                           "--quiet"], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 60
     while not any(n.startswith(".tracks.jsonl") for n in (os.listdir(out) if out.is_dir() else [])):
         assert p.poll() is None and time.monotonic() < deadline, "the run ended before it could be interrupted"

@@ -277,6 +277,36 @@ class _Record:
         self._flags[entry] |= flags
 
 
+class _Recomposition:
+    """A deferred re-composition: the records still to replay and the shadow
+    grid they are replayed into (absolute lattice offset, growing like the
+    grid itself)."""
+
+    def __init__(self, records: list[_Record]) -> None:
+        self.records = records
+        self.next = 0
+        self.again = False
+        self.offset = (0, 0)
+        self.logodds = np.zeros((0, 0), dtype=np.float64)
+        self.flags = np.zeros((0, 0), dtype=np.uint8)
+
+    def canvas_cover(self, box: tuple[int, int, int, int]) -> None:
+        y0, y1, x0, x1 = box[0] - _MARGIN_CELLS, box[1] + _MARGIN_CELLS, box[2] - _MARGIN_CELLS, box[3] + _MARGIN_CELLS
+        h, w = self.logodds.shape
+        oy, ox = self.offset
+        if h and y0 >= oy and y1 < oy + h and x0 >= ox and x1 < ox + w:
+            return
+        slack = max(_GROW_MIN_CELLS, max(h, w) // 4)  # grow in steps: replays extend it record by record
+        ny0, nx0 = (y0, x0) if not h else (min(y0 - slack, oy), min(x0 - slack, ox))
+        ny1, nx1 = (y1, x1) if not h else (max(y1 + slack, oy + h - 1), max(x1 + slack, ox + w - 1))
+        logodds = np.zeros((ny1 - ny0 + 1, nx1 - nx0 + 1), dtype=np.float64)
+        flags = np.zeros(logodds.shape, dtype=np.uint8)
+        if h:
+            logodds[oy - ny0 : oy - ny0 + h, ox - nx0 : ox - nx0 + w] = self.logodds
+            flags[oy - ny0 : oy - ny0 + h, ox - nx0 : ox - nx0 + w] = self.flags
+        self.logodds, self.flags, self.offset = logodds, flags, (ny0, nx0)
+
+
 class OccupancyGrid:
     """A growing log-odds occupancy grid with transient/permanent labels.
 
@@ -323,6 +353,7 @@ class OccupancyGrid:
         self._records: dict[int, list[_Record]] = {}
         self._seq = 0
         self._counts = np.zeros(3, dtype=np.int64)  # cells with OBSERVED, WAS_FREE, TRANSIENT
+        self._job: _Recomposition | None = None  # a deferred re-composition under way (request_recompose)
         rim = 1 if cfg.rim_width_m is None else max(1, round(cfg.rim_width_m / self.resolution))
         if rim > _MARGIN_CELLS:
             raise ValueError(f"grid.rim_width_m = {cfg.rim_width_m} m is {rim} cells at {self.resolution} m; "
@@ -653,7 +684,8 @@ class OccupancyGrid:
             if not isinstance(pose, Pose):
                 raise TypeError(f"update_anchors: anchor of submap {sub!r} must be a Pose, got {type(pose).__name__}")
         recs = [(sub, r) for sub, lst in self._records.items() for r in lst]
-        if not any(sub in anchors and _moved(anchors[sub], r.placed, self.resolution) for sub, r in recs):
+        moved = any(sub in anchors and _moved(anchors[sub], r.placed, self.resolution) for sub, r in recs)
+        if not moved and self._job is None:  # a pending deferred one is finished here too
             return False
         for sub, r in recs:
             if sub in anchors:
@@ -675,16 +707,95 @@ class OccupancyGrid:
         )
         self._logodds[:] = 0.0
         self._flags[:] = 0
-        oy, ox = self._offset
-        for (y0, y1, x0, x1), rec in placements:
-            entry = self._pull(rec, (y0, y1, x0, x1))
-            hit = entry >= 0
-            sl = (slice(y0 - oy, y1 - oy + 1), slice(x0 - ox, x1 - ox + 1))
-            lo, fl = self._logodds[sl], self._flags[sl]
-            lo[hit] = np.clip(lo[hit] + rec.delta[entry[hit]], self._l_min, self._l_max)
-            fl[hit] |= rec.flags[entry[hit]]
+        for box, rec in placements:
+            self._replay(self._logodds, self._flags, self._offset, box, rec)
+        self._job = None  # whatever was pending is superseded
         f = self._flags
         self._counts[:] = [np.count_nonzero(f & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)]
+
+    def _replay(self, logodds: np.ndarray, flags: np.ndarray, offset, box, rec: _Record) -> None:
+        """One record's contribution at its placement: l ← clamp(l + Δ), flags |= its flags."""
+        y0, y1, x0, x1 = box
+        oy, ox = offset
+        entry = self._pull(rec, box)
+        hit = entry >= 0
+        sl = (slice(y0 - oy, y1 - oy + 1), slice(x0 - ox, x1 - ox + 1))
+        lo, fl = logodds[sl], flags[sl]
+        lo[hit] = np.clip(lo[hit] + rec.delta[entry[hit]], self._l_min, self._l_max)
+        fl[hit] |= rec.flags[entry[hit]]
+
+    # ------------------------------------------- follow the graph, a bit at a time
+    def request_recompose(self, anchors: dict[int, Pose]) -> bool:
+        """:meth:`update_anchors` without the stall: the new placements are
+        recorded now, and the grid is re-composed into a shadow buffer by
+        :meth:`advance`, a bounded number of cells per call, then swapped in.
+        Meanwhile readers see the grid as it was (and what was inserted
+        since). Returns True if anything moved."""
+        for sub, pose in anchors.items():
+            if not isinstance(pose, Pose):
+                raise TypeError(f"request_recompose: anchor of submap {sub!r} must be a Pose, got {type(pose).__name__}")
+        recs = [(sub, r) for sub, lst in self._records.items() for r in lst]
+        if not any(sub in anchors and _moved(anchors[sub], r.placed, self.resolution) for sub, r in recs):
+            return False
+        for sub, r in recs:
+            if sub in anchors:
+                r.placed = anchors[sub]
+        if self._job is None:
+            self._job = self._new_job()
+        else:
+            self._job.again = True  # placements changed under it: another pass follows the swap
+        return True
+
+    @property
+    def recomposing(self) -> bool:
+        """A deferred re-composition is under way (request_recompose, advance)."""
+        return self._job is not None
+
+    def _new_job(self) -> "_Recomposition":
+        # Every record but the one scans still merge into is final; replaying
+        # them in order first, and the changing ones at the swap, gives the
+        # same grid as update_anchors would at the swap.
+        final = sorted((r for lst in self._records.values() for r in lst if r.n and r is not self._slot_owner), key=lambda r: r.seq)
+        return _Recomposition(final)
+
+    def advance(self, max_cells: int) -> bool:
+        """Replay pending records until about ``max_cells`` cells were
+        written (at least one record), and swap the shadow in once all are
+        done. Returns True on the call that swapped. The budget is a count,
+        so the same log re-composes at the same scans on every machine."""
+        job = self._job
+        if job is None:
+            return False
+        spent = 0
+        while job.next < len(job.records) and (spent == 0 or spent < max_cells):
+            rec = job.records[job.next]
+            box, _ = self._placement(rec)
+            job.canvas_cover(box)
+            self._replay(job.logodds, job.flags, job.offset, box, rec)
+            spent += (box[1] - box[0] + 1) * (box[3] - box[2] + 1)
+            job.next += 1
+        if job.next < len(job.records):
+            return False
+        done = {id(r) for r in job.records}
+        rest = sorted((r for lst in self._records.values() for r in lst if r.n and id(r) not in done), key=lambda r: r.seq)
+        for rec in rest:
+            box, _ = self._placement(rec)
+            job.canvas_cover(box)
+            self._replay(job.logodds, job.flags, job.offset, box, rec)
+        h, w = self._logodds.shape
+        if h:
+            oy, ox = self._offset
+            job.canvas_cover((oy, oy + h - 1, ox, ox + w - 1))  # the grid never shrinks
+        self._logodds, self._flags, self._offset = job.logodds, job.flags, job.offset
+        h, w = self._logodds.shape
+        self._scratch = np.zeros(h * w, dtype=np.int32)
+        self._slot = np.full(h * w, -1, dtype=np.int32)
+        if self._slot_owner is not None and self._slot_owner.n:
+            self._slot[self._record_cells(self._slot_owner)] = np.arange(self._slot_owner.n, dtype=np.int32)
+        f = self._flags
+        self._counts[:] = [np.count_nonzero(f & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)]
+        self._job = self._new_job() if job.again else None
+        return True
 
     def _placement(self, rec: _Record) -> tuple[tuple[int, int, int, int], _Record]:
         """Destination box (iy0, iy1, ix0, ix1; absolute lattice, inclusive) of a

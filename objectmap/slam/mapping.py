@@ -390,12 +390,19 @@ class Slam:
             self._recompose_grid()
         return closed
 
-    def _recompose_grid(self) -> None:
+    def _recompose_grid(self, *, now: bool = False) -> None:
+        """Move the grid's submaps to the optimized anchors: at once (the end
+        of the log, or recompose_cells_per_scan = 0), else deferred and
+        spread over the next scans (OccupancyGrid.request_recompose)."""
         self._grid_stale = False
         self._recomposed_at = self.counts.keyframes
         t0 = time.perf_counter()
         anchors = {sub: self.graph.pose(key) for sub, key in self._anchors.items()}
-        if self.grid.update_anchors(anchors):
+        if now or self.grid_cfg.recompose_cells_per_scan == 0:
+            moved = self.grid.update_anchors(anchors)
+        else:
+            moved = self.grid.request_recompose(anchors)
+        if moved:
             self.counts.grid_recompositions += 1
         self.times.grid += time.perf_counter() - t0
 
@@ -437,6 +444,9 @@ class Slam:
     def _localize(self, scan, points, kf, relative, pose, is_keyframe, score, loop_closed, quality) -> LocalizedScan:
         endpoints = pose.transform(points)
         t0 = time.perf_counter()
+        if self.grid.recomposing:
+            self.grid.advance(self.grid_cfg.recompose_cells_per_scan)
+        t_adv = time.perf_counter()
         labels = self.grid.label_readings(endpoints)
         static, dynamic, unlabelled = np.bincount(labels, minlength=3)[:3]
         self.counts.readings_static += int(static)
@@ -457,8 +467,8 @@ class Slam:
             bounded = scan.flanked_free_points(self.grid_cfg.free_margin_m) if self.grid_cfg.clear_flanked_no_returns else None
             self.grid.insert(kf.submap, anchor, anchor.between(pose), points, free, bounded)
         t2 = time.perf_counter()
-        self.times.labelling += t1 - t0
-        self.times.grid += t2 - t1
+        self.times.labelling += t1 - t_adv
+        self.times.grid += (t2 - t1) + (t_adv - t0)
         return LocalizedScan(
             scan=scan,
             pose=pose,
@@ -499,7 +509,7 @@ class Slam:
         if self.cfg.graph.final_batch:
             self.graph.finalize()
         self.times.graph += time.perf_counter() - t0
-        self._recompose_grid()
+        self._recompose_grid(now=True)
         self._finished = True
 
     def poses(self) -> tuple[np.ndarray, np.ndarray]:
