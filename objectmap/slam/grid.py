@@ -296,9 +296,11 @@ class _Recomposition:
         oy, ox = self.offset
         if h and y0 >= oy and y1 < oy + h and x0 >= ox and x1 < ox + w:
             return
-        slack = max(_GROW_MIN_CELLS, max(h, w) // 4)  # grow in steps: replays extend it record by record
-        ny0, nx0 = (y0, x0) if not h else (min(y0 - slack, oy), min(x0 - slack, ox))
-        ny1, nx1 = (y1, x1) if not h else (max(y1 + slack, oy + h - 1), max(x1 + slack, ox + w - 1))
+        # Sized once for every record at the start (OccupancyGrid._new_job); it
+        # grows here only for what was inserted meanwhile, and exactly, so the
+        # swapped-in grid is no larger than the grid it replaces needs.
+        ny0, nx0 = (y0, x0) if not h else (min(y0, oy), min(x0, ox))
+        ny1, nx1 = (y1, x1) if not h else (max(y1, oy + h - 1), max(x1, ox + w - 1))
         logodds = np.zeros((ny1 - ny0 + 1, nx1 - nx0 + 1), dtype=np.float64)
         flags = np.zeros(logodds.shape, dtype=np.uint8)
         if h:
@@ -756,7 +758,16 @@ class OccupancyGrid:
         # them in order first, and the changing ones at the swap, gives the
         # same grid as update_anchors would at the swap.
         final = sorted((r for lst in self._records.values() for r in lst if r.n and r is not self._slot_owner), key=lambda r: r.seq)
-        return _Recomposition(final)
+        job = _Recomposition(final)
+        boxes = [self._placement(r)[0] for r in final]
+        h, w = self._logodds.shape
+        if h:
+            oy, ox = self._offset
+            boxes.append((oy + _MARGIN_CELLS, oy + h - 1 - _MARGIN_CELLS, ox + _MARGIN_CELLS, ox + w - 1 - _MARGIN_CELLS))
+        if boxes:
+            b = np.array(boxes)
+            job.canvas_cover((int(b[:, 0].min()), int(b[:, 1].max()), int(b[:, 2].min()), int(b[:, 3].max())))
+        return job
 
     def advance(self, max_cells: int) -> bool:
         """Replay pending records until about ``max_cells`` cells were
@@ -784,8 +795,8 @@ class OccupancyGrid:
             self._replay(job.logodds, job.flags, job.offset, box, rec)
         h, w = self._logodds.shape
         if h:
-            oy, ox = self._offset
-            job.canvas_cover((oy, oy + h - 1, ox, ox + w - 1))  # the grid never shrinks
+            oy, ox = self._offset  # the grid never shrinks
+            job.canvas_cover((oy + _MARGIN_CELLS, oy + h - 1 - _MARGIN_CELLS, ox + _MARGIN_CELLS, ox + w - 1 - _MARGIN_CELLS))
         self._logodds, self._flags, self._offset = job.logodds, job.flags, job.offset
         h, w = self._logodds.shape
         self._scratch = np.zeros(h * w, dtype=np.int32)
