@@ -27,7 +27,7 @@ from objectmap.io.errors import FormatError
 from objectmap.io.mapfile import write_map
 from objectmap.io.tum import write_tum
 from objectmap.pipeline import Pipeline, StepResult
-from objectmap.runfolder import file_checksum, manifest, new_run_id, prepare_out, read_labels
+from objectmap.runfolder import file_checksum, manifest, new_run_id, prepare_out, read_labels, remove_temp_files
 
 __all__ = ["execute", "prepare_out", "file_checksum", "TracksWriter", "LabelsWriter", "read_labels", "write_outputs",
            "versions", "RunSummary"]
@@ -218,8 +218,7 @@ def execute(
         "command": sys.argv,
     }
     info.update(extra or {})
-    tracks = TracksWriter(out / "tracks.jsonl") if cfg.output.tracks else None
-    labels = LabelsWriter(out / "labels.npz") if cfg.output.reading_labels else None
+    tracks = labels = None
     t0 = time.perf_counter()
     first = last = None
     # Reading (parsing, the reader's own work) and writing outputs are timed
@@ -227,6 +226,10 @@ def execute(
     io_seconds = {"read": 0.0, "outputs": 0.0}
     failed = False
     try:
+        # Inside the try: a Ctrl-C between opening one stream and the next
+        # must still remove the first one's temporary file.
+        tracks = TracksWriter(out / "tracks.jsonl") if cfg.output.tracks else None
+        labels = LabelsWriter(out / "labels.npz") if cfg.output.reading_labels else None
         it = iter(scans)
         while True:
             t_read = time.perf_counter()
@@ -265,6 +268,7 @@ def execute(
         for stream in (tracks, labels):
             if stream is not None:
                 stream.abort()
+        remove_temp_files(out)  # one caught half-way through its constructor
         info["status"] = "interrupted" if isinstance(exc, (KeyboardInterrupt, SystemExit)) else "error"
         info["error"] = f"{type(exc).__name__}: {exc}"
         raise

@@ -67,6 +67,17 @@ def _is_temp(name: str) -> bool:
     return name.startswith(".") and name.endswith(".tmp")
 
 
+def remove_temp_files(out: Path) -> None:
+    """Remove the hidden temporary files of writers in ``out`` (a run that
+    failed or was interrupted: nothing else writes there meanwhile)."""
+    try:
+        for p in Path(out).iterdir():
+            if _is_temp(p.name):
+                p.unlink(missing_ok=True)
+    except OSError:
+        pass  # cleaning up must not hide why the run stopped
+
+
 def _ours(name: str, allow: tuple[str, ...]) -> bool:
     return (name in OUTPUTS or name in DERIVED or name in DERIVED_FOLDERS or name in allow or _is_temp(name)
             or name.startswith(KEPT_PREFIXES))

@@ -100,3 +100,14 @@ def test_run_json_reports_the_sentinels_and_info_prints_them(tmp_path, capsys):
     capsys.readouterr()
     assert main(["info", str(path)]) == 0
     assert "no-return sentinels: 32.767 m" in capsys.readouterr().out
+
+
+def test_a_log_that_quantises_its_ranges_has_no_sentinels():
+    # edmonton: ranges in 5 cm steps up to a 10 m max, so every far value
+    # repeats at many bearings in every scan; none stands out from the rest.
+    rng = np.random.default_rng(6)
+    det = SentinelDetector()
+    for k in range(200):
+        r = np.round((2.0 + 7.9 * rng.random(361)) / 0.05) * 0.05
+        det.add(Scan.from_ranges(float(k), r, -math.pi / 2, math.pi / 360, 10.0))
+    assert det.sentinels() == ()

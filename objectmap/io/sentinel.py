@@ -16,7 +16,9 @@ the scan (:func:`objectmap.io.open_log` applies :class:`NoReturnFilter`):
   values over the scans seen so far and calls ``v`` a sentinel once it is
   far (``v ≥ FAR_FRACTION · max_range`` and ≥ :data:`MIN_RANGE_M`), seen at
   ≥ :data:`MIN_BEARINGS` distinct beam indices, ≥ :data:`MIN_SHARE` of all
-  far readings, and in ≥ :data:`MIN_SCAN_SHARE` of the scans. A sentinel can
+  far readings, in ≥ :data:`MIN_SCAN_SHARE` of the scans, and a spike among
+  the values near it (:data:`SPIKE_RATIO`): a log that quantises its ranges
+  (edmonton, 5 cm) repeats every value at many bearings. A sentinel can
   be rare per scan (ACES: 1.5 beams a scan, in open space only), so the
   evidence is pooled over scans, not voted per scan. The filter holds back
   the first :data:`WARMUP_SCANS` scans as they stream by (the log is read
@@ -50,6 +52,9 @@ MIN_SCAN_SHARE = 0.1
 MIN_SCANS = 10
 WARMUP_SCANS = 60  # scans held back before the first decision; also how often it is revisited
 VALUE_DECIMALS = 3  # loggers print ranges to the millimetre or the centimetre
+SPIKE_RATIO = 4.0  # a sentinel has this many times the readings of any value near it …
+SPIKE_WINDOW_M = 0.5  # … within this range of it …
+SPIKE_TWIN_M = 0.06  # … other than its twins this close (51.06 and 51.11 m in one log)
 _MAX_TRACKED = 256  # distinct far values counted at once (the rest are noise)
 
 
@@ -102,10 +107,20 @@ class SentinelDetector:
                     len(t.bearings) >= MIN_BEARINGS
                     and t.readings >= MIN_SHARE * self.far_readings
                     and t.scans >= MIN_SCAN_SHARE * self.scans
+                    and t.readings >= SPIKE_RATIO * self._neighbours(v)
                 ):
                     found.add(v)
             self._found = tuple(sorted(found))
         return self._found
+
+    def _neighbours(self, v: float) -> int:
+        """The most readings of any other value within SPIKE_WINDOW_M of ``v``
+        (values within SPIKE_TWIN_M are its twins: 51.14 beside 51.15). A log
+        that quantises ranges (edmonton: 5 cm steps) repeats every value at
+        many bearings; a sentinel stands out from the values around it."""
+        return max(
+            (t.readings for u, t in self._tally.items() if SPIKE_TWIN_M < abs(u - v) <= SPIKE_WINDOW_M), default=0
+        )
 
 
 class NoReturnFilter:
