@@ -85,6 +85,7 @@ grid:
   max_extent_m: 100.0          # beams are integrated at most this far from the sensor (bounds map growth)
   submap_keyframes: 20         # the grid is re-composed from per-submap records after loop closures
   recompose_every_keyframes: 10  # ... at most once per this many keyframes, and at the end
+  recompose_cells_per_scan: 1000000  # ... into a shadow grid, this many cells per scan, then swapped in (0: at once)
 
 objects:
   enabled: true
