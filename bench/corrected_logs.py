@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import multiprocessing as mp
 import sys
 import time
@@ -36,10 +35,10 @@ def one(args):
     from objectmap import load_config
     from objectmap.eval.trajectory import absolute_trajectory_error
     from objectmap.pipeline import Pipeline
-    from run import read_scans, with_synthetic_odometry_kw
+    from run import read_scans, with_synthetic_odometry
 
     raw, total = read_scans(Path(path), limit)
-    scans, truth, odom = with_synthetic_odometry_kw(raw, seed, **STRENGTHS[strength])
+    scans, truth, odom = with_synthetic_odometry(raw, seed, **STRENGTHS[strength])
     pipe = Pipeline(load_config(overrides=["objects.enabled=false", *overrides]))
     lat = np.empty(len(scans))
     slowest: list[tuple[float, int, dict]] = []  # the slowest scans and where their time went

@@ -472,11 +472,7 @@ CORRECTED = (
 )
 
 
-def with_synthetic_odometry(scans: Sequence[Scan], seed: int) -> tuple[list[Scan], np.ndarray, np.ndarray]:
-    return with_synthetic_odometry_kw(scans, seed)
-
-
-def with_synthetic_odometry_kw(scans: Sequence[Scan], seed: int, **strength) -> tuple[list[Scan], np.ndarray, np.ndarray]:
+def with_synthetic_odometry(scans: Sequence[Scan], seed: int, **strength) -> tuple[list[Scan], np.ndarray, np.ndarray]:
     """Scans whose odometry is perturbed truth, the true sensor poses, and the
     perturbed sensor poses.
 

@@ -53,7 +53,6 @@ def test_a_sentinel_on_one_or_two_beams_a_scan_is_found_over_many_scans():
     # ACES: 50.0 m on 1.5 beams a scan on average, in open space only.
     rng = np.random.default_rng(4)
     det = SentinelDetector()
-    angles = np.linspace(-math.pi / 2, math.pi / 2, 181)
     for k in range(120):
         r = 3.0 + 10.0 * rng.random(181)
         r[rng.choice(181, rng.integers(0, 4), replace=False)] = 50.0

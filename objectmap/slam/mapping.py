@@ -170,7 +170,6 @@ class Slam:
         self._velocity = Pose()  # per second, for logs without odometry
         self._velocity_valid = False  # False while the stamps cannot tell a velocity (zero, equal, backwards)
         self._last_step = Pose()  # the last scan-to-scan motion, the motion model where stamps say nothing
-        self._last_guess: _Guess | None = None
         self._recent: deque[tuple[float, Pose]] = deque()  # (stamp, pose) over the last VELOCITY_BASELINE_S
         self._kf_odom: Pose | None = None
         self._finished = False
@@ -289,7 +288,6 @@ class Slam:
                     match = trial
         self.times.matching += time.perf_counter() - t0
         self._last_match = match
-        self._last_guess = used
         if match.success:
             return match.pose, match.score, PoseQuality.CONSTRAINED
         if match.degenerate:
