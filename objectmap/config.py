@@ -80,7 +80,13 @@ class MatcherConfig(_Section):
     icp_iterations: int = Field(20, ge=1, le=200)
     icp_max_correspondence_m: float = Field(0.3, gt=0.0, le=10.0)
     point_sigma_m: float = Field(0.03, gt=0.0, le=1.0, description="Range noise used for the match covariance.")
-    min_score: float = Field(0.35, ge=0.0, le=1.0, description="Below this inlier fraction a match failed.")
+    min_score: float = Field(
+        0.2, ge=0.0, le=1.0, description="Below this inlier fraction a match failed. A scan 1 m and 30° from the last "
+        "sees much the local map never saw, and its right pose puts only 25–35 % of it on walls; a failed match "
+        "takes the odometry's heading instead (strong drift, seed 1, 500 scans, 0.35 -> 0.2: acapulco 5.8 -> 0.27 m "
+        "ATE, infinite corridor 0.72 -> 0.32, freiburg-campus 2.4 -> 1.0; the other six within ±0.03). Wrong poses "
+        "are kept out by the information test and the window's edge, not by this."
+    )
     voxel_m: float = Field(0.05, ge=0.001, le=1.0, description="Scan points are thinned to one per voxel before matching.")
     max_point_range_m: float = Field(
         60.0,

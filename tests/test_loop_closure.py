@@ -446,7 +446,13 @@ def test_loop_closing_under_the_budget_is_deterministic():
     from objectmap.slam.mapping import Slam
 
     world = room_segments()
-    lap = [Pose(-4.0 + 0.4 * k, -2.5, 0.0) for k in range(20)] + [Pose(3.6 - 0.4 * k, 1.5, math.pi) for k in range(20)]
+    # Along the bottom, a U-turn up the east side, back along the top, a U-turn down the west side.
+    lap = (
+        [Pose(-4.0 + 0.4 * k, -2.5, 0.0) for k in range(20)]
+        + [Pose(3.8, -2.5 + 0.5 * k, math.pi * k / 8) for k in range(1, 8)]
+        + [Pose(3.6 - 0.4 * k, 1.5, math.pi) for k in range(20)]
+        + [Pose(-4.2, 1.5 - 0.5 * k, math.pi + math.pi * k / 8) for k in range(1, 8)]
+    )
     truth = lap + lap
     rng = np.random.default_rng(2)
     scans = []

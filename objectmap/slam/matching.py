@@ -84,8 +84,10 @@ __all__ = [
     "voxel_downsample",
 ]
 
-MIN_SCAN_POINTS = 20
-"""A scan with fewer points than this after thinning is not matched at all."""
+MIN_SCAN_POINTS = 10
+"""A scan with fewer points than this after thinning is not matched at all.
+A sparse log's scan in open space may hold 15 (edmonton): they still pin
+the heading, and the information test judges what they pin."""
 
 MIN_INFORMATION = 8.0
 """Smallest eigenvalue of the (θ-scaled) information JᵀWJ a successful match
@@ -105,6 +107,7 @@ _FIELD_CUTOFF_SIGMAS = 3.0  # beyond 3σ the field is 0 (exp(−4.5) ≈ 1 %)
 _NORMAL_NEIGHBOURS = 8  # PCA over the nearest 8 reference points …
 _NORMAL_RADIUS_M = 1.0  # … within 1 m: far walls are sampled sparsely, not curved
 _PLANAR_EIGEN_RATIO = 0.15  # λ_min/λ_max below this: the neighbourhood is a line
+_FILL_MAX_HALF_M = 0.5  # the field is filled along a wall at most this far from a return (a 1 m gap)
 _HUBER_SIGMAS = 1.5
 _STEP_TOL = np.array([1e-4, 1e-4, 1e-5])  # ICP has converged when a step is below this (m, m, rad) …
 _STEP_TOL_SD = 0.1  # … or below this fraction of the fit's standard deviations
@@ -338,6 +341,35 @@ def _block_max(flat: np.ndarray, shape: tuple[int, int], count: int, stride: int
     return res
 
 
+def _fill_along_walls(points: np.ndarray, normals: np.ndarray, planar: np.ndarray, tree, step_m: float) -> np.ndarray:
+    """Points every ``step_m`` along each line-like reference point's wall,
+    half-way to its neighbours (at most :data:`_FILL_MAX_HALF_M`).
+
+    A far wall is sampled a beam spacing apart (1° at 30 m: 0.5 m), and a
+    field stamped from its returns alone is a row of dots a few centimetres
+    wide: a scan point on the wall between two of them scores nothing, even
+    at the true pose, and an outdoor scan of far returns never reaches the
+    search's floor. Filling along the wall (never across it) keeps the
+    field as sharp as before in the direction that locates the scan."""
+    idx = np.flatnonzero(planar)
+    if len(idx) == 0 or len(points) < 3:
+        return np.empty((0, 2))
+    d, _ = tree.query(points[idx], k=3)
+    half = np.minimum(np.minimum(0.5 * d[:, 2], d[:, 1]), _FILL_MAX_HALF_M)
+    keep = np.isfinite(half) & (half > step_m)
+    idx, half = idx[keep], half[keep]
+    if len(idx) == 0:
+        return np.empty((0, 2))
+    n = np.ceil(half / step_m).astype(np.int64)  # sub-points per side
+    owner = np.repeat(np.arange(len(idx)), 2 * n)
+    start = np.repeat(np.cumsum(2 * n) - 2 * n, 2 * n)
+    k = np.arange(len(owner)) - start  # 0 .. 2n-1 within each owner
+    nn = n[owner]
+    offset = np.where(k < nn, -(k + 1), k - nn + 1) * (half[owner] / nn)
+    tangent = np.column_stack((normals[idx, 1], -normals[idx, 0]))
+    return points[idx][owner] + tangent[owner] * offset[:, None]
+
+
 def _top_level(span_cells: int, coarse_cells: int) -> int:
     """The pyramid level whose blocks tile a ``span_cells`` window in at most
     :data:`_TOP_BLOCKS_PER_AXIS` per axis (never below the coarse level 1)."""
@@ -390,6 +422,9 @@ class CorrelativeReference(ReferenceMap):
         # The field is drawn from the reference thinned at the fine resolution
         # (not the coarser matching voxel) so its ridges follow the walls.
         field_pts = voxel_downsample(points, min(voxel_m, fine_resolution_m))
+        gaps = _fill_along_walls(self.points, self.normals, self.planar, self.tree, fine_resolution_m)
+        if len(gaps):
+            field_pts = np.concatenate((field_pts, gaps))
         res = self.resolution_m
         cutoff = _FIELD_CUTOFF_SIGMAS * self.sigma_m
         self._radius = math.ceil(cutoff / res + 0.5)  # cells whose centre can lie within the cutoff
