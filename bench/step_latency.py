@@ -21,7 +21,7 @@ from objectmap import Pipeline, load_config, open_log
 
 def measure(log: Path, overrides=()) -> dict:
     pipe = Pipeline(load_config(overrides=list(overrides)))
-    lat, slowest = [], []
+    lat, slowest, stages = [], [], []
     with open_log(log) as reader:
         for scan in reader:
             before = {**pipe.slam.times.as_dict(), "objects": pipe.stage_seconds["objects"]}
@@ -29,6 +29,8 @@ def measure(log: Path, overrides=()) -> dict:
             pipe.step(scan)
             dt = time.perf_counter() - t0
             lat.append(dt)
+            now = {**pipe.slam.times.as_dict(), "objects": pipe.stage_seconds["objects"]}
+            stages.append([now[k] - before[k] for k in now])
             if len(slowest) < 3 or dt > slowest[-1][0]:
                 after = {**pipe.slam.times.as_dict(), "objects": pipe.stage_seconds["objects"]}
                 parts = {k: round(1e3 * (after[k] - before[k]), 1) for k in after if after[k] - before[k] > 1e-3}
@@ -37,6 +39,9 @@ def measure(log: Path, overrides=()) -> dict:
     pipe.finish()
     a = np.asarray(lat)
     c = pipe.slam.counts
+    names = list({**pipe.slam.times.as_dict(), "objects": 0.0})
+    st = np.asarray(stages).reshape(len(a), len(names))
+    tail = a >= np.percentile(a, 99)  # where the p99 comes from: each stage's mean over the slowest 1 %
     return {
         "log": log.name,
         "scans": len(a),
@@ -45,6 +50,8 @@ def measure(log: Path, overrides=()) -> dict:
         "max_ms": 1e3 * float(a.max()),
         "sum_s": float(a.sum()),
         "finish_s": time.perf_counter() - t0,
+        "tail_1pct_stages_ms": {k: round(1e3 * float(st[tail, i].mean()), 1) for i, k in enumerate(names)},
+        "median_stages_ms": {k: round(1e3 * float(np.median(st[:, i])), 1) for i, k in enumerate(names)},
         "slowest": [{"scan": i, "ms": round(1e3 * t, 1), "stages_ms": p} for t, i, p in slowest],
         "failed": c.matches_failed,
         "degenerate": c.matches_degenerate,

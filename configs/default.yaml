@@ -22,7 +22,7 @@ slam:
     icp_iterations: 20
     icp_max_correspondence_m: 0.3
     point_sigma_m: 0.03      # range noise behind the match covariance
-    min_score: 0.35          # inlier fraction below which a match failed
+    min_score: 0.2           # inlier fraction below which a match failed
     voxel_m: 0.05
     max_point_range_m: 60.0  # farther returns are not matched (raster area); ACES corridors need 60
     local_map_keyframes: 12

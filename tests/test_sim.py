@@ -358,7 +358,11 @@ def test_every_shipped_scenario_loads_and_simulates_a_few_seconds(tmp_path):
         truth = read_truth(tmp_path / name)
         assert summary.scans == truth.scans == int(s.laser.rate_hz) + 1
         assert len(truth.entities) == len(s.objects) + len(s.people)
-        assert (truth.beam_entity == STATIC_WORLD).mean() > 0.5  # the robot starts inside its walls
+        static = truth.beam_entity == STATIC_WORLD
+        if name == "outdoor":  # open space: most beams see nothing, every scan sees some trees
+            assert (static.sum(axis=1) >= 5).all()
+        else:
+            assert static.mean() > 0.5  # the robot starts inside its walls
 
 
 # ----------------------------------------------------------------------- CLI

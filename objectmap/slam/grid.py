@@ -95,6 +95,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from objectmap.config import GridConfig
+from objectmap.slam import kernels
 from objectmap.types import CellLabel, Pose, ReadingLabel, wrap_angle
 
 __all__ = ["MOVE_TOLERANCE_CELLS", "MOVE_TOLERANCE_DEG", "GridStats", "MapMetadata", "OccupancyGrid", "traverse"]
@@ -716,15 +717,23 @@ class OccupancyGrid:
         self._counts[:] = [np.count_nonzero(f & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)]
 
     def _replay(self, logodds: np.ndarray, flags: np.ndarray, offset, box, rec: _Record) -> None:
-        """One record's contribution at its placement: l ← clamp(l + Δ), flags |= its flags."""
-        y0, y1, x0, x1 = box
-        oy, ox = offset
-        entry = self._pull(rec, box)
-        hit = entry >= 0
-        sl = (slice(y0 - oy, y1 - oy + 1), slice(x0 - ox, x1 - ox + 1))
-        lo, fl = logodds[sl], flags[sl]
-        lo[hit] = np.clip(lo[hit] + rec.delta[entry[hit]], self._l_min, self._l_max)
-        fl[hit] |= rec.flags[entry[hit]]
+        """One record's contribution at its placement: l ← clamp(l + Δ), flags |= its flags.
+
+        Nearest-neighbour resampling of the record as an image: the nearest
+        record cell to a point is the one containing it, so each destination
+        cell reads the entry at floor(T⁻¹ p) from a dense raster of entry
+        indices (a compiled loop: the numpy version built five box-sized
+        temporaries per record)."""
+        iy, ix = rec.iy, rec.ix
+        sy0, sx0 = int(iy.min()) - 1, int(ix.min()) - 1  # a one-cell border of -1
+        raster = np.full((int(iy.max()) - sy0 + 2, int(ix.max()) - sx0 + 2), -1, dtype=np.int64)
+        raster[iy - sy0, ix - sx0] = np.arange(rec.n)
+        inv = rec.ref.compose(rec.placed.inverse())  # T⁻¹
+        t = (math.cos(inv.theta), math.sin(inv.theta), inv.x / self.resolution, inv.y / self.resolution)
+        kernels.replay_record(
+            logodds, flags, raster, rec.delta, rec.flags, tuple(int(b) for b in box), (int(offset[0]), int(offset[1])),
+            (sy0, sx0), t, float(self._l_min), float(self._l_max),
+        )  # fmt: skip
 
     # ------------------------------------------- follow the graph, a bit at a time
     def request_recompose(self, anchors: dict[int, Pose]) -> bool:
@@ -818,24 +827,3 @@ class OccupancyGrid:
         hi = np.floor(corners.max(axis=0) / self.resolution).astype(int) + 1
         return (int(lo[1]), int(hi[1]), int(lo[0]), int(hi[0])), rec
 
-    def _pull(self, rec: _Record, box: tuple[int, int, int, int]) -> np.ndarray:
-        """For each cell of ``box``, the record entry nearest to T⁻¹(cell centre), or -1.
-
-        This is nearest-neighbour resampling of the record as an image: the
-        nearest record cell to a point is the one containing it, so the
-        entry is read from a dense raster of entry indices at floor(T⁻¹ p).
-        """
-        iy, ix = rec.iy, rec.ix
-        sy0, sx0 = int(iy.min()) - 1, int(ix.min()) - 1  # a one-cell border of -1
-        raster = np.full((int(iy.max()) - sy0 + 2, int(ix.max()) - sx0 + 2), -1, dtype=np.int64)
-        raster[iy - sy0, ix - sx0] = np.arange(rec.n)
-        inv = rec.ref.compose(rec.placed.inverse())  # T⁻¹
-        c, s = math.cos(inv.theta), math.sin(inv.theta)
-        y0, y1, x0, x1 = box
-        yd = (np.arange(y0, y1 + 1) + 0.5)[:, None]  # destination centres, cell units
-        xd = (np.arange(x0, x1 + 1) + 0.5)[None, :]
-        xs = c * xd - s * yd + inv.x / self.resolution
-        ys = s * xd + c * yd + inv.y / self.resolution
-        rows = np.clip(np.floor(ys).astype(np.int64) - sy0, 0, raster.shape[0] - 1)
-        cols = np.clip(np.floor(xs).astype(np.int64) - sx0, 0, raster.shape[1] - 1)
-        return raster[rows, cols]

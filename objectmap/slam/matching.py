@@ -67,6 +67,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from objectmap.config import MatcherConfig
+from objectmap.slam import kernels
 from objectmap.types import Pose, wrap_angle
 
 __all__ = [
@@ -117,7 +118,6 @@ _BNB_POOL_SHARE = 8  # … and at least 1/8 of the open nodes: wide windows open
 # (an ACES scan's 2.5 m × 45° window: 1.4 s at 24 nodes per round, about 0.5 s with the pool share)
 _RUNNER_UP_TEMPERATURE = 0.02  # a mode explaining 2 % fewer points weighs e⁻¹ as much
 _MAX_RUNNER_UP_WEIGHT_LOG = 7.0  # modes weighing < e⁻⁷ are not searched for
-_LOOKUP_CHUNK = 1 << 21  # max lookups per vectorised batch (bounds temporary memory)
 _WEAK_AXIS_COSINE = 0.7  # an axis this much in the weakest direction of the information is the blind one
 
 
@@ -449,24 +449,16 @@ class CorrelativeReference(ReferenceMap):
 
         The Gaussian factorises, ``exp(−(d_x² + d_y²)/2σ²) = g(d_x) g(d_y)``, so
         each point's stamp is the outer product of two short vectors (cut off
-        at 3σ per axis), written with ``np.maximum.at``. Each point writes only
+        at 3σ per axis), written by a compiled scatter-max
+        (:func:`objectmap.slam.kernels.stamp_max`). Each point writes only
         its own neighbourhood at its exact sub-cell position, so this is O(M);
         a distance transform of the rasterised points would be O(area) and
         snap every point to its cell's centre."""
         res, (sy, sx) = self.resolution_m, self.shape
-        c_cells = cutoff / res
-        offs = np.arange(-self._radius, self._radius + 1)
         table = np.zeros(sx * sy + 1, dtype=np.uint8)  # + one never-written zero cell
-        scale = np.float32(-0.5 * (res / self.sigma_m) ** 2)
-        chunk = max(1, _LOOKUP_CHUNK // (len(offs) ** 2))
-        for start in range(0, len(pts), chunk):
-            rel = ((pts[start : start + chunk] - self.origin) / res).astype(np.float32)  # in cells
-            q = np.floor(rel).astype(np.int32)[:, :, None] + offs.astype(np.int32)  # (m, 2, k)
-            d2 = (q + np.float32(0.5) - rel[:, :, None]) ** 2  # to each cell centre, per axis
-            g = np.where(d2 <= c_cells * c_cells, np.exp(scale * d2), np.float32(0.0))
-            val = (g[:, 1, :, None] * (g[:, 0, None, :] * np.float32(_QUANT)) + np.float32(0.5)).astype(np.uint8)
-            flat = q[:, 1, :, None] * np.int32(sx) + q[:, 0, None, :]  # (m, ky, kx)
-            np.maximum.at(table, flat.ravel(), val.ravel())
+        rel = np.ascontiguousarray((pts - self.origin) / res, dtype=np.float32)  # in cells
+        scale = -0.5 * (res / self.sigma_m) ** 2
+        kernels.stamp_max(table, rel, self._radius, sx, scale, cutoff / res, float(_QUANT))
         table.flags.writeable = False
         return table
 
@@ -965,27 +957,15 @@ class _Scorer:
     def __call__(self, level: int, rot: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
         table, _ = self.ref.table(level)
         self.nodes += len(rot)
-        chunk = max(1, _LOOKUP_CHUNK // self.n_pts)
-        if len(rot) > chunk:  # bound the temporaries of huge windows
-            parts = [self(level, rot[a : a + chunk], dx[a : a + chunk], dy[a : a + chunk]) for a in range(0, len(rot), chunk)]
-            self.nodes -= len(rot)
-            return np.concatenate(parts)
-        ddx = dx.astype(np.int32)[:, None]
-        ddy = dy.astype(np.int32)[:, None]
+        rot = np.ascontiguousarray(rot, dtype=np.int64)
+        dx = np.ascontiguousarray(dx, dtype=np.int64)
+        dy = np.ascontiguousarray(dy, dtype=np.int64)
         if self.fast:
-            idx = self.flat0[rot]
-            idx += ddy * np.int32(self.sx) + ddx
-        else:
-            # Clipping onto the raster's rim is exact on levels 0–1 (the rim
-            # is zero) and still an upper bound above (a block reaching in
-            # from outside sees a subset of what the rim cell's block sees).
-            x = self.bx[rot] + ddx
-            idx = self.by[rot] + ddy
-            np.clip(x, 0, self.sx - 1, out=x)
-            np.clip(idx, 0, self.sy - 1, out=idx)
-            idx *= self.sx
-            idx += x
-        return np.take(table, idx).sum(axis=1, dtype=np.int64)
+            return kernels.score_fast(table, self.flat0, rot, dx, dy, self.sx)
+        # Clipping onto the raster's rim is exact on levels 0–1 (the rim
+        # is zero) and still an upper bound above (a block reaching in
+        # from outside sees a subset of what the rim cell's block sees).
+        return kernels.score_clipped(table, self.bx, self.by, rot, dx, dy, self.sx, self.sy)
 
 
 def _branch_and_bound(

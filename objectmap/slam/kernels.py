@@ -1,0 +1,135 @@
+"""Compiled inner loops of SLAM (numba): the correlative matcher's and the grid's.
+
+Three loops numpy cannot express without paying for temporaries it then
+throws away:
+
+- **Scoring branch-and-bound nodes.** A node's score is a sum of table
+  lookups, one per scan point. In numpy that is an (nodes × points) index
+  array, a gather and a row sum: three passes over memory for one sum. A
+  wide window scores a few thousand nodes per round, and the rounds are
+  sequential (best-first), so the temporaries are rebuilt every round.
+- **Stamping the likelihood field.** Each reference point writes the
+  maximum of its Gaussian and what is there into a 9 × 9 patch:
+  ``np.maximum.at``, numpy's scatter-max, runs element by element at about
+  20× the cost of a compiled loop.
+- **Re-composing the grid.** After a loop closure each submap's record is
+  resampled at its new placement: per destination cell an inverse
+  transform, a floor, a clip and a lookup, five box-sized temporaries in
+  numpy for what is one pass here.
+
+Compiled once per machine and cached next to this file (``cache=True``), so
+only the first import on a fresh clone pays for it (bench/profile_objects
+reports the cost). The results are bit-identical to the numpy expressions
+they replace, up to the last bit of a float32 exp in the field (tests/test_kernels.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def score_fast(table: np.ndarray, flat0: np.ndarray, rot: np.ndarray, dx: np.ndarray, dy: np.ndarray, sx: int) -> np.ndarray:
+    """``Σ_p table[flat0[rot, p] + dy·sx + dx]`` per node: every index is on
+    the raster (the caller's zero rim guarantees it)."""
+    n_nodes, n_pts = rot.shape[0], flat0.shape[1]
+    out = np.empty(n_nodes, dtype=np.int64)
+    for k in range(n_nodes):
+        row = flat0[rot[k]]
+        shift = dy[k] * sx + dx[k]
+        acc = np.int64(0)
+        for p in range(n_pts):
+            acc += table[row[p] + shift]
+        out[k] = acc
+    return out
+
+
+@njit(cache=True, nogil=True)
+def score_clipped(
+    table: np.ndarray, bx: np.ndarray, by: np.ndarray, rot: np.ndarray, dx: np.ndarray, dy: np.ndarray, sx: int, sy: int
+) -> np.ndarray:
+    """As :func:`score_fast`, for windows wider than the rim: each point's cell
+    is clipped onto the raster first."""
+    n_nodes, n_pts = rot.shape[0], bx.shape[1]
+    out = np.empty(n_nodes, dtype=np.int64)
+    for k in range(n_nodes):
+        r = rot[k]
+        acc = np.int64(0)
+        for p in range(n_pts):
+            x = min(max(bx[r, p] + dx[k], 0), sx - 1)
+            y = min(max(by[r, p] + dy[k], 0), sy - 1)
+            acc += table[y * sx + x]
+        out[k] = acc
+    return out
+
+
+@njit(cache=True, nogil=True)
+def stamp_max(table: np.ndarray, rel: np.ndarray, radius: int, sx: int, scale: float, cutoff_cells: float, quant: float) -> None:
+    """``table[c] = max(table[c], round(quant · g(dx) g(dy)))`` over each
+    point's (2·radius + 1)² patch, ``g(d) = exp(scale · d²)`` for ``d`` (cells,
+    to the cell's centre) within ``cutoff_cells``, else 0. ``rel`` holds the
+    points in cells from the raster's origin (float32, as the numpy path)."""
+    k = 2 * radius + 1
+    c2 = np.float32(cutoff_cells * cutoff_cells)
+    sc = np.float32(scale)
+    q = np.float32(quant)
+    gx = np.empty(k, dtype=np.float32)
+    gy = np.empty(k, dtype=np.float32)
+    for i in range(rel.shape[0]):
+        fx, fy = rel[i, 0], rel[i, 1]
+        x0 = np.int32(np.floor(fx)) - radius
+        y0 = np.int32(np.floor(fy)) - radius
+        for j in range(k):
+            d = np.float32(x0 + j) + np.float32(0.5) - fx
+            d2 = d * d
+            gx[j] = np.exp(sc * d2) if d2 <= c2 else np.float32(0.0)
+            d = np.float32(y0 + j) + np.float32(0.5) - fy
+            d2 = d * d
+            gy[j] = np.exp(sc * d2) if d2 <= c2 else np.float32(0.0)
+        for a in range(k):
+            base = (y0 + a) * sx + x0
+            ga = gy[a]
+            for b in range(k):
+                v = np.uint8(ga * (gx[b] * q) + np.float32(0.5))
+                c = base + b
+                if v > table[c]:
+                    table[c] = v
+
+
+@njit(cache=True, nogil=True)
+def replay_record(
+    logodds: np.ndarray,
+    flags: np.ndarray,
+    raster: np.ndarray,
+    delta: np.ndarray,
+    rec_flags: np.ndarray,
+    box: tuple,
+    offset: tuple,
+    raster_origin: tuple,
+    inverse: tuple,
+    l_min: float,
+    l_max: float,
+) -> None:
+    """One grid record's contribution at its placement, cell by cell of the
+    destination ``box`` (iy0, iy1, ix0, ix1; absolute lattice): the record
+    entry nearest to T⁻¹(cell centre) is read from ``raster`` (entry index
+    per record cell, -1 where none), and ``l ← clamp(l + Δ)``, ``flags |= f``.
+    ``inverse`` is T⁻¹ as (cos, sin, x, y) with x, y in cells."""
+    y0, y1, x0, x1 = box
+    oy, ox = offset
+    sy0, sx0 = raster_origin
+    c, s, tx, ty = inverse
+    rh, rw = raster.shape
+    for yy in range(y0, y1 + 1):
+        yd = yy + 0.5
+        for xx in range(x0, x1 + 1):
+            xd = xx + 0.5
+            col = min(max(np.int64(np.floor(c * xd - s * yd + tx)) - sx0, 0), rw - 1)
+            row = min(max(np.int64(np.floor(s * xd + c * yd + ty)) - sy0, 0), rh - 1)
+            e = raster[row, col]
+            if e >= 0:
+                gy, gx = yy - oy, xx - ox
+                v = logodds[gy, gx] + delta[e]
+                logodds[gy, gx] = min(max(v, l_min), l_max)
+                flags[gy, gx] |= rec_flags[e]
