@@ -133,3 +133,21 @@ def replay_record(
                 v = logodds[gy, gx] + delta[e]
                 logodds[gy, gx] = min(max(v, l_min), l_max)
                 flags[gy, gx] |= rec_flags[e]
+
+
+def warm_up() -> None:
+    """Load (or compile) every kernel for the argument types SLAM passes, so
+    the first scan does not pay for it (numba types a read-only array apart
+    from a writable one; the tables the search reads are read-only)."""
+    table = np.zeros(17, dtype=np.uint8)
+    table.flags.writeable = False
+    idx = np.zeros((1, 2), dtype=np.int32)
+    nodes = np.zeros(1, dtype=np.int64)
+    score_fast(table, idx, nodes, nodes, nodes, 4)
+    score_clipped(table, idx, idx, nodes, nodes, nodes, 4, 4)
+    stamp_max(np.zeros(17, dtype=np.uint8), np.full((1, 2), 2.0, dtype=np.float32), 1, 4, -0.5, 3.0, 255.0)
+    raster = np.full((2, 2), -1, dtype=np.int64)
+    replay_record(
+        np.zeros((2, 2)), np.zeros((2, 2), dtype=np.uint8), raster, np.zeros(1), np.zeros(1, dtype=np.uint8),
+        (0, 0, 0, 0), (0, 0), (0, 0), (1.0, 0.0, 0.0, 0.0), -1.0, 1.0,
+    )  # fmt: skip

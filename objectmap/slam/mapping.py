@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from objectmap.config import GridConfig, SlamConfig
+from objectmap.slam import kernels
 from objectmap.slam.graph import PoseGraph
 from objectmap.slam.grid import OccupancyGrid
 from objectmap.slam.loop_closure import LoopCloser
@@ -175,6 +176,7 @@ class Slam:
         self._finished = False
         self._grid_stale = False
         self._recomposed_at = 0
+        kernels.warm_up()  # here, not in the first scan's step (about 0.5 s when loaded from numba's cache)
 
     def _closure_matcher(self):
         """The front end's matcher at the loop closer's (coarser) resolution:
