@@ -1035,7 +1035,7 @@ def md_online(o: Outcome) -> list[str]:
 
 
 # ============================================================ 1c. unseen buildings
-UNSEEN_SEEDS = (1, 2, 3)
+UNSEEN_SEEDS = (1, 2, 3, 4, 5)  # the issue asks for the spread over at least five seeds per log
 UNSEEN_MAX_SCANS = 2100  # freiburg-079 has 4791; every other log runs whole
 
 

@@ -1,0 +1,103 @@
+"""People on the annotated leg_tracker bag, scored as the benchmark scores it, per switch.
+
+    python bench/people_bag.py [--bag ../shared/data/rosbag/general_tracking_moving_1.bag.zip] [--jobs 2] [--markdown FILE]
+
+Each row is one `objectmap run` of the bag with the row's `--set` overrides,
+then `eval mot --bag --sector -80 12` (benchmark protocol, movers unless the
+row says otherwise). The rows are the table of the README's "People on real
+lasers": the paper's reading, each switch added to it alone, and the defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import zipfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+PAPER = [
+    "objects.individuation.pose_aware=false",
+    "objects.tracking.displaced_both_ways=false",
+    "objects.tracking.mover_min_moving_frames=1",
+]
+# (label, overrides, people, protocol)
+ROWS = [
+    ("the paper: " + " ".join(f"`{o}`" for o in PAPER), PAPER, "mover", "benchmark"),
+    ("… scoring moving tracks instead (`--people moving`)", PAPER, "moving", "benchmark"),
+    ("… `--protocol objectmap` (earlier protocol, moving tracks)", PAPER, "moving", "objectmap"),
+    ("paper + `objects.individuation.pose_aware=true`", [*PAPER, "objects.individuation.pose_aware=true"], "mover", "benchmark"),
+    ("paper + `objects.tracking.displaced_both_ways=true`", [*PAPER, "objects.tracking.displaced_both_ways=true"], "mover", "benchmark"),
+    ("paper + `grid.rim_rule=ever_free`", [*PAPER, "grid.rim_rule=ever_free"], "mover", "benchmark"),
+    ("paper + `grid.rim_rule=permanent_only`", [*PAPER, "grid.rim_rule=permanent_only"], "mover", "benchmark"),
+    ("paper + `objects.tracking.mover_min_travel_m=0.5`", [*PAPER, "objects.tracking.mover_min_travel_m=0.5"], "mover", "benchmark"),
+    (
+        "paper + `objects.tracking.mover_missing_frames_tolerated=3 objects.tracking.movers_survive_merges=true`",
+        [*PAPER, "objects.tracking.mover_missing_frames_tolerated=3", "objects.tracking.movers_survive_merges=true"],
+        "mover",
+        "benchmark",
+    ),
+    ("paper + `objects.tracking.mover_filter=true`", [*PAPER, "objects.tracking.mover_filter=true"], "mover", "benchmark"),
+    ("defaults + `objects.tracking.mover_filter=true`", ["objects.tracking.mover_filter=true"], "mover", "benchmark"),
+    ("defaults + `slam.use_odometry=false`", ["slam.use_odometry=false"], "mover", "benchmark"),
+    ("**defaults**", [], "mover", "benchmark"),
+]
+
+
+def run_row(bag: Path, out: Path, i: int, overrides: list[str], people: str, protocol: str) -> dict:
+    d = out / f"row{i:02d}"
+    sets = [a for o in overrides for a in ("--set", o)]
+    cmd = [sys.executable, "-m", "objectmap", "run", str(bag), "--out", str(d), "--set", "output.progress=false", *sets]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    js = d / "mot.json"
+    subprocess.run(
+        [sys.executable, "-m", "objectmap", "eval", "mot", str(d), "--bag", str(bag), "--sector", "-80", "12",
+         "--people", people, "--protocol", protocol, "--json", str(js)],
+        check=True, stdout=subprocess.DEVNULL,
+    )  # fmt: skip
+    run = json.loads((d / "run.json").read_text())
+    return {"mot": json.loads(js.read_text())["tracking"], "realtime_factor": run.get("realtime_factor")}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    root = Path(__file__).resolve().parents[1]
+    ap.add_argument("--bag", type=Path, default=root.parent / "shared/data/rosbag/general_tracking_moving_1.bag.zip")
+    ap.add_argument("--out", type=Path, default=root / "out/people_bag")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--rows", type=int, nargs="*", help="row numbers to run (default all)")
+    ap.add_argument("--markdown", type=Path)
+    a = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = a.bag
+        if bag.suffix == ".zip":
+            with zipfile.ZipFile(bag) as z:
+                name = next(n for n in z.namelist() if n.endswith(".bag"))
+                z.extract(name, tmp)
+            bag = Path(tmp) / name
+        picked = [(i, r) for i, r in enumerate(ROWS) if not a.rows or i in a.rows]
+        with ThreadPoolExecutor(a.jobs) as pool:
+            results = list(pool.map(lambda ir: run_row(bag, a.out, ir[0], ir[1][1], ir[1][2], ir[1][3]), picked))
+    lines = [
+        "| configuration (`--set`) | MOTA | MOTP | matches | misses | FP | switches |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for (i, (label, *_)), r in zip(picked, results):
+        m = r["mot"]
+        lines.append(
+            f"| {label} | {100 * m['mota']:.1f} % | {m['motp_m']:.3f} m | {m['matches']} | {m['misses']} "
+            f"| {m['false_positives']} | {m['id_switches']} |"
+        )
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if a.markdown:
+        a.markdown.parent.mkdir(parents=True, exist_ok=True)
+        a.markdown.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
