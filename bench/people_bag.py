@@ -23,6 +23,8 @@ PAPER = [
     "objects.individuation.pose_aware=false",
     "objects.tracking.displaced_both_ways=false",
     "objects.tracking.mover_min_moving_frames=1",
+    "objects.tracking.mover_missing_frames_tolerated=null",
+    "objects.tracking.movers_survive_merges=false",
 ]
 # (label, overrides, people, protocol)
 ROWS = [
@@ -42,6 +44,12 @@ ROWS = [
     ),
     ("paper + `objects.tracking.mover_filter=true`", [*PAPER, "objects.tracking.mover_filter=true"], "mover", "benchmark"),
     ("defaults + `objects.tracking.mover_filter=true`", ["objects.tracking.mover_filter=true"], "mover", "benchmark"),
+    (
+        "defaults without `mover_missing_frames_tolerated=3 movers_survive_merges=true`",
+        ["objects.tracking.mover_missing_frames_tolerated=null", "objects.tracking.movers_survive_merges=false"],
+        "mover",
+        "benchmark",
+    ),
     ("defaults + `slam.use_odometry=false`", ["slam.use_odometry=false"], "mover", "benchmark"),
     ("**defaults**", [], "mover", "benchmark"),
 ]

@@ -324,11 +324,12 @@ class TrackingConfig(_Section):
         "1, 86.4 % with 2, 81.4 % with 4.)",
     )
     mover_missing_frames_tolerated: int | None = Field(
-        None, ge=0, le=1000, description="Missed frames a mover survives (None: missing_frames_tolerated). A standing person "
-        "whose legs blink in and out keeps its track.",
+        3, ge=0, le=1000, description="Missed frames a mover survives (None: missing_frames_tolerated). A standing person "
+        "whose legs blink in and out keeps its track. With movers_survive_merges, on general_tracking_moving_1 "
+        "(benchmark protocol, movers): MOTA -8.3 % -> -6.8 % (15 -> 19 matches, 26 -> 27 FP); simulated lab 86.4 % both.",
     )
     movers_survive_merges: bool = Field(
-        False, description="A mover whose successor is claimed by other trackers too (a merge) or is ambiguous (a "
+        True, description="A mover whose successor is claimed by other trackers too (a merge) or is ambiguous (a "
         "split, e.g. two legs) continues on its nearest snapshot instead of ending; in a merge the other claimants "
         "that are movers miss the frame, the rest end as in the paper.",
     )

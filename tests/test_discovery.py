@@ -367,7 +367,11 @@ WALKER_SPEED_MPS = 0.7
 ROBOT_WATCHES_FROM = (-4.5, -2.45)
 
 
-def merge_scenario() -> Run:
+# The paper's tracker: a merge ends the trackers it fuses, movers or not.
+PAPER_MERGES = ("objects.tracking.movers_survive_merges=false", "objects.tracking.mover_missing_frames_tolerated=null")
+
+
+def merge_scenario(overrides: tuple[str, ...] = PAPER_MERGES) -> Run:
     """Two walkers pass side by side (as the robot sees them), 0.55 m apart
     centre to centre: their readings come within δ_I and fuse into one
     snapshot for a few frames, then separate."""
@@ -384,7 +388,7 @@ def merge_scenario() -> Run:
         Prop("walker_b", circle_segments(1.7, -2.75, PERSON_RADIUS_M, sides=8), on_s=on_s,
              velocity_mps=(-WALKER_SPEED_MPS, 0.0)),
     ]
-    return _drive(props, poses, legs, seed=2, dt_s=MERGE_DT_S)
+    return _drive(props, poses, legs, seed=2, dt_s=MERGE_DT_S, overrides=overrides)
 
 
 @pytest.fixture(scope="module")
@@ -419,6 +423,21 @@ def test_walkers_that_merge_end_their_trackers_and_new_ones_start(merge_run):
     assert min(first_seen.values()) >= k_merge
     assert not any(t.id in (a, b) for k in range(k_merge, len(run.frames)) for t in run.results[k].tracks)
     assert all(t.moving for k in after for t in run.results[k].tracks)
+
+
+def test_by_default_walkers_keep_their_trackers_through_a_merge():
+    # movers_survive_merges and mover_missing_frames_tolerated (the defaults): one mover
+    # continues on the fused snapshot, the other misses those frames; once apart, each
+    # walker is followed by the tracker it had before, and no tracker ends.
+    run = merge_scenario(())
+    watch = run.legs["watch"]
+    before = range(watch.start, watch.start + 14)
+    after = range(len(run.frames) - 5, len(run.frames))
+    a, b = _only_tracker(run, "walker_a", before), _only_tracker(run, "walker_b", before)
+    assert a != b
+    assert _only_tracker(run, "walker_a", after) == a and _only_tracker(run, "walker_b", after) == b
+    assert not any(run.results[k].objects.tracking.ended for k in watch)
+    assert all(t.kind == "mover" for k in after for t in run.results[k].tracks)
 
 
 # ------------------------------------------------- a library from a past run

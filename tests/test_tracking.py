@@ -36,8 +36,12 @@ def run(tracking, frames, dt=DT):
     return [tracking.step(tuple(f), k * dt, k) for k, f in enumerate(frames)]
 
 
+# The paper's tracker: movers end like any tracker (the defaults keep them through missed frames and merges).
+PAPER_MOVERS = {"mover_missing_frames_tolerated": None, "movers_survive_merges": False}
+
+
 def paper(**kw):
-    return UniqueClearSuccessorTracking(TrackingConfig(**kw))
+    return UniqueClearSuccessorTracking(TrackingConfig(**{**PAPER_MOVERS, **kw}))
 
 
 def obs_by_id(step):
@@ -298,7 +302,7 @@ def test_kalman_gate_excludes_implausible_candidates():
 
 
 def test_smoothing_reports_filtered_state_and_smooths_finished_tracks():
-    cfg = TrackingConfig(smoothing=SmoothingConfig(enabled=True, rts_offline=True))
+    cfg = TrackingConfig(smoothing=SmoothingConfig(enabled=True, rts_offline=True), **PAPER_MOVERS)
     tr = make_tracking(cfg)
     frames = [[snap(0.1 * k, 0.0)] if k != 3 else [] for k in range(8)] + [[], [], []]
     steps = run(tr, frames, dt=0.1)
