@@ -7,8 +7,9 @@
   neighbourhood is line-like;
 * :func:`icp_point_to_line` – 2D point-to-line ICP with its covariance.
 
-Everything is vectorized numpy / scipy; the ICP loop runs a handful of
-iterations, each one KD-tree query and one 3×3 solve.
+Everything is vectorized numpy / scipy except the ICP iterations, which are
+compiled (numba): ICP aligns snapshots of tens of points thousands of times
+a run, and numpy's per-call overhead was most of its cost.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from objectmap.types import Pose, wrap_angle
@@ -168,49 +170,103 @@ def icp_point_to_line(source: np.ndarray, target: np.ndarray, epsilon_m: float,
     tgt = as_points(target, "target")
     if not epsilon_m > 0:
         raise ValueError(f"icp_point_to_line: epsilon_m must be > 0, got {epsilon_m}")
-    tree = target_tree if target_tree is not None else cKDTree(tgt)
-    normals, linear = target_normals if target_normals is not None else pca_normals(tgt, tree)
-    m = len(tgt)
+    if target_normals is None:
+        target_normals = pca_normals(tgt, target_tree if target_tree is not None else cKDTree(tgt))
+    normals, linear = target_normals
     # A miss comes back as index m: one extra "not line-like" slot makes the
     # gate and the line test a single lookup.
     usable = np.append(linear, False)
     offset = np.append(np.einsum("ij,ij->i", normals, tgt), 0.0)
     nrm_ext = np.vstack((normals, np.zeros((1, 2))))
-    R, t = np.eye(2), np.zeros(2)
-
-    def pairs(gate: float):
-        moved = src @ R.T + t
-        _, idx = tree.query(moved, k=1, distance_upper_bound=gate)
-        near = idx < m
-        use = usable[idx]
-        p, j = moved[use], idx[use]
-        nrm = nrm_ext[j]
-        c = p.mean(axis=0) if len(p) else moved.mean(axis=0)
-        J = np.empty((len(p), 3))
-        J[:, :2] = nrm
-        J[:, 2] = nrm[:, 1] * (p[:, 0] - c[0]) - nrm[:, 0] * (p[:, 1] - c[1])
-        r = np.einsum("ij,ij->i", nrm, p) - offset[j]  # n·(p − q)
-        return near, J, r, c
-
-    phase_end = max(1, iterations // 2)
-    for it in range(iterations):
-        _, J, r, c = pairs(ICP_GATE_EPSILONS[0 if it < phase_end else 1] * epsilon_m)
-        if len(r) < 3:
-            break
-        xi = -np.linalg.solve(J.T @ J + 1e-9 * np.eye(3), J.T @ r)
-        ct, st = math.cos(xi[2]), math.sin(xi[2])
-        dR = np.array([[ct, -st], [st, ct]])
-        dt = c + xi[:2] - dR @ c  # p ↦ dR (p − c) + c + δ
-        R, t = dR @ R, dR @ t + dt
-        if abs(xi[2]) < ICP_CONVERGED_RAD and math.hypot(xi[0], xi[1]) < ICP_CONVERGED_M:
-            if it >= phase_end:
-                break
-            phase_end = it + 1  # converged within the wide gate: go on with the narrow one
-    near, J, r, c = pairs(ICP_GATE_EPSILONS[1] * epsilon_m)
+    R, t, near_fraction, J, r, c = _icp_iterate(
+        src, tgt, nrm_ext, usable, offset, ICP_GATE_EPSILONS[0] * epsilon_m, ICP_GATE_EPSILONS[1] * epsilon_m,
+        iterations, ICP_CONVERGED_RAD, ICP_CONVERGED_M,
+    )  # fmt: skip
     n = len(r)
     var = max(float(r @ r) / max(n - 3, 1), ICP_SIGMA_FLOOR_M**2) if n else 1.0
     info = J.T @ J / var + np.eye(3)  # + the weak (1 m, 1 rad) prior
     cov = ICP_SIGMA_INFLATION**2 * np.linalg.inv(info)
     rms = float(np.sqrt(np.mean(r**2))) if n else float("inf")
     corr = Pose(float(t[0]), float(t[1]), math.atan2(R[1, 0], R[0, 0]))
-    return IcpResult(corr, n, float(near.mean()) if len(near) else 0.0, rms, c, cov)
+    return IcpResult(corr, n, near_fraction, rms, c, cov)
+
+
+@njit(cache=True, nogil=True)
+def _icp_pairs(src, tgt, nrm_ext, usable, offset, R, t, gate):
+    """Move the source by (R, t), pair each point with its nearest target
+    point if nearer than ``gate`` and keep the pairs whose target is
+    line-like: the Jacobian rows about their centroid, the residuals, the
+    centroid and the fraction of points with any target within the gate.
+    Brute force: snapshots hold tens of points, and a compiled double loop
+    beats a KD-tree query's call overhead by far."""
+    n, m = src.shape[0], tgt.shape[0]
+    moved = np.empty((n, 2))
+    j = np.empty(n, dtype=np.int64)
+    near = 0
+    for i in range(n):
+        x = R[0, 0] * src[i, 0] + R[0, 1] * src[i, 1] + t[0]
+        y = R[1, 0] * src[i, 0] + R[1, 1] * src[i, 1] + t[1]
+        moved[i, 0], moved[i, 1] = x, y
+        best, arg = gate * gate, m
+        for k in range(m):
+            dx, dy = tgt[k, 0] - x, tgt[k, 1] - y
+            d2 = dx * dx + dy * dy
+            if d2 < best:
+                best, arg = d2, k
+        j[i] = arg
+        if arg < m:
+            near += 1
+    keep = np.zeros(n, dtype=np.bool_)
+    count = 0
+    for i in range(n):
+        if usable[j[i]]:
+            keep[i] = True
+            count += 1
+    c = np.zeros(2)
+    if count:
+        for i in range(n):
+            if keep[i]:
+                c += moved[i]
+        c /= count
+    elif n:
+        for i in range(n):
+            c += moved[i]
+        c /= n
+    J = np.empty((count, 3))
+    r = np.empty(count)
+    q = 0
+    for i in range(n):
+        if keep[i]:
+            nx, ny = nrm_ext[j[i], 0], nrm_ext[j[i], 1]
+            px, py = moved[i, 0], moved[i, 1]
+            J[q, 0], J[q, 1] = nx, ny
+            J[q, 2] = ny * (px - c[0]) - nx * (py - c[1])
+            r[q] = nx * px + ny * py - offset[j[i]]
+            q += 1
+    return J, r, c, near / n if n else 0.0
+
+
+@njit(cache=True, nogil=True)
+def _icp_iterate(src, tgt, nrm_ext, usable, offset, gate_wide, gate_narrow, iterations, conv_rad, conv_m):
+    """The iterations of :func:`icp_point_to_line`: Gauss–Newton steps about
+    the pairs' centroid, the wide gate until a step converges (or half the
+    iterations are spent), then the narrow one; the final pairing is at the
+    narrow gate."""
+    R = np.eye(2)
+    t = np.zeros(2)
+    phase_end = max(1, iterations // 2)
+    for it in range(iterations):
+        J, r, c, _ = _icp_pairs(src, tgt, nrm_ext, usable, offset, R, t, gate_wide if it < phase_end else gate_narrow)
+        if r.shape[0] < 3:
+            break
+        xi = -np.linalg.solve(J.T @ J + 1e-9 * np.eye(3), J.T @ r)
+        ct, st = math.cos(xi[2]), math.sin(xi[2])
+        dR = np.array([[ct, -st], [st, ct]])
+        dt = c + xi[:2] - dR @ c  # p -> dR (p - c) + c + delta
+        R, t = dR @ R, dR @ t + dt
+        if abs(xi[2]) < conv_rad and math.hypot(xi[0], xi[1]) < conv_m:
+            if it >= phase_end:
+                break
+            phase_end = it + 1  # converged within the wide gate: go on with the narrow one
+    J, r, c, near = _icp_pairs(src, tgt, nrm_ext, usable, offset, R, t, gate_narrow)
+    return R, t, near, J, r, c
