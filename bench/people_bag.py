@@ -60,7 +60,7 @@ def run_row(bag: Path, out: Path, i: int, overrides: list[str], people: str, pro
     sets = [a for o in overrides for a in ("--set", o)]
     cmd = [sys.executable, "-m", "objectmap", "run", str(bag), "--out", str(d), "--set", "output.progress=false", *sets]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-    js = d / "mot.json"
+    js = out / f"row{i:02d}.mot.json"  # beside the run folder: a run folder holds only what a run writes
     subprocess.run(
         [sys.executable, "-m", "objectmap", "eval", "mot", str(d), "--bag", str(bag), "--sector", "-80", "12",
          "--people", people, "--protocol", protocol, "--json", str(js)],

@@ -85,10 +85,12 @@ __all__ = [
     "voxel_downsample",
 ]
 
-MIN_SCAN_POINTS = 10
+MIN_SCAN_POINTS = 20
 """A scan with fewer points than this after thinning is not matched at all.
-A sparse log's scan in open space may hold 15 (edmonton): they still pin
-the heading, and the information test judges what they pin."""
+10 let edmonton's open-space scans of 15 points match (seed 1: heading drift
+5.7° -> 3.1° over 340 steps), but on a narrow laser with dropouts (the
+simulated ``follow``) scans of 10-19 points are mostly a person's legs and
+matched wrongly: ATE 0.12 -> 1.39 m, people MOTA 12 % -> -14 %."""
 
 MIN_INFORMATION = 8.0
 """Smallest eigenvalue of the (θ-scaled) information JᵀWJ a successful match
