@@ -95,8 +95,9 @@ def main(argv=None) -> int:
     ]
     for (i, (label, *_)), r in zip(picked, results):
         m = r["mot"]
+        motp = "–" if m["motp_m"] is None else f"{m['motp_m']:.3f} m"
         lines.append(
-            f"| {label} | {100 * m['mota']:.1f} % | {m['motp_m']:.3f} m | {m['matches']} | {m['misses']} "
+            f"| {label} | {100 * m['mota']:.1f} % | {motp} | {m['matches']} | {m['misses']} "
             f"| {m['false_positives']} | {m['id_switches']} |"
         )
     text = "\n".join(lines) + "\n"

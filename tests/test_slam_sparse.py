@@ -105,3 +105,23 @@ def test_a_corridor_with_odometry_takes_the_axis_from_odometry():
         assert abs(o.pose.y - t.y) < 0.05
         # along the axis: odometry's 5 % scale error, not a slide to the window's edge
         assert abs(o.pose.x - t.x) <= 0.06 * t.x + 0.3  # far grazing returns give the axis a little information
+
+
+def test_a_scan_of_a_few_returns_is_never_searched_wide():
+    # 2 m and 30° from the last scan, no odometry: the full scan needs the wide
+    # search (above). Kept to 14 returns (a narrow laser seeing a person's legs
+    # looks like this), a 2.5 m window would fit them somewhere: not searched.
+    world = room_segments()
+    truth = [Pose(-3.0, -1.0, 0.2), Pose(-1.2, -0.2, 0.2 + math.radians(30.0))]
+    rng = np.random.default_rng(3)
+    scans = [simulate_scan(world, p, rng=rng, stamp=0.0, index=i) for i, p in enumerate(truth)]
+    s = scans[1]
+    keep = np.zeros(len(s.ranges), dtype=bool)
+    keep[np.linspace(0, len(keep) - 1, 14).astype(int)] = True
+    ranges = np.where(keep, s.ranges, s.max_range)  # the rest: max-range readings, no return
+    few = dataclasses.replace(s, ranges=ranges, valid=keep & s.valid, no_return=~keep | s.no_return)
+    assert np.count_nonzero(few.valid) == 14
+    slam = _slam()
+    slam.step(scans[0])
+    slam.step(few)
+    assert slam.counts.wide_searches == 0

@@ -31,6 +31,9 @@ from objectmap.types import LocalizedScan, Pose, PoseQuality, Scan
 
 #: The shortest stretch of time a constant-velocity estimate is taken over (s).
 VELOCITY_BASELINE_S = 0.1
+#: A scan with fewer points is never searched wide: a few returns (a person's legs on a narrow
+#: laser) fit somewhere in a 2.5 m window, and a wrong fit there moves the robot by metres.
+_WIDE_SEARCH_MIN_POINTS = 20
 #: Stamps closer than this say nothing about time (zero, repeated or clamped stamps).
 _MIN_STAMP_STEP_S = 1e-6
 
@@ -279,7 +282,7 @@ class Slam:
             # (a long step between sparse scans, a slipping wheel). Search wide
             # before giving up rather than mapping from a wrong pose.
             xy_m, theta_deg = self._window(used)
-            if m.wide_search_xy_m > xy_m or m.wide_search_theta_deg > theta_deg:
+            if (m.wide_search_xy_m > xy_m or m.wide_search_theta_deg > theta_deg) and len(thinned) >= _WIDE_SEARCH_MIN_POINTS:
                 self.counts.wide_searches += 1
                 trial = self.matcher.match(
                     thinned, self._reference, used.pose,

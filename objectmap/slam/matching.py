@@ -85,12 +85,15 @@ __all__ = [
     "voxel_downsample",
 ]
 
-MIN_SCAN_POINTS = 20
+MIN_SCAN_POINTS = 10
 """A scan with fewer points than this after thinning is not matched at all.
-10 let edmonton's open-space scans of 15 points match (seed 1: heading drift
-5.7° -> 3.1° over 340 steps), but on a narrow laser with dropouts (the
-simulated ``follow``) scans of 10-19 points are mostly a person's legs and
-matched wrongly: ATE 0.12 -> 1.39 m, people MOTA 12 % -> -14 %."""
+Sparse logs have open-space scans of 15 points (edmonton; seed 1: heading
+drift 5.7° -> 3.1° over 340 steps when they match), and the annotated bag
+two of 15 and 18 that, unmatched, left SLAM to the motion model (people
+MOTA -6.8 % -> -17.3 %). On a narrow laser with dropouts such scans are
+mostly a person's legs: Slam never searches them wide (see
+``_WIDE_SEARCH_MIN_POINTS`` in mapping.py; simulated ``follow``: ATE
+1.39 m with the wide search, 0.35 m without it, 0.12 m not matching them)."""
 
 MIN_INFORMATION = 8.0
 """Smallest eigenvalue of the (θ-scaled) information JᵀWJ a successful match
