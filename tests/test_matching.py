@@ -358,3 +358,15 @@ def test_hopeless_window_fails_fast_with_a_reason():
     assert "no pose in the search window" in result.reason
     found = m.search(scan.points(), ref, Pose(1.0, 1.0, 0.2), search_xy_m=2.0, search_theta_deg=30.0)
     assert found.score == 0.0 and found.runner_up is None
+
+
+def test_the_field_is_filled_along_a_sparsely_sampled_wall_and_not_across_it():
+    # A far wall seen a beam apart: returns 0.4 m apart along y = 20. Between
+    # two of them the field must still say "wall"; 10 cm off the wall it must not.
+    m = make_matcher(MatcherConfig())
+    xs = np.arange(-4.0, 4.01, 0.4)
+    ref = m.prepare(np.column_stack((xs, np.full_like(xs, 20.0))))
+    between = np.column_stack((xs[:-1] + 0.2, np.full(len(xs) - 1, 20.0)))
+    off = between + (0.0, 0.1)
+    assert ref.likelihood(between).min() > 0.5
+    assert ref.likelihood(off).max() < 0.05
