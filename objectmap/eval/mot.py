@@ -208,23 +208,8 @@ def clear_mot(
                 switches += 1
             last_match[g] = h
             previous[g] = h
-    dist = np.concatenate(distances) if distances else np.zeros(0)
-    n_match = len(dist)
-    return MOTResult(
-        frames=n_frames,
-        skipped_frames=skipped,
-        annotations=annotations,
-        hypotheses=hypotheses,
-        matches=n_match,
-        misses=misses,
-        false_positives=fps,
-        id_switches=switches,
-        mota=1.0 - (misses + fps + switches) / annotations if annotations else math.nan,
-        motp_m=float(dist.mean()) if n_match else math.nan,
-        gate_m=float(gate_m),
-        distances_m=readonly(dist, np.float64),
-        extra=dict(extra or {}),
-    )
+    return _result(n_frames, skipped, annotations, hypotheses, misses, fps, switches, distances, gate_m,
+                   dict(extra or {}), "objectmap")
 
 
 def _clear_mot_benchmark(frames: Iterable[MOTFrame | Sequence], gate_m: float, extra: dict) -> MOTResult:
@@ -266,12 +251,17 @@ def _clear_mot_benchmark(frames: Iterable[MOTFrame | Sequence], gate_m: float, e
         hyp_now, gt_now = {h for h, _ in pairs}, {g for _, g in pairs}
         remembered = {h: g for h, g in remembered.items() if h not in hyp_now and g not in gt_now}
         remembered.update(pairs)
+    extra.setdefault("correct assignments (matches - id switches)", sum(map(len, distances)) - switches)
+    return _result(n_frames, 0, annotations, hypotheses, misses, fps, switches, distances, gate_m, extra, "benchmark")
+
+
+def _result(n_frames, skipped, annotations, hypotheses, misses, fps, switches, distances, gate_m, extra, rules) -> MOTResult:
+    """The counts of either protocol's loop as a :class:`MOTResult` (MOTA, MOTP from the matched distances)."""
     dist = np.concatenate(distances) if distances else np.zeros(0)
     n_match = len(dist)
-    extra.setdefault("correct assignments (matches - id switches)", n_match - switches)
     return MOTResult(
         frames=n_frames,
-        skipped_frames=0,
+        skipped_frames=skipped,
         annotations=annotations,
         hypotheses=hypotheses,
         matches=n_match,
@@ -283,5 +273,5 @@ def _clear_mot_benchmark(frames: Iterable[MOTFrame | Sequence], gate_m: float, e
         gate_m=float(gate_m),
         distances_m=readonly(dist, np.float64),
         extra=extra,
-        rules="benchmark",
+        rules=rules,
     )
