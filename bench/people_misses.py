@@ -1,0 +1,89 @@
+"""Where a run's people score goes on an annotated leg_tracker bag: per person, per false positive.
+
+    python bench/people_misses.py RUN_DIR BAG [--sector -80 12]
+
+For every in-sector annotation (benchmark protocol: on the scan received
+before it), the nearest track of the run at that scan within the benchmark's
+0.75 m gate, and its kind (mover / unknown / object) or "none". Per annotated
+person: the scans, how far they moved in the map while annotated, their range,
+and those counts. Then every mover row in the sector with no annotation within
+the gate (the false positives, by track). These are the figures behind the
+README's "why the goal is missed" (people on real lasers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+from pathlib import Path
+
+import numpy as np
+
+from objectmap.eval.bag import _annotations, _in_sector, _scans, bag_file
+from objectmap.eval.mot import GATE_M
+from objectmap.eval.runfiles import read_tracks
+from objectmap.types import Pose
+
+
+def _laser_xy(tracks, rows, scan, flipped: bool) -> np.ndarray:
+    xy = Pose.from_array(tracks.poses[scan]).inverse().transform(tracks.xy[rows])
+    if flipped:
+        xy[:, 1] *= -1.0
+    return xy
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("bag", type=Path)
+    ap.add_argument("--sector", type=float, nargs=2, default=(-80.0, 12.0), metavar=("MIN", "MAX"))
+    a = ap.parse_args(argv)
+    tracks = read_tracks(a.run / "tracks.jsonl")
+    with bag_file(a.bag) as path:
+        a_stamp, a_id, a_xy = _annotations(path)
+        _, received, flipped = _scans(path, None)
+    if tracks.scans != len(received):
+        raise SystemExit(f"{a.run} has {tracks.scans} scans, {a.bag} {len(received)}: not a run of this bag")
+    a_scan = np.searchsorted(received, a_stamp, side="right") - 1
+    sector = tuple(np.radians(a.sector))
+    keep = (a_scan >= 0) & _in_sector(a_xy, sector)
+    a_scan, a_id, a_xy = a_scan[keep], a_id[keep], a_xy[keep]
+
+    nearest = []
+    for s, xy in zip(a_scan, a_xy):
+        rows = np.flatnonzero(tracks.scan == s)
+        kind = "none"
+        if len(rows):
+            d = np.hypot(*(_laser_xy(tracks, rows, s, flipped) - xy).T)
+            if d.min() <= GATE_M:
+                kind = str(tracks.kind[rows[np.argmin(d)]])
+        nearest.append(kind)
+    nearest = np.array(nearest)
+    print(f"{len(a_scan)} annotations in the sector; nearest track: {dict(collections.Counter(nearest.tolist()))}")
+    for i in np.unique(a_id):
+        m = a_id == i
+        world = np.array([Pose.from_array(tracks.poses[s]).transform(xy[None])[0] for s, xy in zip(a_scan[m], a_xy[m])])
+        rng = np.hypot(*a_xy[m].T)
+        print(f"person {i}: scans {a_scan[m].min()}-{a_scan[m].max()}, {m.sum()} annotations, moved "
+              f"{np.hypot(*(world - world[0]).T).max():.2f} m, range {rng.min():.1f}-{rng.max():.1f} m: "
+              f"{dict(collections.Counter(nearest[m].tolist()))}")
+
+    fp = collections.defaultdict(list)
+    for k in tracks.people("mover", str(a.run / "tracks.jsonl")):
+        s = tracks.scan[k]
+        h = _laser_xy(tracks, np.array([k]), s, flipped)
+        if not _in_sector(h, sector)[0]:
+            continue
+        here = a_scan == s
+        if not here.any() or np.hypot(*(a_xy[here] - h).T).min() > GATE_M:
+            fp[int(tracks.track_id[k])].append((int(s), float(np.hypot(*h[0])), bool(here.any())))
+    print(f"false positives: {sum(map(len, fp.values()))} mover rows in the sector with no annotation within {GATE_M} m")
+    for tid, v in sorted(fp.items()):
+        scans = [x[0] for x in v]
+        print(f"  track {tid}: {len(v)} rows, scans {min(scans)}-{max(scans)}, range {min(x[1] for x in v):.1f}-"
+              f"{max(x[1] for x in v):.1f} m, {sum(x[2] for x in v)} of them on annotated scans")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
