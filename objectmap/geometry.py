@@ -178,6 +178,8 @@ def icp_point_to_line(source: np.ndarray, target: np.ndarray, epsilon_m: float,
     usable = np.append(linear, False)
     offset = np.append(np.einsum("ij,ij->i", normals, tgt), 0.0)
     nrm_ext = np.vstack((normals, np.zeros((1, 2))))
+    # One compiled variant: numba types a read-only array (snapshots hold them) apart from a writable one.
+    src, tgt = (np.require(x, np.float64, ["C", "W"]) for x in (src, tgt))
     R, t, near_fraction, J, r, c = _icp_iterate(
         src, tgt, nrm_ext, usable, offset, ICP_GATE_EPSILONS[0] * epsilon_m, ICP_GATE_EPSILONS[1] * epsilon_m,
         iterations, ICP_CONVERGED_RAD, ICP_CONVERGED_M,
@@ -270,3 +272,10 @@ def _icp_iterate(src, tgt, nrm_ext, usable, offset, gate_wide, gate_narrow, iter
             phase_end = it + 1  # converged within the wide gate: go on with the narrow one
     J, r, c, near = _icp_pairs(src, tgt, nrm_ext, usable, offset, R, t, gate_narrow)
     return R, t, near, J, r, c
+
+
+def warm_up() -> None:
+    """Load (or compile) the ICP kernels now, so the first scan that aligns a
+    snapshot does not pay for it (about 0.4 s from numba's cache)."""
+    line = np.column_stack((np.linspace(0.0, 1.0, 8), np.zeros(8)))
+    icp_point_to_line(line, line + (0.0, 0.01), 0.1)

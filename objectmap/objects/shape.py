@@ -41,6 +41,7 @@ from scipy.spatial import cKDTree
 
 from objectmap.config import ShapeConfig
 from objectmap.geometry import ICP_ITERATIONS, IcpResult, icp_point_to_line
+from objectmap.geometry import warm_up as warm_up_icp
 from objectmap.geometry import pca_normals as surface_normals
 from objectmap.objects.alignment import (
     ALIGN_NEIGHBOURS,
@@ -177,6 +178,7 @@ class ImageDescription:
         self.cfg = cfg
         self.poses = poses
         self.no_return_free_m = no_return_free_m
+        warm_up_icp()  # here, not in the first scan that aligns a snapshot
         self._tracks: dict[int, _Track] = {}
         self.retained: dict[int, ShapeModel] = {}
         self.retained_categories: dict[int, int | None] = {}
