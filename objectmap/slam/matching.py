@@ -267,8 +267,10 @@ def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
     return out
 
 
-def _estimate_normals(points: np.ndarray, tree: cKDTree, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals and a 'lies on a line' flag from PCA of each point's neighbours.
+def _estimate_normals(points: np.ndarray, tree: cKDTree, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit normals and a 'lies on a line' flag from PCA of each point's
+    neighbours, and the distances to the two nearest of them (inf beyond
+    ``radius``), which the field's fill along walls needs too.
 
     For the 2×2 neighbourhood covariance ``C`` the principal axis is at angle
     ``φ = ½ atan2(2 c_xy, c_xx − c_yy)``; the normal is perpendicular to it.
@@ -293,7 +295,8 @@ def _estimate_normals(points: np.ndarray, tree: cKDTree, radius: float) -> tuple
     root = np.sqrt((0.5 * (cxx - cyy)) ** 2 + cxy**2)
     lam_max, lam_min = half_tr + root, half_tr - root
     planar = (cnt >= 4) & (lam_max > 0) & (lam_min <= _PLANAR_EIGEN_RATIO * lam_max)
-    return normals, planar
+    spacing = dist[:, 1:3] if k >= 3 else np.full((m, 2), np.inf)
+    return normals, planar, spacing
 
 
 # ------------------------------------------------------------- references
@@ -308,13 +311,14 @@ class ReferenceMap:
         self.points = pts
         self.tree = cKDTree(pts) if len(pts) else None
         if len(pts):
-            normals, planar = _estimate_normals(pts, self.tree, max(_NORMAL_RADIUS_M, 4.0 * voxel_m))
+            normals, planar, spacing = _estimate_normals(pts, self.tree, max(_NORMAL_RADIUS_M, 4.0 * voxel_m))
         else:
-            normals, planar = np.empty((0, 2)), np.empty(0, dtype=bool)
+            normals, planar, spacing = np.empty((0, 2)), np.empty(0, dtype=bool), np.empty((0, 2))
         normals.flags.writeable = False
         planar.flags.writeable = False
         self.normals = normals
         self.planar = planar
+        self._spacing = spacing  # distances to the two nearest neighbours (for the field's fill)
 
     @property
     def size(self) -> int:
@@ -346,7 +350,7 @@ def _block_max(flat: np.ndarray, shape: tuple[int, int], count: int, stride: int
     return res
 
 
-def _fill_along_walls(points: np.ndarray, normals: np.ndarray, planar: np.ndarray, tree, step_m: float) -> np.ndarray:
+def _fill_along_walls(points: np.ndarray, normals: np.ndarray, planar: np.ndarray, spacing: np.ndarray, step_m: float) -> np.ndarray:
     """Points every ``step_m`` along each line-like reference point's wall,
     half-way to its neighbours (at most :data:`_FILL_MAX_HALF_M`).
 
@@ -359,8 +363,8 @@ def _fill_along_walls(points: np.ndarray, normals: np.ndarray, planar: np.ndarra
     idx = np.flatnonzero(planar)
     if len(idx) == 0 or len(points) < 3:
         return np.empty((0, 2))
-    d, _ = tree.query(points[idx], k=3)
-    half = np.minimum(np.minimum(0.5 * d[:, 2], d[:, 1]), _FILL_MAX_HALF_M)
+    d = spacing[idx]  # nearest and second-nearest neighbour
+    half = np.minimum(np.minimum(0.5 * d[:, 1], d[:, 0]), _FILL_MAX_HALF_M)
     keep = np.isfinite(half) & (half > step_m)
     idx, half = idx[keep], half[keep]
     if len(idx) == 0:
@@ -427,7 +431,7 @@ class CorrelativeReference(ReferenceMap):
         # The field is drawn from the reference thinned at the fine resolution
         # (not the coarser matching voxel) so its ridges follow the walls.
         field_pts = voxel_downsample(points, min(voxel_m, fine_resolution_m))
-        gaps = _fill_along_walls(self.points, self.normals, self.planar, self.tree, fine_resolution_m)
+        gaps = _fill_along_walls(self.points, self.normals, self.planar, self._spacing, fine_resolution_m)
         if len(gaps):
             field_pts = np.concatenate((field_pts, gaps))
         res = self.resolution_m
