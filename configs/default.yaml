@@ -53,9 +53,11 @@ slam:
     search_sigma: 3.0        # window = this many marginal σ
     min_search_radius_m: 1.0
     max_search_radius_m: 8.0
+    place_radius_m: 0.0      # candidates up to this much beyond their window: poses this close see the same place
     max_candidates: 3
     submap_keyframes: 10
     min_score: 0.55
+    accept_degenerate: false # a match blind along one axis constrains the others (corridors, halls)
     robust_kernel: cauchy    # cauchy | huber | dcs
     robust_kernel_width: 1.0
     verification: consistency  # consistency | none

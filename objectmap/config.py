@@ -154,9 +154,22 @@ class LoopClosureConfig(_Section):
     search_sigma: float = Field(3.0, gt=0.0, le=100.0, description="Search window = this many marginal σ.")
     min_search_radius_m: float = Field(1.0, gt=0.0, le=1000.0)
     max_search_radius_m: float = Field(8.0, gt=0.0, le=1000.0)
+    place_radius_m: float = Field(
+        0.0, ge=0.0, le=100.0, description="A keyframe this much farther than its search window from the new one is "
+        "still a candidate: two poses a metre or two apart see the same place (a hall walked back along its other "
+        "side), however well the graph knows where they are. The match's window stays the uncertainty's own. 0 by "
+        "default: at 1 m on acapulco (seed 1) it found six more correct closures, but the tighter windows after them "
+        "missed the log's best loop (ATE 0.22 → 0.68 m)."
+    )
     max_candidates: int = Field(3, ge=1, le=1000, description="Candidates matched per keyframe at most.")
     submap_keyframes: int = Field(10, ge=1, le=10_000, description="Keyframes either side that form a candidate's map.")
     min_score: float = Field(0.55, ge=0.0, le=1.0)
+    accept_degenerate: bool = Field(
+        False, description="A closure whose match pins only some directions (a corridor, a hall seen along one wall) "
+        "constrains those: its pose along the blind axis is the graph's own estimate, its covariance there as wide "
+        "as the search window. Off by default: on acapulco and edmonton under strong drift (seeds 1–5) it added a "
+        "closure or two per log and moved ATE by less than the spread over seeds (bench/corrected_logs.py)."
+    )
     robust_kernel: Literal["cauchy", "huber", "dcs"] = "cauchy"
     robust_kernel_width: float = Field(1.0, gt=0.0, le=1000.0)
     verification: Literal["consistency", "none"] = Field(

@@ -475,3 +475,73 @@ def test_loop_closing_under_the_budget_is_deterministic():
     assert a.counts.loop_matches > 0
     assert a.counts.__dict__ == b.counts.__dict__
     np.testing.assert_array_equal(a.poses()[1], b.poses()[1])
+
+
+# ----------------------------------------------------------------- degenerate closures, place radius
+def test_degenerate_closures_are_checked_only_along_the_axes_they_pin():
+    """A corridor closure (blind along x, the line both passes follow) may
+    be off along x by anything; across it, the cycle must still close."""
+    truth = revisit_world()
+    g = chain_graph(truth)
+    closer = make_closer(truth)
+
+    def blind(i, j, offset):
+        c = candidate(truth, i, j, offset)
+        return LoopCandidate(c.i, c.j, c.measured, c.covariance, c.score, c.initial, True, (1.0, 0.0))
+
+    assert closer.consistent(blind(10, 50, Pose(0.0, 0.0, 0.0)), blind(12, 52, Pose(0.8, 0.0, 0.0)), g)
+    assert not closer.consistent(blind(10, 50, Pose(0.0, 0.0, 0.0)), blind(12, 52, Pose(0.0, 0.6, 0.0)), g)
+    assert not closer.consistent(blind(10, 50, Pose()), blind(12, 52, Pose(0.0, 0.0, math.radians(5.0))), g)
+    # a pinned closure along x gets no such licence
+    assert not closer.consistent(candidate(truth, 10, 50), candidate(truth, 12, 52, Pose(0.8, 0.0, 0.0)), g)
+    # blind along two different axes: nothing would be left to check the position by
+    c = candidate(truth, 12, 52)
+    across = LoopCandidate(c.i, c.j, c.measured, c.covariance, c.score, c.initial, True, (0.0, 1.0))
+    assert not closer.consistent(blind(10, 50, Pose()), across, g)
+
+
+def test_a_degenerate_match_keeps_the_graphs_estimate_along_its_blind_axis():
+    """With accept_degenerate the closure is kept, and along the blind axis it
+    says what the graph already believed, not where the window let it slide."""
+    truth = revisit_world()
+    g = chain_graph(truth)
+    info = np.diag([1e-3, 4e4, 4e4])  # pinned across (y) and in θ, blind along x
+
+    def script(points, initial):
+        slid = initial.compose(Pose(0.7, 0.02, 0.0))
+        return MatchResult(slid, np.diag([1.0, 1e-4, 1e-5]), 0.8, False, 3, "degenerate", True, info)
+
+    for accept, expected in ((False, 0), (True, 1)):
+        cfg = LoopClosureConfig(min_keyframe_gap=20, submap_keyframes=5, verification="none", accept_degenerate=accept)
+        closer = LoopCloser(cfg, FakeMatcher(script))
+        for k in range(len(truth)):
+            closer.add_keyframe(k, some_points())
+        found = [c for k in range(40, 80) for c in closer.detect(k, g)]
+        assert len(found) >= expected and (accept or not found)
+        assert closer.stats.degenerate == (len(found) if accept else 0)
+        for c in found:
+            initial = g.pose(c.i).between(g.pose(c.j))
+            d = initial.between(c.measured)
+            assert abs(d.x) < 0.05  # not the 0.7 m the window allowed
+            assert d.y == pytest.approx(0.02, abs=0.01)  # the pinned axis is the match's
+
+
+def test_place_radius_admits_nearby_keyframes_beyond_a_tight_window():
+    """The second pass runs 1.5 m beside the first on an exact chain: the
+    windows are at their 1 m floor, so only the place radius makes the first
+    pass a candidate, and the match's window stays the uncertainty's own."""
+    first = [Pose(0.5 * k, 0.0, 0.0) for k in range(40)]
+    second = [Pose(0.5 * k, 1.5, 0.0) for k in range(40)]
+    truth = first + second
+    g = chain_graph(truth)
+    found = {}
+    for place in (0.0, 1.0):
+        cfg = LoopClosureConfig(min_keyframe_gap=20, submap_keyframes=5, min_search_radius_m=1.0, place_radius_m=place)
+        closer = LoopCloser(cfg, FakeMatcher())
+        for k in range(len(truth)):
+            closer.add_keyframe(k, some_points())
+        found[place] = closer.find_candidates(60, g)
+    assert found[0.0].candidates == ()
+    assert found[1.0].candidates and all(abs(k - 20) <= 2 for k in found[1.0].candidates)
+    for k, w in zip(found[1.0].candidates, found[1.0].windows_m):
+        assert w == pytest.approx(1.0)

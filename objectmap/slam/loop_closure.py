@@ -92,6 +92,10 @@ _RELATIVE_CHECKS_PER_CANDIDATE = 3
 # on, would most likely fail the same way, and a failing wide match is the
 # most expensive thing the loop closer does.
 RETRY_AFTER_KEYFRAMES = 4
+# Two degenerate closures verify each other only when blind along the same
+# axis (the same corridor, within 30°); otherwise their blind axes span the
+# plane and the cycle's position error could not be checked at all.
+_SAME_AXIS_COSINE = math.cos(math.radians(30.0))
 
 
 # ------------------------------------------------------------------ results
@@ -110,6 +114,8 @@ class LoopCandidate:
     covariance: np.ndarray
     score: float
     initial: Pose
+    degenerate: bool = False  # the match pins some directions only; ``blind`` is its unpinned one
+    blind: tuple[float, float] | None = None  # unit vector in i's frame along which the match says nothing
 
     def __post_init__(self) -> None:
         cov = np.array(self.covariance, dtype=np.float64)
@@ -166,6 +172,7 @@ class LoopCloserStats:
     submaps_built: int = 0
     skipped_after_failure: int = 0
     uninformative: int = 0  # candidates the graph already knew well enough (informative_sigma_*)
+    degenerate: int = 0  # accepted matches that pin some directions only (accept_degenerate)
     deferred: int = 0  # candidate matches carried over to a later keyframe (matches_per_keyframe)
     dropped_stale: int = 0  # carried-over matches whose keyframe grew too old to verify
 
@@ -338,7 +345,7 @@ class LoopCloser:
         max_candidates`` joint marginals are computed per call."""
         j_ord = self._require(key)
         self._refresh_index(j_ord, graph)
-        radius = self.search_radius(key, graph)
+        radius = self.search_radius(key, graph) + self.cfg.place_radius_m
         here = graph.pose(key)
         found, visited = self._index.query(here.x, here.y, radius)
         # The hash holds the estimates of its last refresh; judge by the current ones.
@@ -364,7 +371,7 @@ class LoopCloser:
                 self.stats.uninformative += 1
                 continue
             window = self._radius(cov)
-            if dist[k] <= window:
+            if dist[k] <= window + self.cfg.place_radius_m:
                 picked.append(k)
                 windows.append(window)
         self.stats.searches += 1
@@ -446,11 +453,21 @@ class LoopCloser:
             cloud, submap.reference, initial, search_xy_m=radius, search_theta_deg=SEARCH_THETA_DEG,
             max_nodes=self.cfg.max_search_nodes, max_search_points=self.cfg.search_points,
         )  # fmt: skip
-        if not result.success or result.score < self.cfg.min_score:
+        usable = result.success or (self.cfg.accept_degenerate and result.degenerate)
+        if not usable or result.score < self.cfg.min_score:
             self._failed[self._ordinal[i]] = j_ord
             return None
         self.stats.accepted += 1
-        return LoopCandidate(i, key, result.pose, result.graph_covariance(MIN_XY_SIGMA_M, MIN_THETA_SIGMA_RAD), result.score, initial)
+        cov = result.graph_covariance(MIN_XY_SIGMA_M, MIN_THETA_SIGMA_RAD)
+        if not result.degenerate:
+            return LoopCandidate(i, key, result.pose, cov, result.score, initial)
+        # Along the axis the scan cannot see, the search let the pose slide
+        # anywhere in its window; the graph's estimate is the better guess
+        # there, and the window-wide covariance says the closure adds nothing.
+        self.stats.degenerate += 1
+        prior = _in_frame(graph.relative_covariance(i, key), initial.theta)
+        measured = result.fused_with(initial, prior)
+        return LoopCandidate(i, key, measured, cov, result.score, initial, True, _blind_axis(result.information))
 
     # ------------------------------------------------------------ detection
     def detect(self, key: int, graph: PoseGraph) -> list[LoopConstraint]:
@@ -513,9 +530,25 @@ class LoopCloser:
         return out
 
     def consistent(self, a: LoopCandidate, b: LoopCandidate, graph: PoseGraph) -> bool:
-        """Does the cycle i₁ →Z₁→ j₁ → j₂ →Z₂⁻¹→ i₂ → i₁ close (see the module docstring)?"""
+        """Does the cycle i₁ →Z₁→ j₁ → j₂ →Z₂⁻¹→ i₂ → i₁ close (see the module docstring)?
+
+        A degenerate closure's position along its blind axis is the graph's
+        own guess, so the cycle's error along that axis proves nothing: it is
+        left out, and the closures must agree along the axes they pin."""
         err = cycle_error(a, b, graph)
-        return err.translation_norm() <= self.cfg.consistency_xy_m and abs(err.theta) <= math.radians(
+        e = np.array([err.x, err.y])
+        axes = []
+        if a.blind is not None:
+            axes.append(np.array(a.blind))  # Z_a's translation is in i₁'s frame, as the error is
+        if b.blind is not None:
+            t = graph.pose(a.i).between(graph.pose(b.i)).theta  # Z_b's is in i₂'s
+            c, s = math.cos(t), math.sin(t)
+            axes.append(np.array([c * b.blind[0] - s * b.blind[1], s * b.blind[0] + c * b.blind[1]]))
+        if len(axes) == 2 and abs(float(axes[0] @ axes[1])) < _SAME_AXIS_COSINE:
+            return False  # blind along two different axes: nothing left to check the position by
+        if axes:
+            e = e - (e @ axes[0]) * axes[0]
+        return float(np.hypot(e[0], e[1])) <= self.cfg.consistency_xy_m and abs(err.theta) <= math.radians(
             self.cfg.consistency_theta_deg
         )
 
@@ -547,6 +580,20 @@ class LoopCloser:
 # ------------------------------------------------------------------ helpers
 def _contains(outer: np.ndarray, inner: np.ndarray) -> bool:
     return bool(outer[0] <= inner[0] and outer[1] <= inner[1] and outer[2] >= inner[2] and outer[3] >= inner[3])
+
+
+def _in_frame(cov_local: np.ndarray, theta: float) -> np.ndarray:
+    """A covariance in a pose's own axes (GTSAM's tangent) turned into the axes of the frame it is expressed in."""
+    c, s = math.cos(theta), math.sin(theta)
+    r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return r @ cov_local @ r.T
+
+
+def _blind_axis(information: np.ndarray) -> tuple[float, float]:
+    """The unit direction (x, y) the match's translational information pins least."""
+    _, vectors = np.linalg.eigh(information[:2, :2])
+    u = vectors[:, 0]
+    return float(u[0]), float(u[1])
 
 
 def cycle_error(a: LoopCandidate, b: LoopCandidate, graph: PoseGraph) -> Pose:
