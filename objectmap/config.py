@@ -212,10 +212,13 @@ class GridConfig(_Section):
     """Occupancy grid and the paper's transient/permanent cell labels (section Individuation)."""
 
     resolution_m: float = Field(0.05, ge=0.005, le=10.0)
-    log_odds_occupied: float = Field(0.85, gt=0.0, le=100.0)
-    log_odds_free: float = Field(-0.4, lt=0.0, ge=-100.0)
-    log_odds_min: float = Field(-4.0, lt=0.0, ge=-1000.0)
-    log_odds_max: float = Field(4.0, gt=0.0, le=1000.0)
+    # The grid keeps log-odds in thousandths (int16: 2 bytes a cell, exact sums,
+    # the same map on every machine): these are used to 0.001, and |l| ≤ 16
+    # (p within 1e-7 of 0 or 1) is all a cell holds.
+    log_odds_occupied: float = Field(0.85, ge=0.001, le=16.0)
+    log_odds_free: float = Field(-0.4, le=-0.001, ge=-16.0)
+    log_odds_min: float = Field(-4.0, le=-0.001, ge=-16.0)
+    log_odds_max: float = Field(4.0, ge=0.001, le=16.0)
     unoccupied_probability: float = Field(
         0.2, gt=0.0, lt=0.5, description="A cell whose probability falls below this has been 'unoccupied' (paper "
         "§Individuation leaves it open); it becomes transient for good."

@@ -86,3 +86,19 @@ def test_replay_matches_numpy_resampling():
     np.testing.assert_array_equal(lo_a, lo_b)
     np.testing.assert_array_equal(fl_a, fl_b)
     assert hit.any() and not hit.all()
+
+
+def test_distinct_cells_matches_unique_and_leaves_the_flags_as_they_were():
+    rng = np.random.default_rng(7)
+    flags = rng.integers(0, 8, size=500).astype(np.uint8)  # the grid's own bits, never the mark
+    before = flags.copy()
+    cells = rng.integers(0, 500, size=2000).astype(np.int64)
+    out = kernels.distinct_cells(cells, flags, np.uint8(128))
+    assert sorted(out.tolist()) == np.unique(cells).tolist()
+    first = {}
+    for k, c in enumerate(cells.tolist()):
+        first.setdefault(c, k)
+    assert out.tolist() == sorted(first, key=first.get)  # first occurrences, in order
+    assert np.array_equal(flags, before)
+    assert kernels.distinct_cells(np.empty(0, dtype=np.int64), flags, np.uint8(128)).size == 0
+

@@ -370,3 +370,30 @@ def test_the_field_is_filled_along_a_sparsely_sampled_wall_and_not_across_it():
     off = between + (0.0, 0.1)
     assert ref.likelihood(between).min() > 0.5
     assert ref.likelihood(off).max() < 0.05
+
+
+def _block_max_reference(flat, shape, count, stride):
+    """The block maxima by brute force over every offset (zero beyond the raster)."""
+    sy, sx = shape
+    t = flat[:-1].reshape(sy, sx).astype(np.int64)
+    out = np.zeros((sy, sx), dtype=np.int64)
+    for i in range(count):
+        for j in range(count):
+            dy, dx = i * stride, j * stride
+            if dy < sy and dx < sx:
+                out[: sy - dy, : sx - dx] = np.maximum(out[: sy - dy, : sx - dx], t[dy:, dx:])
+    return np.append(out.ravel(), 0).astype(np.uint8)
+
+
+@pytest.mark.parametrize(
+    "shape,count,stride", [((37, 53), 4, 1), ((20, 9), 2, 4), ((5, 64), 2, 32), ((1, 1), 3, 1), ((16, 16), 2, 16), ((33, 29), 3, 2), ((40, 41), 8, 1)]
+)
+def test_block_max_is_the_max_over_the_block(shape, count, stride):
+    from objectmap.slam.matching import _block_max
+
+    rng = np.random.default_rng(sum(shape) + count + stride)
+    flat = np.append(rng.integers(0, 256, size=shape[0] * shape[1]).astype(np.uint8), np.uint8(0))
+    flat.flags.writeable = False  # the pyramid's tables are read-only
+    got = _block_max(flat, shape, count, stride)
+    assert got.dtype == np.uint8 and got[-1] == 0 and not got.flags.writeable
+    assert np.array_equal(got, _block_max_reference(flat, shape, count, stride))

@@ -10,7 +10,10 @@ cells, then clamps ``l`` to ``[log_odds_min, log_odds_max]``. The clamp is
 what makes the grid forget: a cell that was occupied for a long time needs
 only ``(l_max - l_threshold) / |l_free|`` free observations to look empty, which
 is the paper's "changes in occupancy are quickly washed out". A cell with
-``l = 0`` (p = 0.5) that no beam has touched is *unknown*.
+``l = 0`` (p = 0.5) that no beam has touched is *unknown*. Log-odds are
+stored in thousandths as int16, so every update is an exact integer sum (and
+replaying records, below, gives back the live grid bit for bit), and a cell
+costs 3 bytes with its flags: an outdoor campus log maps tens of millions.
 
 Within one scan a cell gets at most one free and one occupied update, however
 many beams cross it (beams fan out from one point, so cells near the sensor
@@ -104,6 +107,17 @@ __all__ = ["MOVE_TOLERANCE_CELLS", "MOVE_TOLERANCE_DEG", "GridStats", "MapMetada
 _OBSERVED = np.uint8(1)
 _WAS_FREE = np.uint8(2)  # has been below the unoccupied threshold
 _TRANSIENT = np.uint8(4)  # ... with all 8 neighbours too (or without the rule)
+# Scratch bits, set and cleared within one call (never stored, never recorded):
+# they deduplicate a scan's cells without a grid-sized scratch array.
+_MARK = np.uint8(128)
+_HIT = np.uint8(64)
+# Log-odds are kept in thousandths, as int16: 2 bytes a cell instead of 8 (a
+# campus-sized map is tens of millions of cells, its records more), integer
+# sums that replay exactly, and the same grid on every machine. The config
+# bounds |l| by 16, so a cell (±16 000) and a record's net change to it
+# (at most l_max − l_min ≤ 32 000) both fit.
+_LOGODDS = np.int16
+_LOGODDS_PER_UNIT = 1000
 
 # An anchor that moved less than this is treated as unmoved: half a cell of
 # translation, and 0.1° of rotation (1.4 cm, a quarter cell, at 8 m range).
@@ -237,7 +251,7 @@ class _Record:
         self.n = 0
         self._iy = np.empty(0, dtype=np.int32)
         self._ix = np.empty(0, dtype=np.int32)
-        self._delta = np.empty(0, dtype=np.float64)
+        self._delta = np.empty(0, dtype=np.int16)  # thousandths of log-odds
         self._flags = np.empty(0, dtype=np.uint8)
 
     @property
@@ -268,7 +282,7 @@ class _Record:
                 setattr(self, name, new)
         idx = np.arange(self.n, self.n + k)
         self._iy[idx], self._ix[idx] = iy, ix
-        self._delta[idx], self._flags[idx] = 0.0, 0
+        self._delta[idx], self._flags[idx] = 0, 0
         self.n += k
         return idx
 
@@ -288,7 +302,7 @@ class _Recomposition:
         self.next = 0
         self.again = False
         self.offset = (0, 0)
-        self.logodds = np.zeros((0, 0), dtype=np.float64)
+        self.logodds = np.zeros((0, 0), dtype=_LOGODDS)
         self.flags = np.zeros((0, 0), dtype=np.uint8)
 
     def canvas_cover(self, box: tuple[int, int, int, int]) -> None:
@@ -302,12 +316,53 @@ class _Recomposition:
         # swapped-in grid is no larger than the grid it replaces needs.
         ny0, nx0 = (y0, x0) if not h else (min(y0, oy), min(x0, ox))
         ny1, nx1 = (y1, x1) if not h else (max(y1, oy + h - 1), max(x1, ox + w - 1))
-        logodds = np.zeros((ny1 - ny0 + 1, nx1 - nx0 + 1), dtype=np.float64)
+        logodds = np.zeros((ny1 - ny0 + 1, nx1 - nx0 + 1), dtype=_LOGODDS)
         flags = np.zeros(logodds.shape, dtype=np.uint8)
         if h:
             logodds[oy - ny0 : oy - ny0 + h, ox - nx0 : ox - nx0 + w] = self.logodds
             flags[oy - ny0 : oy - ny0 + h, ox - nx0 : ox - nx0 + w] = self.flags
         self.logodds, self.flags, self.offset = logodds, flags, (ny0, nx0)
+
+
+class _SlotWindow:
+    """cell -> entry index in the record that scans merge into (-1: none),
+    dense over a window of the absolute lattice around that record, not over
+    the grid: a campus-sized map is tens of millions of cells, the area one
+    submap touches a small part of it. The window grows like the grid
+    (amortised) and starts afresh at each new record."""
+
+    def __init__(self) -> None:
+        self.owner: _Record | None = None
+        self.origin = (0, 0)  # absolute (iy, ix) of array[0, 0]
+        self.array = np.full((0, 0), -1, dtype=np.int32)
+
+    def bind(self, rec: _Record) -> None:
+        self.owner = rec
+        self.origin, self.array = (0, 0), np.full((0, 0), -1, dtype=np.int32)
+        if rec.n:
+            self.cover(int(rec.iy.min()), int(rec.iy.max()), int(rec.ix.min()), int(rec.ix.max()))
+
+    def cover(self, y0: int, y1: int, x0: int, x1: int) -> None:
+        """Grow the window to hold absolute cells [y0..y1] × [x0..x1]."""
+        h, w = self.array.shape
+        oy, ox = self.origin
+        if h and y0 >= oy and y1 < oy + h and x0 >= ox and x1 < ox + w:
+            return
+        if h:
+            y0, y1, x0, x1 = min(y0, oy), max(y1, oy + h - 1), min(x0, ox), max(x1, ox + w - 1)
+        pad_y = max(_GROW_MIN_CELLS, (y1 - y0 + 1) // 4)
+        pad_x = max(_GROW_MIN_CELLS, (x1 - x0 + 1) // 4)
+        self.origin = (y0 - pad_y, x0 - pad_x)
+        self.array = np.full((y1 - y0 + 1 + 2 * pad_y, x1 - x0 + 1 + 2 * pad_x), -1, dtype=np.int32)
+        rec = self.owner
+        if rec is not None and rec.n:
+            self.array[rec.iy - self.origin[0], rec.ix - self.origin[1]] = np.arange(rec.n, dtype=np.int32)
+
+    def lookup(self, iy: np.ndarray, ix: np.ndarray) -> np.ndarray:
+        return self.array[iy - self.origin[0], ix - self.origin[1]]
+
+    def assign(self, iy: np.ndarray, ix: np.ndarray, entries: np.ndarray) -> None:
+        self.array[iy - self.origin[0], ix - self.origin[1]] = entries
 
 
 class OccupancyGrid:
@@ -336,6 +391,11 @@ class OccupancyGrid:
         self._l_max = float(cfg.log_odds_max)
         self._l_unoccupied = _logit(cfg.unoccupied_probability)
         self._l_occupied = _logit(cfg.occupied_probability)
+        # The same in the grid's own fixed point (thousandths of log-odds).
+        q = _LOGODDS_PER_UNIT
+        self._q_free, self._q_occ = round(self._l_free * q), round(self._l_occ * q)
+        self._q_min, self._q_max = round(self._l_min * q), round(self._l_max * q)
+        self._q_unoccupied = self._l_unoccupied * q
         if self._l_min >= self._l_unoccupied:
             raise ValueError(
                 f"grid.log_odds_min = {self._l_min} cannot reach grid.unoccupied_probability = "
@@ -347,11 +407,9 @@ class OccupancyGrid:
                 f"{cfg.occupied_probability} (log-odds {self._l_occupied:.3f}): no cell could ever be occupied"
             )
         self._offset = (0, 0)  # absolute lattice (iy, ix) of array cell [0, 0]
-        self._scratch = np.zeros(0, dtype=np.int32)  # see _distinct
         # cell -> entry index of the record scans are merged into (-1: none)
-        self._slot = np.zeros(0, dtype=np.int32)
-        self._slot_owner: _Record | None = None
-        self._logodds = np.zeros((0, 0), dtype=np.float64)
+        self._slots = _SlotWindow()
+        self._logodds = np.zeros((0, 0), dtype=_LOGODDS)
         self._flags = np.zeros((0, 0), dtype=np.uint8)
         self._records: dict[int, list[_Record]] = {}
         self._seq = 0
@@ -398,17 +456,13 @@ class OccupancyGrid:
             left, right = grow(ox - ix_lo, w), grow(ix_hi - (ox + w - 1), w)
             new_oy, new_ox = oy - down, ox - left
             new_h, new_w = h + down + up, w + left + right
-        logodds = np.zeros((new_h, new_w), dtype=np.float64)
+        logodds = np.zeros((new_h, new_w), dtype=_LOGODDS)
         flags = np.zeros((new_h, new_w), dtype=np.uint8)
         if h:
             r, c = oy - new_oy, ox - new_ox
             logodds[r : r + h, c : c + w] = self._logodds
             flags[r : r + h, c : c + w] = self._flags
         self._logodds, self._flags, self._offset = logodds, flags, (new_oy, new_ox)
-        self._scratch = np.zeros(new_h * new_w, dtype=np.int32)
-        self._slot = np.full(new_h * new_w, -1, dtype=np.int32)
-        if self._slot_owner is not None:
-            self._slot[self._record_cells(self._slot_owner)] = np.arange(self._slot_owner.n, dtype=np.int32)
 
     def _within_extent(self, pts: np.ndarray, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Keep the map within ``max_extent_m`` of the trajectory: returns
@@ -428,36 +482,17 @@ class OccupancyGrid:
                 free[far] *= (limit / reach[far])[:, None]
         return pts, free
 
-    def _record_cells(self, rec: _Record) -> np.ndarray:
-        """Linear array indices of a record's cells (on its reference lattice)."""
-        return (rec.iy.astype(np.int64) - self._offset[0]) * self._logodds.shape[1] + (rec.ix - self._offset[1])
-
     def _bind(self, rec: _Record) -> None:
-        """Make ``rec`` the record that new scans merge into.
-
-        ``_slot`` maps a cell to its entry in that record, so a scan merges in
-        O(cells it touched) with no sorting. Switching records costs
-        O(record) once, which only happens when a new submap starts."""
-        if self._slot_owner is rec:
-            return
-        if self._slot_owner is not None:
-            self._slot[self._record_cells(self._slot_owner)] = -1
-            self._slot_owner = None
-        if rec.n:
-            self._ensure(int(rec.iy.min()), int(rec.iy.max()), int(rec.ix.min()), int(rec.ix.max()))
-            self._slot[self._record_cells(rec)] = np.arange(rec.n, dtype=np.int32)
-        self._slot_owner = rec
+        """Make ``rec`` the record that new scans merge into: a scan then merges
+        in O(cells it touched), with no sorting, through the cell -> entry
+        window (:class:`_SlotWindow`), rebuilt only when a new record starts."""
+        if self._slots.owner is not rec:
+            self._slots.bind(rec)
 
     def _distinct(self, cells: np.ndarray) -> np.ndarray:
-        """The distinct values of ``cells`` (linear indices), in O(n) without sorting.
-
-        Every entry writes its position into a grid-sized scratch array; for
-        a repeated cell only one write survives (whichever one), and exactly
-        that entry reads its own position back.
-        """
-        pos = np.arange(len(cells), dtype=np.int32)
-        self._scratch[cells] = pos
-        return cells[self._scratch[cells] == pos]
+        """The distinct values of ``cells`` (linear indices), in O(n) without
+        sorting (a mark bit in the flags, :func:`kernels.distinct_cells`)."""
+        return kernels.distinct_cells(cells, self._flags.reshape(-1), _MARK)
 
     # ---------------------------------------------------------------- labels
     def label_readings(self, endpoints) -> np.ndarray:
@@ -491,7 +526,7 @@ class OccupancyGrid:
     def probability(self) -> np.ndarray:
         """(H, W) float64 occupancy probability ``1 - 1/(1 + e^l)``; NaN where unknown
         (an observed cell can sit at exactly 0.5, so 0.5 would be ambiguous)."""
-        p = 1.0 - 1.0 / (1.0 + np.exp(self._logodds))
+        p = 1.0 - 1.0 / (1.0 + np.exp(self._logodds / _LOGODDS_PER_UNIT))
         p[~self.observed()] = np.nan
         return p
 
@@ -610,18 +645,20 @@ class OccupancyGrid:
         occupied = self._distinct((hit[:, 1] - oy) * w + (hit[:, 0] - ox))
         crossed = self._distinct((rows - oy) * w + (cols - ox))
         # The hit wins over the crossing: drop crossed cells that are also hit.
-        self._scratch[crossed] = 1
-        self._scratch[occupied] = 0
-        crossed = crossed[self._scratch[crossed] == 1]
+        fl = self._flags.reshape(-1)
+        fl[occupied] |= _HIT
+        crossed = crossed[(fl[crossed] & _HIT) == 0]
+        fl[occupied] &= ~_HIT
         touched = np.concatenate((crossed, occupied))
-        increment = np.concatenate((np.full(len(crossed), self._l_free), np.full(len(occupied), self._l_occ)))
+        increment = np.concatenate(
+            (np.full(len(crossed), self._q_free, dtype=np.int32), np.full(len(occupied), self._q_occ, dtype=np.int32))
+        )
 
         lo = self._logodds.reshape(-1)
-        fl = self._flags.reshape(-1)
-        before = lo[touched]
-        after = np.clip(before + increment, self._l_min, self._l_max)
+        before = lo[touched].astype(np.int32)
+        after = np.clip(before + increment, self._q_min, self._q_max)
         lo[touched] = after
-        below = after < self._l_unoccupied
+        below = after < self._q_unoccupied
         if self.cfg.neighbour_rule:
             qualifies = np.zeros(len(touched), dtype=bool)
             qualifies[below] = self._rim_ok(touched[below], lo, fl, w)
@@ -644,12 +681,18 @@ class OccupancyGrid:
 
         # Merge into the record: touched cells are distinct, so plain
         # fancy-indexed updates are exact.
-        entry = self._slot[touched]
+        r, c = np.divmod(touched, w)
+        r += oy
+        c += ox
+        self._slots.cover(
+            math.floor(vs.min()) - _MARGIN_CELLS, math.floor(vs.max()) + _MARGIN_CELLS,
+            math.floor(us.min()) - _MARGIN_CELLS, math.floor(us.max()) + _MARGIN_CELLS,
+        )  # fmt: skip
+        entry = self._slots.lookup(r, c)
         fresh = entry < 0
         if fresh.any():
-            r, c = np.divmod(touched[fresh], w)
-            entry[fresh] = rec.add_cells(r + oy, c + ox)
-            self._slot[touched[fresh]] = entry[fresh]
+            entry[fresh] = rec.add_cells(r[fresh], c[fresh])
+            self._slots.assign(r[fresh], c[fresh], entry[fresh])
         rec.accumulate(entry, after - before, recorded)
 
     def _rim_ok(self, cand: np.ndarray, lo: np.ndarray, fl: np.ndarray, w: int) -> np.ndarray:
@@ -665,11 +708,11 @@ class OccupancyGrid:
                     continue
                 n = cand + dy * w + dx
                 if rule == "simultaneous":
-                    ok &= lo[n] < self._l_unoccupied
+                    ok &= lo[n] < self._q_unoccupied
                 elif rule == "ever_free":
-                    ok &= (lo[n] < self._l_unoccupied) | ((fl[n] & _WAS_FREE) != 0)
+                    ok &= (lo[n] < self._q_unoccupied) | ((fl[n] & _WAS_FREE) != 0)
                 else:  # permanent_only: observed and never unoccupied blocks; unknown does not
-                    ok &= ~(((fl[n] & _OBSERVED) != 0) & ((fl[n] & _WAS_FREE) == 0) & (lo[n] >= self._l_unoccupied))
+                    ok &= ~(((fl[n] & _OBSERVED) != 0) & ((fl[n] & _WAS_FREE) == 0) & (lo[n] >= self._q_unoccupied))
         return ok
 
     # ------------------------------------------------------- follow the graph
@@ -708,7 +751,7 @@ class OccupancyGrid:
             int(boxes[:, 2].min()) - _MARGIN_CELLS,
             int(boxes[:, 3].max()) + _MARGIN_CELLS,
         )
-        self._logodds[:] = 0.0
+        self._logodds[:] = 0
         self._flags[:] = 0
         for box, rec in placements:
             self._replay(self._logodds, self._flags, self._offset, box, rec)
@@ -732,7 +775,7 @@ class OccupancyGrid:
         t = (math.cos(inv.theta), math.sin(inv.theta), inv.x / self.resolution, inv.y / self.resolution)
         kernels.replay_record(
             logodds, flags, raster, rec.delta, rec.flags, tuple(int(b) for b in box), (int(offset[0]), int(offset[1])),
-            (sy0, sx0), t, float(self._l_min), float(self._l_max),
+            (sy0, sx0), t, self._q_min, self._q_max,
         )  # fmt: skip
 
     # ------------------------------------------- follow the graph, a bit at a time
@@ -766,7 +809,7 @@ class OccupancyGrid:
         # Every record but the one scans still merge into is final; replaying
         # them in order first, and the changing ones at the swap, gives the
         # same grid as update_anchors would at the swap.
-        final = sorted((r for lst in self._records.values() for r in lst if r.n and r is not self._slot_owner), key=lambda r: r.seq)
+        final = sorted((r for lst in self._records.values() for r in lst if r.n and r is not self._slots.owner), key=lambda r: r.seq)
         job = _Recomposition(final)
         boxes = [self._placement(r)[0] for r in final]
         h, w = self._logodds.shape
@@ -807,11 +850,6 @@ class OccupancyGrid:
             oy, ox = self._offset  # the grid never shrinks
             job.canvas_cover((oy + _MARGIN_CELLS, oy + h - 1 - _MARGIN_CELLS, ox + _MARGIN_CELLS, ox + w - 1 - _MARGIN_CELLS))
         self._logodds, self._flags, self._offset = job.logodds, job.flags, job.offset
-        h, w = self._logodds.shape
-        self._scratch = np.zeros(h * w, dtype=np.int32)
-        self._slot = np.full(h * w, -1, dtype=np.int32)
-        if self._slot_owner is not None and self._slot_owner.n:
-            self._slot[self._record_cells(self._slot_owner)] = np.arange(self._slot_owner.n, dtype=np.int32)
         f = self._flags
         self._counts[:] = [np.count_nonzero(f & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)]
         self._job = self._new_job() if job.again else None

@@ -135,6 +135,26 @@ def replay_record(
                 flags[gy, gx] |= rec_flags[e]
 
 
+@njit(cache=True, nogil=True)
+def distinct_cells(cells: np.ndarray, flags: np.ndarray, mark: np.uint8) -> np.ndarray:
+    """The distinct values of ``cells`` (flat indices into ``flags``), in the
+    order of their first occurrence, in O(len(cells)): a cell is kept when
+    its ``mark`` bit is not yet set, and the marks are cleared again before
+    returning, so ``flags`` is unchanged. The mark lives in the grid's own
+    flags, so deduplicating needs no grid-sized scratch array."""
+    out = np.empty(len(cells), dtype=np.int64)
+    n = 0
+    for c in cells:
+        if flags[c] & mark == 0:
+            flags[c] |= mark
+            out[n] = c
+            n += 1
+    clear = ~mark
+    for k in range(n):
+        flags[out[k]] &= clear
+    return out[:n]
+
+
 def warm_up() -> None:
     """Load (or compile) every kernel for the argument types SLAM passes, so
     the first scan does not pay for it (numba types a read-only array apart
@@ -146,8 +166,9 @@ def warm_up() -> None:
     score_fast(table, idx, nodes, nodes, nodes, 4)
     score_clipped(table, idx, idx, nodes, nodes, nodes, 4, 4)
     stamp_max(np.zeros(17, dtype=np.uint8), np.full((1, 2), 2.0, dtype=np.float32), 1, 4, -0.5, 3.0, 255.0)
+    distinct_cells(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.uint8), np.uint8(128))
     raster = np.full((2, 2), -1, dtype=np.int64)
     replay_record(
-        np.zeros((2, 2)), np.zeros((2, 2), dtype=np.uint8), raster, np.zeros(1), np.zeros(1, dtype=np.uint8),
-        (0, 0, 0, 0), (0, 0), (0, 0), (1.0, 0.0, 0.0, 0.0), -1.0, 1.0,
+        np.zeros((2, 2), dtype=np.int16), np.zeros((2, 2), dtype=np.uint8), raster, np.zeros(1, dtype=np.int16),
+        np.zeros(1, dtype=np.uint8), (0, 0, 0, 0), (0, 0), (0, 0), (1.0, 0.0, 0.0, 0.0), -1000, 1000,
     )  # fmt: skip

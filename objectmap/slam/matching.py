@@ -332,7 +332,9 @@ def _block_max(flat: np.ndarray, shape: tuple[int, int], count: int, stride: int
     """``out(c) = max over i, j < count of t(c + stride·(i, j))`` for a flat
     raster ``t`` of ``shape`` (plus its trailing zero cell); cells beyond the
     raster count as zero. With ``stride = 1`` this is the max over the
-    ``count × count`` block starting at ``c``. Separable: rows, then columns."""
+    ``count × count`` block starting at ``c``. Separable: rows, then columns,
+    the columns straight into the result (a level of an outdoor local map is
+    tens of millions of cells: no copy more than needed)."""
     sy, sx = shape
     t = flat[:-1].reshape(sy, sx)
     rows = t.copy()
@@ -340,12 +342,14 @@ def _block_max(flat: np.ndarray, shape: tuple[int, int], count: int, stride: int
         k = i * stride
         if k < sx:
             np.maximum(rows[:, :-k], t[:, k:], out=rows[:, :-k])
-    out = rows.copy()
+    res = np.empty(sy * sx + 1, dtype=flat.dtype)
+    res[-1] = 0
+    out = res[:-1].reshape(sy, sx)
+    out[:] = rows
     for i in range(1, count):
         k = i * stride
         if k < sy:
             np.maximum(out[:-k, :], rows[k:, :], out=out[:-k, :])
-    res = np.append(out.ravel(), np.uint8(0))
     res.flags.writeable = False
     return res
 
