@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import resource
 import sys
 import time
 from pathlib import Path
@@ -77,6 +78,7 @@ def one(args):
         "p99_ms": 1e3 * float(np.percentile(lat, 99)),
         "max_ms": 1e3 * float(lat.max()),
         "wall_s": wall,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,  # this run's own process
         "times_ms_per_scan": {k: 1e3 * v / len(scans) for k, v in pipe.slam.times.as_dict().items()},
         "slowest_scans": [{"scan": i, "ms": round(1e3 * t, 1), "stages_ms": p} for t, i, p in slowest],
         "counts": dict(c.__dict__),
@@ -118,13 +120,14 @@ def run_all(logs, seeds, strength="strong", overrides=(), limit=None, jobs=2) ->
     """One row per (log, seed), sorted; each run in a process of its own."""
     tasks = [(str(p), s, strength, tuple(overrides), limit) for p in logs for s in seeds]
     rows = []
-    with mp.get_context("spawn").Pool(jobs) as pool:
+    # maxtasksperchild=1: a fresh process per run, so its peak RSS is its own.
+    with mp.get_context("spawn").Pool(jobs, maxtasksperchild=1) as pool:
         for r in pool.imap_unordered(one, tasks):
             rows.append(r)
             print(
                 f"{r['log']:>18} seed {r['seed']}: odom {r['odom_ate_m']:.3f} m -> {r['ate_m']:.3f} m "
                 f"(max {r['ate_max_m']:.2f}) failed {r['failed']} degen {r['degenerate']} closures {r['closures']} "
-                f"p99 {r['p99_ms']:.0f} ms max {r['max_ms']:.0f} ms wall {r['wall_s']:.0f} s; "
+                f"p99 {r['p99_ms']:.0f} ms max {r['max_ms']:.0f} ms wall {r['wall_s']:.0f} s rss {r['peak_rss_mb']:.0f} MB; "
                 f"slowest {r['slowest_scans'][0] if r['slowest_scans'] else '-'}",
                 flush=True,
             )
@@ -155,15 +158,15 @@ def markdown(rows: list[dict], strength: str, seeds, limit=None, overrides=()) -
         )
     out += [
         "",
-        "| log | p50 (ms) | p99 (ms), worst seed | max (ms), worst seed | slowest scan's stages (ms) |",
-        "| --- | ---: | ---: | ---: | --- |",
+        "| log | p50 (ms) | p99 (ms), worst seed | max (ms), worst seed | peak RSS (MB), worst seed | slowest scan's stages (ms) |",
+        "| --- | ---: | ---: | ---: | ---: | --- |",
     ]
     for log, rs in by.items():
         worst = max(rs, key=lambda r: r["max_ms"])
         slow = worst["slowest_scans"][0]["stages_ms"] if worst["slowest_scans"] else {}
         out.append(
             f"| {log} | {np.median([r['p50_ms'] for r in rs]):.0f} | {max(r['p99_ms'] for r in rs):.0f} "
-            f"| {worst['max_ms']:.0f} | {', '.join(f'{k} {v:.0f}' for k, v in slow.items())} |"
+            f"| {worst['max_ms']:.0f} | {max(r.get('peak_rss_mb', float('nan')) for r in rs):.0f} | {', '.join(f'{k} {v:.0f}' for k, v in slow.items())} |"
         )
     return "\n".join(out) + "\n"
 

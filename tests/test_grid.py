@@ -4,6 +4,7 @@ growth, and following moved submap anchors without re-casting."""
 from __future__ import annotations
 
 import itertools
+import copy
 import math
 
 import numpy as np
@@ -578,6 +579,11 @@ def _same_grid(a: OccupancyGrid, b: OccupancyGrid) -> None:
     np.testing.assert_array_equal(pa, pb)
     sa, sb = a.stats(), b.stats()
     assert (sa.cells_observed, sa.cells_transient, sa.cells_rim) == (sb.cells_observed, sb.cells_transient, sb.cells_rim)
+    for g, st in ((a, sa), (b, sb)):  # the counts kept along the way are the grid's own
+        labels = g.cell_labels()
+        assert st.cells_observed == int(g.observed().sum())
+        assert st.cells_transient == int((labels == CellLabel.TRANSIENT).sum())
+        assert st.cells_rim == int((labels == CellLabel.RIM).sum())
 
 
 def test_a_deferred_recomposition_ends_in_the_grid_update_anchors_gives():
@@ -596,20 +602,29 @@ def test_a_deferred_recomposition_ends_in_the_grid_update_anchors_gives():
 
 
 def test_scans_inserted_while_recomposing_are_in_the_swapped_grid():
-    at_once, deferred = build(WRONG, TRUE), build(WRONG, TRUE)
+    """Scans keep arriving while a re-composition is under way: the swapped
+    grid is what re-composing all records at once at the swap gives, and
+    holds those scans. (Their labels were raised against the grid readers
+    saw then, so it need not equal a grid that was corrected before them.)"""
+    deferred = build(WRONG, TRUE)
     extra = [Pose(0.05 * k, -0.02 * k, -0.03 * k) for k in range(3)]
-    at_once.update_anchors(TRUE)
     deferred.request_recompose(TRUE)
-    deferred.advance(max_cells=1)  # one record replayed, the rest pending
-    for g in (at_once, deferred):
-        for rel in extra:
-            pts, free = simulate(TRUE[1].compose(rel), ROOM, fov=2 * math.pi)
-            g.insert(1, TRUE[1], rel, pts, free)
+    deferred.advance(max_cells=1)  # one band of rows of one record replayed
+    assert deferred.recomposing
+    for rel in extra:
+        pts, free = simulate(TRUE[1].compose(rel), ROOM, fov=2 * math.pi)
+        deferred.insert(1, TRUE[1], rel, pts, free)
+    reference = copy.deepcopy(deferred)
+    assert reference.update_anchors(TRUE) is True and not reference.recomposing  # the same records, at once
+    calls = 0
     while deferred.recomposing:
         deferred.advance(max_cells=1)
-    # update_anchors at the end replays everything once more: the same grid
-    at_once.update_anchors(TRUE)
-    _same_grid(deferred, at_once)
+        calls += 1
+    assert calls > 10  # a record is replayed a band at a time, within the budget
+    _same_grid(deferred, reference)
+    last = TRUE[1].compose(extra[-1])
+    rows, cols = deferred.world_to_cell(last.transform(simulate(last, ROOM, fov=2 * math.pi)[0]))
+    assert deferred.observed()[rows, cols].all()
     # and a final update_anchors (the end of a log) finishes a pending one at once
     g = build(WRONG, TRUE)
     g.request_recompose(TRUE)

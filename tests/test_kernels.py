@@ -69,7 +69,8 @@ def test_replay_matches_numpy_resampling():
     lo_a = rng.normal(0.0, 1.0, size=(50, 60))
     fl_a = rng.integers(0, 8, size=(50, 60)).astype(np.uint8)
     lo_b, fl_b = lo_a.copy(), fl_a.copy()
-    kernels.replay_record(lo_a, fl_a, raster, delta, rec_flags, box, offset, origin, inv, -2.0, 2.0)
+    before = fl_a.copy()
+    raised = kernels.replay_record(lo_a, fl_a, raster, delta, rec_flags, box, offset, origin, inv, -2.0, 2.0)
 
     y0, y1, x0, x1 = box
     c, s, tx, ty = inv
@@ -83,9 +84,12 @@ def test_replay_matches_numpy_resampling():
     lo, fl = lo_b[sl], fl_b[sl]
     lo[hit] = np.clip(lo[hit] + delta[entry[hit]], -2.0, 2.0)
     fl[hit] |= rec_flags[entry[hit]]
+    fl[hit & ((fl & 4) != 0)] |= 2  # TRANSIENT implies WAS_FREE
     np.testing.assert_array_equal(lo_a, lo_b)
     np.testing.assert_array_equal(fl_a, fl_b)
     assert hit.any() and not hit.all()
+    gained = fl_b & ~before
+    assert raised.tolist() == [int(np.count_nonzero(gained & bit)) for bit in (1, 2, 4)]
 
 
 def test_distinct_cells_matches_unique_and_leaves_the_flags_as_they_were():

@@ -301,6 +301,13 @@ class _Recomposition:
         self.records = records
         self.next = 0
         self.again = False
+        # The record under way, replayed a band of rows at a time: its
+        # placement box (fixed when it was started), the next row, and its
+        # prepared raster.
+        self.box: tuple[int, int, int, int] | None = None
+        self.row = 0
+        self.prepared = None
+        self.raised = np.zeros(3, dtype=np.int64)  # cells that gained OBSERVED, WAS_FREE, TRANSIENT so far
         self.offset = (0, 0)
         self.logodds = np.zeros((0, 0), dtype=_LOGODDS)
         self.flags = np.zeros((0, 0), dtype=np.uint8)
@@ -312,10 +319,19 @@ class _Recomposition:
         if h and y0 >= oy and y1 < oy + h and x0 >= ox and x1 < ox + w:
             return
         # Sized once for every record at the start (OccupancyGrid._new_job); it
-        # grows here only for what was inserted meanwhile, and exactly, so the
-        # swapped-in grid is no larger than the grid it replaces needs.
-        ny0, nx0 = (y0, x0) if not h else (min(y0, oy), min(x0, ox))
-        ny1, nx1 = (y1, x1) if not h else (max(y1, oy + h - 1), max(x1, ox + w - 1))
+        # grows here only for what was inserted meanwhile, and then like the
+        # grid itself (a quarter more on the side that overflowed): growing
+        # copies the whole canvas, and outdoors a long job grows it often.
+        if not h:
+            ny0, nx0, ny1, nx1 = y0, x0, y1, x1
+        else:
+            def slack(size: int) -> int:
+                return max(_GROW_MIN_CELLS, size // 4)
+
+            ny0 = oy if y0 >= oy else y0 - slack(h)
+            nx0 = ox if x0 >= ox else x0 - slack(w)
+            ny1 = oy + h - 1 if y1 < oy + h else y1 + slack(h)
+            nx1 = ox + w - 1 if x1 < ox + w else x1 + slack(w)
         logodds = np.zeros((ny1 - ny0 + 1, nx1 - nx0 + 1), dtype=_LOGODDS)
         flags = np.zeros(logodds.shape, dtype=np.uint8)
         if h:
@@ -753,30 +769,39 @@ class OccupancyGrid:
         )
         self._logodds[:] = 0
         self._flags[:] = 0
+        raised = np.zeros(3, dtype=np.int64)
         for box, rec in placements:
-            self._replay(self._logodds, self._flags, self._offset, box, rec)
+            raised += self._replay(self._logodds, self._flags, self._offset, box, rec)
         self._job = None  # whatever was pending is superseded
-        f = self._flags
-        self._counts[:] = [np.count_nonzero(f & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)]
+        self._counts[:] = raised
 
-    def _replay(self, logodds: np.ndarray, flags: np.ndarray, offset, box, rec: _Record) -> None:
+    def _replay(self, logodds: np.ndarray, flags: np.ndarray, offset, box, rec: _Record, prepared=None) -> np.ndarray:
         """One record's contribution at its placement: l ← clamp(l + Δ), flags |= its flags.
 
         Nearest-neighbour resampling of the record as an image: the nearest
         record cell to a point is the one containing it, so each destination
         cell reads the entry at floor(T⁻¹ p) from a dense raster of entry
         indices (a compiled loop: the numpy version built five box-sized
-        temporaries per record)."""
+        temporaries per record). ``box`` may be any part of the record's
+        placement box: cells are independent, so a record can be replayed a
+        band of rows at a time (:meth:`advance`). Returns how many cells
+        gained OBSERVED, WAS_FREE and TRANSIENT (counts without a pass over
+        the grid)."""
+        raster, origin, t = prepared if prepared is not None else self._prepare_replay(rec)
+        return kernels.replay_record(
+            logodds, flags, raster, rec.delta, rec.flags, tuple(int(b) for b in box), (int(offset[0]), int(offset[1])),
+            origin, t, self._q_min, self._q_max,
+        )  # fmt: skip
+
+    def _prepare_replay(self, rec: _Record):
+        """The raster of entry indices (a one-cell border of -1), its origin and T⁻¹ for :meth:`_replay`."""
         iy, ix = rec.iy, rec.ix
-        sy0, sx0 = int(iy.min()) - 1, int(ix.min()) - 1  # a one-cell border of -1
+        sy0, sx0 = int(iy.min()) - 1, int(ix.min()) - 1
         raster = np.full((int(iy.max()) - sy0 + 2, int(ix.max()) - sx0 + 2), -1, dtype=np.int64)
         raster[iy - sy0, ix - sx0] = np.arange(rec.n)
         inv = rec.ref.compose(rec.placed.inverse())  # T⁻¹
         t = (math.cos(inv.theta), math.sin(inv.theta), inv.x / self.resolution, inv.y / self.resolution)
-        kernels.replay_record(
-            logodds, flags, raster, rec.delta, rec.flags, tuple(int(b) for b in box), (int(offset[0]), int(offset[1])),
-            (sy0, sx0), t, self._q_min, self._q_max,
-        )  # fmt: skip
+        return raster, (sy0, sx0), t
 
     # ------------------------------------------- follow the graph, a bit at a time
     def request_recompose(self, anchors: dict[int, Pose]) -> bool:
@@ -832,26 +857,45 @@ class OccupancyGrid:
         spent = 0
         while job.next < len(job.records) and (spent == 0 or spent < max_cells):
             rec = job.records[job.next]
-            box, _ = self._placement(rec)
-            job.canvas_cover(box)
-            self._replay(job.logodds, job.flags, job.offset, box, rec)
-            spent += (box[1] - box[0] + 1) * (box[3] - box[2] + 1)
-            job.next += 1
+            if job.box is None:
+                job.box, _ = self._placement(rec)
+                job.row = job.box[0]
+                job.prepared = self._prepare_replay(rec)
+                job.canvas_cover(job.box)
+            y0, y1, x0, x1 = job.box
+            width = x1 - x0 + 1
+            # A record's box can be tens of millions of cells outdoors: a band
+            # of rows at a time keeps each call within the budget.
+            rows = max(1, (max_cells - spent) // width)
+            last = min(y1, job.row + rows - 1)
+            job.raised += self._replay(job.logodds, job.flags, job.offset, (job.row, last, x0, x1), rec, job.prepared)
+            spent += (last - job.row + 1) * width
+            job.row = last + 1
+            if job.row > y1:
+                job.next += 1
+                job.box, job.prepared = None, None
         if job.next < len(job.records):
             return False
         done = {id(r) for r in job.records}
         rest = sorted((r for lst in self._records.values() for r in lst if r.n and id(r) not in done), key=lambda r: r.seq)
-        for rec in rest:
+        final = [r for r in rest if r is not self._slots.owner]
+        if final:
+            # Records finished while this job ran (a long job outdoors sees
+            # several submaps end): replayed in bands like the others, not
+            # all at the swap. They are newer than every record in the job,
+            # so appending them keeps the replay in the order of creation.
+            job.records.extend(final)
+            return False
+        for rec in rest:  # the record scans still merge into: it is final only at the swap
             box, _ = self._placement(rec)
             job.canvas_cover(box)
-            self._replay(job.logodds, job.flags, job.offset, box, rec)
+            job.raised += self._replay(job.logodds, job.flags, job.offset, box, rec)
         h, w = self._logodds.shape
         if h:
             oy, ox = self._offset  # the grid never shrinks
             job.canvas_cover((oy + _MARGIN_CELLS, oy + h - 1 - _MARGIN_CELLS, ox + _MARGIN_CELLS, ox + w - 1 - _MARGIN_CELLS))
         self._logodds, self._flags, self._offset = job.logodds, job.flags, job.offset
-        f = self._flags
-        self._counts[:] = [np.count_nonzero(f & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)]
+        self._counts[:] = job.raised  # the shadow started empty: every flag it holds was raised by a replay
         self._job = self._new_job() if job.again else None
         return True
 

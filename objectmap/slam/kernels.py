@@ -108,19 +108,22 @@ def replay_record(
     offset: tuple,
     raster_origin: tuple,
     inverse: tuple,
-    l_min: float,
-    l_max: float,
-) -> None:
+    l_min: int,
+    l_max: int,
+) -> np.ndarray:
     """One grid record's contribution at its placement, cell by cell of the
     destination ``box`` (iy0, iy1, ix0, ix1; absolute lattice): the record
     entry nearest to T⁻¹(cell centre) is read from ``raster`` (entry index
     per record cell, -1 where none), and ``l ← clamp(l + Δ)``, ``flags |= f``.
-    ``inverse`` is T⁻¹ as (cos, sin, x, y) with x, y in cells."""
+    ``inverse`` is T⁻¹ as (cos, sin, x, y) with x, y in cells. Returns how
+    many cells gained each of the flag bits 1, 2 and 4 (so a re-composed
+    grid's counts need no pass over the whole grid)."""  # bits: OBSERVED, WAS_FREE, TRANSIENT (grid.py)
     y0, y1, x0, x1 = box
     oy, ox = offset
     sy0, sx0 = raster_origin
     c, s, tx, ty = inverse
     rh, rw = raster.shape
+    raised = np.zeros(3, dtype=np.int64)
     for yy in range(y0, y1 + 1):
         yd = yy + 0.5
         for xx in range(x0, x1 + 1):
@@ -132,7 +135,19 @@ def replay_record(
                 gy, gx = yy - oy, xx - ox
                 v = logodds[gy, gx] + delta[e]
                 logodds[gy, gx] = min(max(v, l_min), l_max)
-                flags[gy, gx] |= rec_flags[e]
+                old = np.int64(flags[gy, gx])
+                new = old | np.int64(rec_flags[e])
+                if new & 4:
+                    # TRANSIENT implies WAS_FREE: a record moved by a closure can
+                    # bring one without the other (they came from different scans).
+                    new = new | 2
+                if new != old:
+                    gained = new & ~old
+                    for b in range(3):
+                        if gained & (1 << b):
+                            raised[b] += 1
+                    flags[gy, gx] = new
+    return raised
 
 
 @njit(cache=True, nogil=True)
