@@ -441,7 +441,7 @@ class LimitsConfig(_Section):
 
 
 # Bytes per grid cell: log-odds (8), flags (1), scratch and slot indices (4 + 4).
-_GRID_CELL_BYTES = 17
+_GRID_CELL_BYTES = 3  # int16 log-odds + uint8 flags (objectmap/slam/grid.py)
 # Bytes per (angle, point) of the correlative search's rotated scan: x and y as float64.
 _ROTATION_BYTES = 16
 # Points a scan may bring to the matcher after voxel thinning (a 1081-beam laser, generously).

@@ -632,3 +632,29 @@ def test_scans_inserted_while_recomposing_are_in_the_swapped_grid():
     reference = build(WRONG, TRUE)
     reference.update_anchors(TRUE)
     _same_grid(g, reference)
+
+
+def test_a_record_that_cannot_reach_a_scan_starts_a_new_one_and_replay_stays_exact():
+    """Record cells are offsets from a base in a small integer type; a scan
+    beyond their reach starts a new record of the same submap. Forced here
+    with int8 offsets (±12.7 m at 0.1 m) along a 30 m corridor."""
+    corridor = [(-1.0, -1.5, 31.0, -1.5), (-1.0, 1.5, 31.0, 1.5), (-1.0, -1.5, -1.0, 1.5), (31.0, -1.5, 31.0, 1.5)]
+    anchor = Pose(0.0, 0.0, 0.0)
+    small, wide = make(), make()
+    small._coord_dtype = np.int8
+    for k in range(0, 30, 2):
+        rel = Pose(float(k), 0.0, 0.0)
+        pts, free = simulate(rel, corridor, max_range=4.0)
+        for g in (small, wide):
+            g.insert(0, anchor, rel, pts, free)
+    assert small.stats().records > wide.stats().records == 1
+    np.testing.assert_array_equal(small.cell_labels(), wide.cell_labels())
+    np.testing.assert_array_equal(small.probability(), wide.probability())
+    live_p, live_lab, centres = small.probability(), small.cell_labels(), cell_centres(small)
+    moved = Pose(0.3, -0.2, 0.02)
+    assert small.update_anchors({0: moved}) is True and wide.update_anchors({0: moved}) is True
+    _same_grid(small, wide)  # the same grid however the records are split
+    assert small.update_anchors({0: anchor}) is True
+    r, c = small.world_to_cell(centres)  # the grid may have grown while the submap was away
+    np.testing.assert_array_equal(small.probability()[r, c], live_p.ravel())
+    np.testing.assert_array_equal(small.cell_labels()[r, c], live_lab.ravel())

@@ -276,7 +276,7 @@ def test_unphysical_values_are_refused_naming_the_set(override):
 
 def test_derived_sizes_are_checked_against_the_memory_budget():
     with pytest.raises(ConfigError) as err:
-        load_config(overrides=["grid.resolution_m=0.005"])
+        load_config(overrides=["grid.resolution_m=0.005", "grid.max_extent_m=300"])
     assert "grid.max_extent_m" in str(err.value) and "limits.memory_budget_mb" in str(err.value)
     assert "--set grid.resolution_m=0.005" in str(err.value)
     load_config(overrides=["grid.resolution_m=0.005", "grid.max_extent_m=30"])  # fits

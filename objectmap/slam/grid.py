@@ -14,6 +14,8 @@ is the paper's "changes in occupancy are quickly washed out". A cell with
 stored in thousandths as int16, so every update is an exact integer sum (and
 replaying records, below, gives back the live grid bit for bit), and a cell
 costs 3 bytes with its flags: an outdoor campus log maps tens of millions.
+A record entry (below) costs 7 bytes: int16 offsets of its cell from the
+record's base, its int16 change and its flags.
 
 Within one scan a cell gets at most one free and one occupied update, however
 many beams cross it (beams fan out from one point, so cells near the sensor
@@ -242,25 +244,39 @@ class _Record:
     into the record through a cell -> entry index (see OccupancyGrid._bind).
     """
 
-    __slots__ = ("_delta", "_flags", "_ix", "_iy", "n", "placed", "ref", "seq")
+    __slots__ = ("_delta", "_dx", "_dy", "_flags", "base", "n", "placed", "ref", "seq")
 
-    def __init__(self, seq: int, ref: Pose) -> None:
+    def __init__(self, seq: int, ref: Pose, coord_dtype=np.int16) -> None:
         self.seq = seq
         self.ref = ref
         self.placed = ref
         self.n = 0
-        self._iy = np.empty(0, dtype=np.int32)
-        self._ix = np.empty(0, dtype=np.int32)
+        # Cells are kept relative to ``base`` (the centre of the first scan's
+        # cells), in int16 where a record cannot span more (4 bytes an entry
+        # instead of 8; outdoors records hold more entries than the grid has cells).
+        self.base: tuple[int, int] | None = None
+        self._dy = np.empty(0, dtype=coord_dtype)
+        self._dx = np.empty(0, dtype=coord_dtype)
         self._delta = np.empty(0, dtype=np.int16)  # thousandths of log-odds
         self._flags = np.empty(0, dtype=np.uint8)
 
+    def fits(self, y0: int, y1: int, x0: int, x1: int) -> bool:
+        """Can cells in [y0..y1] × [x0..x1] (absolute) be stored? (Sets the base if unset.)"""
+        info = np.iinfo(self._dy.dtype)
+        if self.base is None:
+            self.base = ((y0 + y1) // 2, (x0 + x1) // 2)
+        by, bx = self.base
+        return info.min <= y0 - by and y1 - by <= info.max and info.min <= x0 - bx and x1 - bx <= info.max
+
     @property
     def iy(self) -> np.ndarray:
-        return self._iy[: self.n]
+        by = self.base[0] if self.base is not None else 0
+        return self._dy[: self.n].astype(np.int32) + np.int32(by)
 
     @property
     def ix(self) -> np.ndarray:
-        return self._ix[: self.n]
+        bx = self.base[1] if self.base is not None else 0
+        return self._dx[: self.n].astype(np.int32) + np.int32(bx)
 
     @property
     def delta(self) -> np.ndarray:
@@ -273,15 +289,16 @@ class _Record:
     def add_cells(self, iy: np.ndarray, ix: np.ndarray) -> np.ndarray:
         """Append zeroed entries for new cells; returns their entry indices."""
         k = len(iy)
-        if self.n + k > len(self._iy):
-            cap = max(2 * len(self._iy), self.n + k, 1024)  # doubling: amortised O(1) per entry
-            for name in ("_iy", "_ix", "_delta", "_flags"):
+        if self.n + k > len(self._dy):
+            cap = max(2 * len(self._dy), self.n + k, 1024)  # doubling: amortised O(1) per entry
+            for name in ("_dy", "_dx", "_delta", "_flags"):
                 old = getattr(self, name)
                 new = np.zeros(cap, dtype=old.dtype)
                 new[: self.n] = old[: self.n]
                 setattr(self, name, new)
         idx = np.arange(self.n, self.n + k)
-        self._iy[idx], self._ix[idx] = iy, ix
+        by, bx = self.base  # fits() came first
+        self._dy[idx], self._dx[idx] = iy - by, ix - bx
         self._delta[idx], self._flags[idx] = 0, 0
         self.n += k
         return idx
@@ -425,6 +442,10 @@ class OccupancyGrid:
         self._offset = (0, 0)  # absolute lattice (iy, ix) of array cell [0, 0]
         # cell -> entry index of the record scans are merged into (-1: none)
         self._slots = _SlotWindow()
+        # Record offsets in int16 when one scan's cells (within max_extent_m of
+        # the sensor, both ways) span well under its range, else int32.
+        span = 2 * math.ceil(cfg.max_extent_m / self.resolution) + 2 * _MARGIN_CELLS + 2
+        self._coord_dtype = np.int16 if span < np.iinfo(np.int16).max else np.int32
         self._logodds = np.zeros((0, 0), dtype=_LOGODDS)
         self._flags = np.zeros((0, 0), dtype=np.uint8)
         self._records: dict[int, list[_Record]] = {}
@@ -619,15 +640,6 @@ class OccupancyGrid:
         pts, free = self._within_extent(pts, free)
         if len(pts) + len(free) == 0:
             return  # no beam, no evidence (not even for the sensor's own cell)
-        recs = self._records.setdefault(int(submap), [])
-        if not recs or _moved(recs[-1].ref, anchor, self.resolution):
-            # The anchor estimate moved since this record began: cells cast now
-            # sit on the lattice of the new anchor, so they start a new record.
-            recs.append(_Record(self._seq, anchor))
-            self._seq += 1
-        rec = recs[-1]
-        self._bind(rec)
-
         sensor = anchor.compose(sensor_in_anchor)
         pts_w = sensor.transform(pts) / self.resolution  # world, in cell units
         free_w = sensor.transform(free) / self.resolution
@@ -645,12 +657,24 @@ class OccupancyGrid:
         vs = np.append(ends[:, 1], sv)
         us = np.append(us, pts_w[:, 0])
         vs = np.append(vs, pts_w[:, 1])
-        self._ensure(
+        box = (
             math.floor(vs.min()) - _MARGIN_CELLS,
             math.floor(vs.max()) + _MARGIN_CELLS,
             math.floor(us.min()) - _MARGIN_CELLS,
             math.floor(us.max()) + _MARGIN_CELLS,
         )
+        self._ensure(*box)
+        recs = self._records.setdefault(int(submap), [])
+        if not recs or _moved(recs[-1].ref, anchor, self.resolution) or not recs[-1].fits(*box):
+            # The anchor estimate moved since this record began: cells cast now
+            # sit on the lattice of the new anchor, so they start a new record
+            # (as they do when the record's int16 offsets cannot reach them).
+            recs.append(_Record(self._seq, anchor, self._coord_dtype))
+            self._seq += 1
+            if not recs[-1].fits(*box):
+                raise AssertionError("a fresh grid record cannot hold one scan's cells (_coord_dtype is too small)")
+        rec = recs[-1]
+        self._bind(rec)
         oy, ox = self._offset
         w = self._logodds.shape[1]
         # Cells are found on the absolute lattice (floor(x / resolution), as in
@@ -700,10 +724,7 @@ class OccupancyGrid:
         r, c = np.divmod(touched, w)
         r += oy
         c += ox
-        self._slots.cover(
-            math.floor(vs.min()) - _MARGIN_CELLS, math.floor(vs.max()) + _MARGIN_CELLS,
-            math.floor(us.min()) - _MARGIN_CELLS, math.floor(us.max()) + _MARGIN_CELLS,
-        )  # fmt: skip
+        self._slots.cover(*box)
         entry = self._slots.lookup(r, c)
         fresh = entry < 0
         if fresh.any():
