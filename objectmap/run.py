@@ -281,6 +281,7 @@ def execute(
         summary.stage_seconds = {**io_seconds, **pipe.timings()}
         info["stage_seconds"] = {k: round(v, 4) for k, v in summary.stage_seconds.items()}
         info["realtime_factor"] = round(summary.realtime_factor, 2) if summary.seconds > 0 else None
+        info["memory"] = memory_report(pipe)
         if reader is not None:
             info["skipped_lines"] = reader.skipped
             info["warnings"] = list(reader.warnings)[:20]
@@ -302,6 +303,20 @@ def execute(
                 raise
             # e.g. a full disk: the error already on its way is the one to tell
     return summary
+
+
+def memory_report(pipe) -> dict:
+    """What the run held: the process's peak resident set (None where the OS
+    does not say) and the grid's size, the two that grow with a log."""
+    try:
+        import resource  # POSIX only
+
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        peak = round(rss / (1 << 20 if sys.platform == "darwin" else 1 << 10), 1)  # bytes on macOS, KiB on Linux
+    except (ImportError, OSError):
+        peak = None
+    st = pipe.slam.grid.stats()
+    return {"peak_rss_mb": peak, "grid_cells": int(st.shape[0] * st.shape[1]), "grid_record_entries": int(st.record_entries)}
 
 
 def _input_checksum(input_path: str, reader) -> str | None:

@@ -120,3 +120,13 @@ def test_demo_simulates_runs_scores_and_reports(tmp_path, capsys):
     assert "simulated 'lab'" in printed and "report: " in printed
     metrics = json.loads((out / "eval.json").read_text())["metrics"]
     assert metrics["slam.ate_rmse_m"] < 0.05  # a 6 s stretch of a well-featured room
+
+
+def test_run_json_reports_memory(tmp_path):
+    """A user reprocessing a long log wants to know what it held: peak RSS and the grid's size."""
+    log, _ = _head(tmp_path, 20)
+    out = tmp_path / "o"
+    assert main(["run", str(log), "--out", str(out), "--quiet", "--set", "slam.loop_closure.enabled=false"]) == 0
+    mem = json.loads((out / "run.json").read_text())["memory"]
+    assert mem["peak_rss_mb"] is None or mem["peak_rss_mb"] > 10
+    assert mem["grid_cells"] > 1000 and mem["grid_record_entries"] > 1000

@@ -64,7 +64,7 @@ from objectmap.io.atomic import write_json, write_text
 from objectmap.io.carmen import CarmenWriter
 from objectmap.io.sensors.base import Reading, SerialDriver
 from objectmap.pipeline import Pipeline, StepResult
-from objectmap.run import LabelsWriter, TracksWriter, versions, write_outputs
+from objectmap.run import LabelsWriter, TracksWriter, memory_report, versions, write_outputs
 from objectmap.types import Pose, Scan
 
 RECORDING = "recording.clf"
@@ -418,6 +418,7 @@ class LiveSession:
         data = (self._last_stamp - self._first_stamp) if self._first_stamp is not None else 0.0
         info["seconds"] = {"wall": None if wall is None else round(wall, 4), "data": round(data, 4)}
         info["stage_seconds"] = {k: round(v, 4) for k, v in pipe.timings().items()}
+        info["memory"] = memory_report(pipe)
         info["outputs"] = files + [RECORDING, "config.yaml", "run.json"]
         write_json(self.out / "run.json", info)
 
