@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import resource
 import sys
 import time
 from pathlib import Path
@@ -36,6 +35,7 @@ def one(args):
     from objectmap import load_config
     from objectmap.eval.trajectory import absolute_trajectory_error
     from objectmap.pipeline import Pipeline
+    from objectmap.run import peak_rss_mb
     from run import read_scans, with_synthetic_odometry
 
     raw, total = read_scans(Path(path), limit)
@@ -78,7 +78,7 @@ def one(args):
         "p99_ms": 1e3 * float(np.percentile(lat, 99)),
         "max_ms": 1e3 * float(lat.max()),
         "wall_s": wall,
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,  # this run's own process
+        "peak_rss_mb": peak_rss_mb(),  # this run's own process (maxtasksperchild=1)
         "times_ms_per_scan": {k: 1e3 * v / len(scans) for k, v in pipe.slam.times.as_dict().items()},
         "slowest_scans": [{"scan": i, "ms": round(1e3 * t, 1), "stages_ms": p} for t, i, p in slowest],
         "counts": dict(c.__dict__),

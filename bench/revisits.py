@@ -22,6 +22,8 @@ from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from objectmap.types import wrap_angle  # noqa: E402
+
 DATA = Path(__file__).resolve().parents[1].parent / "shared/data/carmen"
 
 
@@ -38,8 +40,7 @@ def revisits(poses: np.ndarray, gap: int) -> dict:
         if d.min() <= 2.0:
             near2 += 1
             i = old5[int(np.argmin(d))]
-            dth = (poses[j, 2] - poses[i, 2] + np.pi) % (2 * np.pi) - np.pi
-            opposite += abs(dth) > np.pi / 2
+            opposite += abs(wrap_angle(poses[j, 2] - poses[i, 2])) > np.pi / 2
     steps = np.hypot(*np.diff(xy, axis=0).T) if len(xy) > 1 else np.zeros(1)
     return {"scans": len(xy), "path_m": float(steps.sum()), "median_step_m": float(np.median(steps)),
             "within_2m": near2, "within_5m": near5, "opposite_within_2m": int(opposite)}

@@ -49,7 +49,6 @@ import importlib.metadata
 import math
 import os
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
@@ -72,6 +71,7 @@ from objectmap.eval import (
 )
 from objectmap.io import guess_format
 from objectmap.io.atomic import write_json, write_text
+from objectmap.run import peak_rss_mb
 from objectmap.types import Pose, Scan
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -288,10 +288,6 @@ class Outcome:
 
 
 # ============================================================ helpers
-def peak_rss_mb() -> float:
-    """Peak resident set size of this process so far (ru_maxrss is KiB on Linux)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
 
 def data_root() -> Path:
     """``$OBJECTMAP_DATA``, else ``../shared/data`` next to the repository."""

@@ -3,6 +3,8 @@
 * :func:`as_points` – validate an (n, 2) array of x, y in metres;
 * :func:`readonly` – a read-only array (what the frozen dataclasses hold);
 * :func:`interpolate_pose` – the pose between two timed poses;
+* :func:`covariance_in_frame` – a pose covariance turned from the pose's own
+  axes into those of the frame the pose is expressed in;
 * :func:`pca_normals` – surface normals of a laser outline and whether each
   neighbourhood is line-like;
 * :func:`icp_point_to_line` – 2D point-to-line ICP with its covariance.
@@ -86,6 +88,15 @@ def interpolate_pose(t0: float, p0: Pose, t1: float, p1: Pose, t: float) -> Pose
 
 
 # --------------------------------------------------------------- normals
+def covariance_in_frame(cov_local: np.ndarray, theta: float) -> np.ndarray:
+    """(3, 3) covariance of (x, y, θ) in a pose's own axes (GTSAM's tangent)
+    expressed in the axes of the frame the pose lives in, for a pose of
+    heading ``theta``: ``R Σ Rᵀ`` with ``R = diag(R(θ), 1)``."""
+    c, s = math.cos(theta), math.sin(theta)
+    r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return r @ cov_local @ r.T
+
+
 def pca_normals(points: np.ndarray, tree: cKDTree | None = None, k: int = 5, *, radius: float = math.inf,
                 max_eigen_ratio: float = MAX_EIGEN_RATIO, min_neighbours: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals of a laser outline by PCA of each point's k nearest

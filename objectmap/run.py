@@ -305,18 +305,25 @@ def execute(
     return summary
 
 
-def memory_report(pipe) -> dict:
-    """What the run held: the process's peak resident set (None where the OS
-    does not say) and the grid's size, the two that grow with a log."""
+def peak_rss_mb() -> float | None:
+    """Peak resident set size of this process so far, in MiB (None where the OS does not say)."""
     try:
         import resource  # POSIX only
+    except ImportError:
+        return None
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / (1 << 20 if sys.platform == "darwin" else 1 << 10)  # bytes on macOS, KiB on Linux
 
-        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-        peak = round(rss / (1 << 20 if sys.platform == "darwin" else 1 << 10), 1)  # bytes on macOS, KiB on Linux
-    except (ImportError, OSError):
-        peak = None
+
+def memory_report(pipe) -> dict:
+    """What the run held: the process's peak resident set and the grid's size, the two that grow with a log."""
+    peak = peak_rss_mb()
     st = pipe.slam.grid.stats()
-    return {"peak_rss_mb": peak, "grid_cells": int(st.shape[0] * st.shape[1]), "grid_record_entries": int(st.record_entries)}
+    return {
+        "peak_rss_mb": None if peak is None else round(peak, 1),
+        "grid_cells": int(st.shape[0] * st.shape[1]),
+        "grid_record_entries": int(st.record_entries),
+    }
 
 
 def _input_checksum(input_path: str, reader) -> str | None:

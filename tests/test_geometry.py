@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from objectmap.geometry import as_points, icp_point_to_line, interpolate_pose, pca_normals, readonly
+from objectmap.geometry import as_points, covariance_in_frame, icp_point_to_line, interpolate_pose, pca_normals, readonly
 from objectmap.types import Pose
 
 
@@ -73,3 +73,13 @@ def test_icp_point_to_line_recovers_a_small_motion_and_reports_a_sliding_directi
     assert res.covariance[0, 0] > 100 * res.covariance[1, 1]
     with pytest.raises(ValueError, match="epsilon_m must be > 0"):
         icp_point_to_line(wall, wall, 0.0)
+
+
+def test_covariance_in_frame_turns_the_pose_axes_into_the_frame_axes():
+    along = np.diag([0.04, 0.0001, 0.001])  # uncertain along the pose's own x
+    turned = covariance_in_frame(along, math.pi / 2)  # a pose facing +y: its x is the frame's y
+    np.testing.assert_allclose(turned, np.diag([0.0001, 0.04, 0.001]), atol=1e-12)
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(3, 3))
+    cov = a @ a.T
+    np.testing.assert_allclose(covariance_in_frame(covariance_in_frame(cov, 0.7), -0.7), cov, atol=1e-12)

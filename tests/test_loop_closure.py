@@ -487,7 +487,7 @@ def test_degenerate_closures_are_checked_only_along_the_axes_they_pin():
 
     def blind(i, j, offset):
         c = candidate(truth, i, j, offset)
-        return LoopCandidate(c.i, c.j, c.measured, c.covariance, c.score, c.initial, True, (1.0, 0.0))
+        return LoopCandidate(c.i, c.j, c.measured, c.covariance, c.score, c.initial, (1.0, 0.0))
 
     assert closer.consistent(blind(10, 50, Pose(0.0, 0.0, 0.0)), blind(12, 52, Pose(0.8, 0.0, 0.0)), g)
     assert not closer.consistent(blind(10, 50, Pose(0.0, 0.0, 0.0)), blind(12, 52, Pose(0.0, 0.6, 0.0)), g)
@@ -496,7 +496,7 @@ def test_degenerate_closures_are_checked_only_along_the_axes_they_pin():
     assert not closer.consistent(candidate(truth, 10, 50), candidate(truth, 12, 52, Pose(0.8, 0.0, 0.0)), g)
     # blind along two different axes: nothing would be left to check the position by
     c = candidate(truth, 12, 52)
-    across = LoopCandidate(c.i, c.j, c.measured, c.covariance, c.score, c.initial, True, (0.0, 1.0))
+    across = LoopCandidate(c.i, c.j, c.measured, c.covariance, c.score, c.initial, (0.0, 1.0))
     assert not closer.consistent(blind(10, 50, Pose()), across, g)
 
 

@@ -234,6 +234,38 @@ class MapMetadata:
     negate: int = 0
 
 
+def _grown(origin: tuple[int, int], shape: tuple[int, int], box: tuple[int, int, int, int], first_pad: int):
+    """Origin and shape of a dense window grown to hold ``box`` (iy0, iy1, ix0,
+    ix1; absolute, inclusive), or None if it already does. Empty, it is the box
+    plus ``first_pad`` cells around; else each side that overflows grows past
+    the box by a quarter of the window (at least _GROW_MIN_CELLS), so that
+    growing, which copies the window, is amortised over many scans."""
+    (oy, ox), (h, w) = origin, shape
+    y0, y1, x0, x1 = box
+    if h == 0:
+        return (y0 - first_pad, x0 - first_pad), (y1 - y0 + 1 + 2 * first_pad, x1 - x0 + 1 + 2 * first_pad)
+    if y0 >= oy and y1 < oy + h and x0 >= ox and x1 < ox + w:
+        return None
+    sy, sx = max(_GROW_MIN_CELLS, h // 4), max(_GROW_MIN_CELLS, w // 4)
+    ny0 = oy if y0 >= oy else y0 - sy
+    nx0 = ox if x0 >= ox else x0 - sx
+    ny1 = oy + h - 1 if y1 < oy + h else y1 + sy
+    nx1 = ox + w - 1 if x1 < ox + w else x1 + sx
+    return (ny0, nx0), (ny1 - ny0 + 1, nx1 - nx0 + 1)
+
+
+def _regrown(logodds: np.ndarray, flags: np.ndarray, origin, new_origin, new_shape) -> tuple[np.ndarray, np.ndarray]:
+    """The grid arrays on a larger window, their cells where they were."""
+    lo = np.zeros(new_shape, dtype=_LOGODDS)
+    fl = np.zeros(new_shape, dtype=np.uint8)
+    h, w = logodds.shape
+    if h:
+        r, c = origin[0] - new_origin[0], origin[1] - new_origin[1]
+        lo[r : r + h, c : c + w] = logodds
+        fl[r : r + h, c : c + w] = flags
+    return lo, fl
+
+
 class _Record:
     """One submap's contribution, on the world lattice of reference anchor ``ref``.
 
@@ -246,7 +278,7 @@ class _Record:
 
     __slots__ = ("_delta", "_dx", "_dy", "_flags", "base", "n", "placed", "ref", "seq")
 
-    def __init__(self, seq: int, ref: Pose, coord_dtype=np.int16) -> None:
+    def __init__(self, seq: int, ref: Pose, base: tuple[int, int], coord_dtype=np.int16) -> None:
         self.seq = seq
         self.ref = ref
         self.placed = ref
@@ -254,29 +286,31 @@ class _Record:
         # Cells are kept relative to ``base`` (the centre of the first scan's
         # cells), in int16 where a record cannot span more (4 bytes an entry
         # instead of 8; outdoors records hold more entries than the grid has cells).
-        self.base: tuple[int, int] | None = None
+        self.base = base
         self._dy = np.empty(0, dtype=coord_dtype)
         self._dx = np.empty(0, dtype=coord_dtype)
         self._delta = np.empty(0, dtype=np.int16)  # thousandths of log-odds
         self._flags = np.empty(0, dtype=np.uint8)
 
     def fits(self, y0: int, y1: int, x0: int, x1: int) -> bool:
-        """Can cells in [y0..y1] × [x0..x1] (absolute) be stored? (Sets the base if unset.)"""
+        """Can cells in [y0..y1] × [x0..x1] (absolute) be stored?"""
         info = np.iinfo(self._dy.dtype)
-        if self.base is None:
-            self.base = ((y0 + y1) // 2, (x0 + x1) // 2)
         by, bx = self.base
         return info.min <= y0 - by and y1 - by <= info.max and info.min <= x0 - bx and x1 - bx <= info.max
 
+    def bounds(self) -> tuple[int, int, int, int]:
+        """(iy0, iy1, ix0, ix1) of the record's cells (absolute, inclusive); needs n > 0."""
+        dy, dx = self._dy[: self.n], self._dx[: self.n]
+        by, bx = self.base
+        return int(dy.min()) + by, int(dy.max()) + by, int(dx.min()) + bx, int(dx.max()) + bx
+
     @property
     def iy(self) -> np.ndarray:
-        by = self.base[0] if self.base is not None else 0
-        return self._dy[: self.n].astype(np.int32) + np.int32(by)
+        return self._dy[: self.n].astype(np.int32) + np.int32(self.base[0])
 
     @property
     def ix(self) -> np.ndarray:
-        bx = self.base[1] if self.base is not None else 0
-        return self._dx[: self.n].astype(np.int32) + np.int32(bx)
+        return self._dx[: self.n].astype(np.int32) + np.int32(self.base[1])
 
     @property
     def delta(self) -> np.ndarray:
@@ -297,8 +331,7 @@ class _Record:
                 new[: self.n] = old[: self.n]
                 setattr(self, name, new)
         idx = np.arange(self.n, self.n + k)
-        by, bx = self.base  # fits() came first
-        self._dy[idx], self._dx[idx] = iy - by, ix - bx
+        self._dy[idx], self._dx[idx] = iy - self.base[0], ix - self.base[1]
         self._delta[idx], self._flags[idx] = 0, 0
         self.n += k
         return idx
@@ -330,31 +363,13 @@ class _Recomposition:
         self.flags = np.zeros((0, 0), dtype=np.uint8)
 
     def canvas_cover(self, box: tuple[int, int, int, int]) -> None:
-        y0, y1, x0, x1 = box[0] - _MARGIN_CELLS, box[1] + _MARGIN_CELLS, box[2] - _MARGIN_CELLS, box[3] + _MARGIN_CELLS
-        h, w = self.logodds.shape
-        oy, ox = self.offset
-        if h and y0 >= oy and y1 < oy + h and x0 >= ox and x1 < ox + w:
-            return
         # Sized once for every record at the start (OccupancyGrid._new_job); it
-        # grows here only for what was inserted meanwhile, and then like the
-        # grid itself (a quarter more on the side that overflowed): growing
-        # copies the whole canvas, and outdoors a long job grows it often.
-        if not h:
-            ny0, nx0, ny1, nx1 = y0, x0, y1, x1
-        else:
-            def slack(size: int) -> int:
-                return max(_GROW_MIN_CELLS, size // 4)
-
-            ny0 = oy if y0 >= oy else y0 - slack(h)
-            nx0 = ox if x0 >= ox else x0 - slack(w)
-            ny1 = oy + h - 1 if y1 < oy + h else y1 + slack(h)
-            nx1 = ox + w - 1 if x1 < ox + w else x1 + slack(w)
-        logodds = np.zeros((ny1 - ny0 + 1, nx1 - nx0 + 1), dtype=_LOGODDS)
-        flags = np.zeros(logodds.shape, dtype=np.uint8)
-        if h:
-            logodds[oy - ny0 : oy - ny0 + h, ox - nx0 : ox - nx0 + w] = self.logodds
-            flags[oy - ny0 : oy - ny0 + h, ox - nx0 : ox - nx0 + w] = self.flags
-        self.logodds, self.flags, self.offset = logodds, flags, (ny0, nx0)
+        # grows here only for what was inserted meanwhile, then as the grid does.
+        y0, y1, x0, x1 = box[0] - _MARGIN_CELLS, box[1] + _MARGIN_CELLS, box[2] - _MARGIN_CELLS, box[3] + _MARGIN_CELLS
+        grown = _grown(self.offset, self.logodds.shape, (y0, y1, x0, x1), first_pad=0)
+        if grown is not None:
+            self.logodds, self.flags = _regrown(self.logodds, self.flags, self.offset, *grown)
+            self.offset = grown[0]
 
 
 class _SlotWindow:
@@ -373,20 +388,15 @@ class _SlotWindow:
         self.owner = rec
         self.origin, self.array = (0, 0), np.full((0, 0), -1, dtype=np.int32)
         if rec.n:
-            self.cover(int(rec.iy.min()), int(rec.iy.max()), int(rec.ix.min()), int(rec.ix.max()))
+            self.cover(*rec.bounds())
 
     def cover(self, y0: int, y1: int, x0: int, x1: int) -> None:
         """Grow the window to hold absolute cells [y0..y1] × [x0..x1]."""
-        h, w = self.array.shape
-        oy, ox = self.origin
-        if h and y0 >= oy and y1 < oy + h and x0 >= ox and x1 < ox + w:
+        grown = _grown(self.origin, self.array.shape, (y0, y1, x0, x1), first_pad=_GROW_MIN_CELLS)
+        if grown is None:
             return
-        if h:
-            y0, y1, x0, x1 = min(y0, oy), max(y1, oy + h - 1), min(x0, ox), max(x1, ox + w - 1)
-        pad_y = max(_GROW_MIN_CELLS, (y1 - y0 + 1) // 4)
-        pad_x = max(_GROW_MIN_CELLS, (x1 - x0 + 1) // 4)
-        self.origin = (y0 - pad_y, x0 - pad_x)
-        self.array = np.full((y1 - y0 + 1 + 2 * pad_y, x1 - x0 + 1 + 2 * pad_x), -1, dtype=np.int32)
+        self.origin, shape = grown
+        self.array = np.full(shape, -1, dtype=np.int32)
         rec = self.owner
         if rec is not None and rec.n:
             self.array[rec.iy - self.origin[0], rec.ix - self.origin[1]] = np.arange(rec.n, dtype=np.int32)
@@ -478,28 +488,10 @@ class OccupancyGrid:
 
     def _ensure(self, iy_lo: int, iy_hi: int, ix_lo: int, ix_hi: int) -> None:
         """Grow the arrays so absolute lattice cells [iy_lo..iy_hi] × [ix_lo..ix_hi] fit."""
-        h, w = self._logodds.shape
-        oy, ox = self._offset
-        if h == 0:
-            pad = _GROW_MIN_CELLS // 2
-            new_oy, new_ox = iy_lo - pad, ix_lo - pad
-            new_h, new_w = iy_hi - iy_lo + 1 + 2 * pad, ix_hi - ix_lo + 1 + 2 * pad
-        else:
-            if iy_lo >= oy and iy_hi < oy + h and ix_lo >= ox and ix_hi < ox + w:
-                return
-            def grow(need: int, size: int) -> int:
-                return 0 if need <= 0 else need + max(_GROW_MIN_CELLS, size // 4)
-            down, up = grow(oy - iy_lo, h), grow(iy_hi - (oy + h - 1), h)
-            left, right = grow(ox - ix_lo, w), grow(ix_hi - (ox + w - 1), w)
-            new_oy, new_ox = oy - down, ox - left
-            new_h, new_w = h + down + up, w + left + right
-        logodds = np.zeros((new_h, new_w), dtype=_LOGODDS)
-        flags = np.zeros((new_h, new_w), dtype=np.uint8)
-        if h:
-            r, c = oy - new_oy, ox - new_ox
-            logodds[r : r + h, c : c + w] = self._logodds
-            flags[r : r + h, c : c + w] = self._flags
-        self._logodds, self._flags, self._offset = logodds, flags, (new_oy, new_ox)
+        grown = _grown(self._offset, self._logodds.shape, (iy_lo, iy_hi, ix_lo, ix_hi), first_pad=_GROW_MIN_CELLS // 2)
+        if grown is not None:
+            self._logodds, self._flags = _regrown(self._logodds, self._flags, self._offset, *grown)
+            self._offset = grown[0]
 
     def _within_extent(self, pts: np.ndarray, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Keep the map within ``max_extent_m`` of the trajectory: returns
@@ -572,11 +564,12 @@ class OccupancyGrid:
         0 (black) where p > occupied_probability, 254 (white) where
         p < unoccupied_probability, 205 elsewhere and where unknown. Use
         :meth:`map_metadata` for the matching ``map.yaml``."""
-        p = self.probability()
-        img = np.full(p.shape, 205, dtype=np.uint8)
-        with np.errstate(invalid="ignore"):
-            img[p > self.cfg.occupied_probability] = 0
-            img[p < self.cfg.unoccupied_probability] = 254
+        # Thresholds compared in log-odds (p is monotonic in l): no float64
+        # probability raster, which for a campus-sized map is half a gigabyte.
+        lo, seen = self._logodds, self.observed()
+        img = np.full(lo.shape, 205, dtype=np.uint8)
+        img[seen & (lo > self._l_occupied * _LOGODDS_PER_UNIT)] = 0
+        img[seen & (lo < self._q_unoccupied)] = 254
         return np.ascontiguousarray(img[::-1])
 
     def map_metadata(self) -> MapMetadata:
@@ -669,10 +662,8 @@ class OccupancyGrid:
             # The anchor estimate moved since this record began: cells cast now
             # sit on the lattice of the new anchor, so they start a new record
             # (as they do when the record's int16 offsets cannot reach them).
-            recs.append(_Record(self._seq, anchor, self._coord_dtype))
+            recs.append(_Record(self._seq, anchor, ((box[0] + box[1]) // 2, (box[2] + box[3]) // 2), self._coord_dtype))
             self._seq += 1
-            if not recs[-1].fits(*box):
-                raise AssertionError("a fresh grid record cannot hold one scan's cells (_coord_dtype is too small)")
         rec = recs[-1]
         self._bind(rec)
         oy, ox = self._offset
@@ -816,10 +807,10 @@ class OccupancyGrid:
 
     def _prepare_replay(self, rec: _Record):
         """The raster of entry indices (a one-cell border of -1), its origin and T⁻¹ for :meth:`_replay`."""
-        iy, ix = rec.iy, rec.ix
-        sy0, sx0 = int(iy.min()) - 1, int(ix.min()) - 1
-        raster = np.full((int(iy.max()) - sy0 + 2, int(ix.max()) - sx0 + 2), -1, dtype=np.int64)
-        raster[iy - sy0, ix - sx0] = np.arange(rec.n)
+        y0, y1, x0, x1 = rec.bounds()
+        sy0, sx0 = y0 - 1, x0 - 1
+        raster = np.full((y1 - sy0 + 2, x1 - sx0 + 2), -1, dtype=np.int64)
+        raster[rec.iy - sy0, rec.ix - sx0] = np.arange(rec.n)
         inv = rec.ref.compose(rec.placed.inverse())  # T⁻¹
         t = (math.cos(inv.theta), math.sin(inv.theta), inv.x / self.resolution, inv.y / self.resolution)
         return raster, (sy0, sx0), t
@@ -924,7 +915,8 @@ class OccupancyGrid:
         """Destination box (iy0, iy1, ix0, ix1; absolute lattice, inclusive) of a
         record moved by T = placed ∘ ref⁻¹."""
         t = rec.placed.compose(rec.ref.inverse())
-        sy0, sy1, sx0, sx1 = int(rec.iy.min()), int(rec.iy.max()) + 1, int(rec.ix.min()), int(rec.ix.max()) + 1
+        sy0, sy1, sx0, sx1 = rec.bounds()
+        sy1, sx1 = sy1 + 1, sx1 + 1
         corners = t.transform(np.array([[sx0, sy0], [sx1, sy0], [sx0, sy1], [sx1, sy1]], float) * self.resolution)
         lo = np.floor(corners.min(axis=0) / self.resolution).astype(int) - 1
         hi = np.floor(corners.max(axis=0) / self.resolution).astype(int) + 1

@@ -116,8 +116,9 @@ def replay_record(
     entry nearest to T⁻¹(cell centre) is read from ``raster`` (entry index
     per record cell, -1 where none), and ``l ← clamp(l + Δ)``, ``flags |= f``.
     ``inverse`` is T⁻¹ as (cos, sin, x, y) with x, y in cells. Returns how
-    many cells gained each of the flag bits 1, 2 and 4 (so a re-composed
-    grid's counts need no pass over the whole grid)."""  # bits: OBSERVED, WAS_FREE, TRANSIENT (grid.py)
+    many cells gained each of the grid's flag bits 1, 2 and 4 (OBSERVED,
+    WAS_FREE, TRANSIENT), so a re-composed grid's counts need no pass over
+    the whole grid."""
     y0, y1, x0, x1 = box
     oy, ox = offset
     sy0, sx0 = raster_origin

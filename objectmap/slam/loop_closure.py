@@ -65,6 +65,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from objectmap.config import LoopClosureConfig
+from objectmap.geometry import covariance_in_frame
 from objectmap.slam.matching import ReferenceMap, ScanMatcher, voxel_downsample
 from objectmap.types import Pose, wrap_angle
 
@@ -114,13 +115,17 @@ class LoopCandidate:
     covariance: np.ndarray
     score: float
     initial: Pose
-    degenerate: bool = False  # the match pins some directions only; ``blind`` is its unpinned one
-    blind: tuple[float, float] | None = None  # unit vector in i's frame along which the match says nothing
+    blind: tuple[float, float] | None = None  # a degenerate match: unit vector in i's frame along which it says nothing
 
     def __post_init__(self) -> None:
         cov = np.array(self.covariance, dtype=np.float64)
         cov.flags.writeable = False
         object.__setattr__(self, "covariance", cov)
+
+    @property
+    def degenerate(self) -> bool:
+        """The match pins some directions only (``blind`` is the other)."""
+        return self.blind is not None
 
 
 @dataclass(frozen=True, eq=False)
@@ -465,9 +470,9 @@ class LoopCloser:
         # anywhere in its window; the graph's estimate is the better guess
         # there, and the window-wide covariance says the closure adds nothing.
         self.stats.degenerate += 1
-        prior = _in_frame(graph.relative_covariance(i, key), initial.theta)
+        prior = covariance_in_frame(graph.relative_covariance(i, key), initial.theta)
         measured = result.fused_with(initial, prior)
-        return LoopCandidate(i, key, measured, cov, result.score, initial, True, _blind_axis(result.information))
+        return LoopCandidate(i, key, measured, cov, result.score, initial, _blind_axis(result.information))
 
     # ------------------------------------------------------------ detection
     def detect(self, key: int, graph: PoseGraph) -> list[LoopConstraint]:
@@ -580,13 +585,6 @@ class LoopCloser:
 # ------------------------------------------------------------------ helpers
 def _contains(outer: np.ndarray, inner: np.ndarray) -> bool:
     return bool(outer[0] <= inner[0] and outer[1] <= inner[1] and outer[2] >= inner[2] and outer[3] >= inner[3])
-
-
-def _in_frame(cov_local: np.ndarray, theta: float) -> np.ndarray:
-    """A covariance in a pose's own axes (GTSAM's tangent) turned into the axes of the frame it is expressed in."""
-    c, s = math.cos(theta), math.sin(theta)
-    r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return r @ cov_local @ r.T
 
 
 def _blind_axis(information: np.ndarray) -> tuple[float, float]:

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from objectmap.config import GridConfig, SlamConfig
+from objectmap.geometry import covariance_in_frame
 from objectmap.slam import kernels
 from objectmap.slam.graph import PoseGraph
 from objectmap.slam.grid import OccupancyGrid
@@ -145,12 +146,6 @@ def _motion_covariance(step: Pose) -> np.ndarray:
     return np.diag([sxy**2, sxy**2, sth**2])
 
 
-def _in_map_axes(cov_local: np.ndarray, heading: float) -> np.ndarray:
-    c, s = math.cos(heading), math.sin(heading)
-    r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return r @ cov_local @ r.T
-
-
 class Slam:
     """The SLAM stage: ``step(scan) -> LocalizedScan`` once per scan, then ``finish()``."""
 
@@ -225,14 +220,14 @@ class Slam:
         if odom is not None and self._last_odom is not None:
             step = self._last_odom.between(odom)
             pose = self._last_pose.compose(step)
-            cov = _in_map_axes(_odometry_covariance(step, self.cfg.motion), self._last_pose.theta)
+            cov = covariance_in_frame(_odometry_covariance(step, self.cfg.motion), self._last_pose.theta)
             guesses.append(_Guess(pose, cov, "odometry"))
         motion = None
         if self.cfg.motion.model == "constant_velocity":
             step = self._motion_step(scan.stamp)
             if step is not None:
                 pose = self._last_pose.compose(step)
-                motion = _Guess(pose, _in_map_axes(_motion_covariance(step), self._last_pose.theta), "motion")
+                motion = _Guess(pose, covariance_in_frame(_motion_covariance(step), self._last_pose.theta), "motion")
                 guesses.append(motion)
         if not guesses or guesses[0].source != "odometry":
             # Odometry stalls and then jumps (MIT CSAIL: 0 for four scans, then
