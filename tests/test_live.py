@@ -94,7 +94,7 @@ def test_every_scan_sent_is_recorded_and_processed(tmp_path, scans, emulator_cls
     assert s.fsyncs >= 1
 
 
-def test_faults_and_a_port_drop_lose_no_good_scan(tmp_path, scans):
+def test_faults_and_a_port_drop_lose_no_good_scan(tmp_path, scans, slow_open_flush):
     faults = FaultPlan(garbage=0.2, corrupt=0.1, drop=0.1, reopens=((15, 0.5),), seed=5)
     with HokuyoEmulator(scans, speed=0, faults=faults, link=tmp_path / "laser") as emu:
         def stop_when_all_good_scans_arrived(reading, result):

@@ -372,7 +372,8 @@ def test_injected_faults_are_counted_and_no_good_scan_is_lost(scans, emulator_cl
 
 
 @pytest.mark.parametrize("emulator_cls, sensor", [(SickEmulator, "sick"), (HokuyoEmulator, "hokuyo")])
-def test_the_driver_reconnects_when_the_port_vanishes_and_returns(tmp_path, scans, emulator_cls, sensor):
+def test_the_driver_reconnects_when_the_port_vanishes_and_returns(tmp_path, scans, emulator_cls, sensor,
+                                                                  slow_open_flush):
     link = tmp_path / "laser"
     faults = FaultPlan(reopens=((10, 0.4),))
     with emulator_cls(scans, speed=0, faults=faults, link=link) as emu:
@@ -388,7 +389,7 @@ def test_the_driver_reconnects_when_the_port_vanishes_and_returns(tmp_path, scan
     assert match_log(got, scans) == list(range(N))
 
 
-def test_sick_negotiates_the_baud_rate(scans):
+def test_sick_negotiates_the_baud_rate(scans, slow_open_flush):
     # power-up state: 9600 and quiet; the driver asks for 38400
     with SickEmulator(scans, speed=0) as emu:
         driver = make_driver("sick", emu.path, 38400).open()

@@ -14,7 +14,9 @@ played ``speed`` × real time; ``speed=0`` sends as fast as the reader takes
 them (a full pty buffer holds the next scan back, so nothing is lost). The
 replay clock runs only while the sensor streams and the port is up, so a
 driver that connects late, a stall or a reopen never costs scans: every scan
-is sent exactly once (``loop`` starts the log again at its end).
+is sent exactly once (``loop`` starts the log again at its end). After the host
+opens the port, scans wait until it has sent something (or for 1 s), because
+pyserial flushes a port's input just after opening it.
 
 A SICK emulator also emulates the baud rate: it powers up at 9600 (or
 ``baud``) and, while the host's port (the pty's termios, which the master
@@ -62,6 +64,11 @@ from objectmap.types import Scan
 _CHUNK = 4096
 _MAX_BACKLOG = 1 << 18  # bytes queued for a host that does not read; beyond it real-rate scans are lost
 _REOPEN_DRAIN_S = 2.0  # longest a reopen waits for the host to read what was sent
+# pyserial flushes the input queue right after it opens a port, so a scan sent
+# the moment a host appears may be thrown away by the host itself. The stream
+# waits until the host has spoken (every driver's handshake does), or this long
+# for a host that only listens.
+_HOST_QUIET_S = 1.0
 
 _SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000)
            if hasattr(termios, f"B{b}")}
@@ -226,6 +233,8 @@ class Emulator(abc.ABC):
         self.error: BaseException | None = None
         self._master = -1
         self.connected = False
+        self._connected_at = 0.0
+        self._heard = False  # the host has sent something since it opened the port
         self._records: deque[tuple[int, dict[str, int]]] = deque()
         self._queued = self._written = 0
         self._last_write = 0.0
@@ -406,7 +415,7 @@ class Emulator(abc.ABC):
                     last = time.monotonic()
                     continue
                 self._stall_until = None
-            active = self.connected and self._streaming() and self._k < len(self.scans)
+            active = self._host_ready(now) and self._streaming() and self._k < len(self.scans)
             if active and self.speed > 0:
                 self._replay += (now - last) * self.speed
             last = now
@@ -416,8 +425,12 @@ class Emulator(abc.ABC):
                     continue
             self._io(self._wait_time())
 
+    def _host_ready(self, now: float) -> bool:
+        """Whether what is sent now reaches the host (see _HOST_QUIET_S)."""
+        return self.connected and (self._heard or now - self._connected_at >= _HOST_QUIET_S)
+
     def _wait_time(self) -> float:
-        if not (self.connected and self._streaming() and self._k < len(self.scans)):
+        if not (self._host_ready(time.monotonic()) and self._streaming() and self._k < len(self.scans)):
             return 0.05
         if self.speed == 0:
             return 0.0 if not self._out else 0.05
@@ -521,13 +534,15 @@ class Emulator(abc.ABC):
             self.connected = False
             time.sleep(0.02)  # POLLHUP stays set while nobody has the port open: do not spin
             return
-        self.connected = True
+        if not self.connected:
+            self.connected, self._heard, self._connected_at = True, False, time.monotonic()
         if mask & select.POLLIN:
             try:
                 data = os.read(self._master, _CHUNK)
             except OSError:
                 data = b""
             if data:
+                self._heard = True
                 if self._line_ok():
                     self._in += data
                     self._handle_input()
