@@ -13,6 +13,7 @@ import pytest
 
 from objectmap.config import CategorizationConfig
 from objectmap.objects.categorization import CategoryLibrary, LibraryFileError, d_C, d_prime
+from objectmap.objects.dissimilarity import PointGroups, d_D
 from objectmap.objects.image import StandardImage, standard_shape_image
 
 EPS = 0.1
@@ -112,6 +113,22 @@ def test_filtered_distances_are_exact_below_delta_C_and_bounded_above():
                     assert got[c] == pytest.approx(exact, abs=1e-12)
                 else:
                     assert 0.33 <= got[c] <= exact + 1e-12
+
+
+def test_union_bound_is_exact_on_dense_snapshots():
+    # A 0.25° laser puts hundreds of instance points within ε of each library point.
+    rng = np.random.default_rng(9)
+    lib = CategoryLibrary(CategorizationConfig(delta_C=0.33), EPS)
+    for r in (0.2, 0.35):
+        lib.add(StandardImage(tuple(r * np.column_stack((np.cos(t), np.sin(t))) for t in
+                                    (np.sort(rng.uniform(0, 2 * np.pi, 400)) for _ in range(5))), 0.0, np.zeros(2), r))
+    probe = StandardImage(tuple(0.21 * np.column_stack((np.cos(t), np.sin(t))) + rng.normal(0, 0.01, (300, 2))
+                                for t in (np.linspace(0, 2 * np.pi, 300) for _ in range(3))), 0.0, np.zeros(2), 0.21)
+    bound = CategoryLibrary._union_bound(lib._lib(), PointGroups(probe.snapshots), EPS)
+    union = np.concatenate(probe.snapshots)
+    for c, cat in enumerate(lib.categories):
+        per_snapshot = [d_D(s, union, EPS) for s in cat.image.snapshots]
+        assert bound[c] == pytest.approx(np.mean(per_snapshot), abs=1e-12)
 
 
 def test_library_round_trip_through_json(tmp_path):

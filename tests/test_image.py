@@ -28,6 +28,31 @@ def rectangle_outline(w, h, angle, centre=(0.0, 0.0), step=0.01):
     return pts @ np.array([[c, -s], [s, c]]).T + centre
 
 
+def _entropy_in_numpy(pts, angles, bin_m):
+    """The numpy expression the compiled histogram replaced (five temporaries, two bincounts)."""
+    n, m = len(pts), len(angles)
+    x = pts[:, :1] * np.cos(angles) - pts[:, 1:] * np.sin(angles)
+    u = (x - x.min(axis=0)) / bin_m
+    k = np.floor(u).astype(np.int64)
+    f = u - k
+    nb = int(k.max()) + 2
+    block = (np.arange(m) * nb)[None, :]
+    counts = np.bincount((k + block).ravel(), weights=(1.0 - f).ravel(), minlength=m * nb)
+    counts += np.bincount((k + 1 + block).ravel(), weights=f.ravel(), minlength=m * nb)
+    p = counts.reshape(m, nb) / n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return -np.where(p > 0, p * np.log(p), 0.0).sum(axis=1)
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 300, 4000])
+def test_compiled_projection_entropy_is_bit_identical_to_numpy(n):
+    rng = np.random.default_rng(n)
+    pts = rng.normal(size=(n, 2)) * [0.4, 0.1] + [3.0, -2.0]
+    angles = np.deg2rad(np.arange(0.0, 180.0, 1.0))
+    for bin_m in (0.05, 0.013):
+        assert np.array_equal(projection_entropy(pts, angles, bin_m), _entropy_in_numpy(pts, angles, bin_m))
+
+
 def test_projection_entropy_by_hand():
     b = 0.05
     # Every point at the same x: one bin, no uncertainty.

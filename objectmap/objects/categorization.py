@@ -39,7 +39,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from objectmap.config import CategorizationConfig
 from objectmap.errors import InputError
@@ -122,7 +121,6 @@ class _Index:
     cat_sizes: np.ndarray  # snapshots per category
     point_group: np.ndarray  # the snapshot (global index) each point belongs to
     group_cat: np.ndarray  # the category each snapshot belongs to
-    tree: cKDTree  # all category points
 
 
 class CategoryLibrary:
@@ -171,7 +169,6 @@ class CategoryLibrary:
                 cat_sizes=cat_sizes,
                 point_group=np.repeat(np.arange(len(sizes)), sizes),
                 group_cat=np.repeat(np.arange(len(cats)), cat_sizes),
-                tree=cKDTree(points),
             )
         return self._index
 
@@ -217,13 +214,12 @@ class CategoryLibrary:
         """mean_w d_D(w, ∪V) for every category at once.
 
         A library point farther than ε from every instance point contributes
-        exactly 1, so only the points within ε of the instance are looked at
-        (found through the library's tree): the cost follows the overlap with
-        the instance, not the size of the library.
+        exactly 1, so each search stops at ε. One nearest-neighbour query per
+        library point, not every pair within ε: a dense laser (0.25° beams)
+        puts hundreds of instance points within ε of each library point.
         """
-        pairs = inst.tree.sparse_distance_matrix(lib.tree, eps, output_type="ndarray")
-        nearest = np.full(len(lib.points), eps)
-        np.minimum.at(nearest, pairs["j"], pairs["v"])
+        nearest, _ = inst.tree.query(lib.points, k=1, distance_upper_bound=eps)
+        np.minimum(nearest, eps, out=nearest)  # inf: nothing within ε
         deficit = np.bincount(lib.point_group, weights=1.0 - nearest / eps, minlength=len(lib.group_sizes))
         per_group = 1.0 - deficit / lib.group_sizes
         return np.bincount(lib.group_cat, weights=per_group, minlength=len(lib.cat_sizes)) / lib.cat_sizes

@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from objectmap.geometry import as_points, pca_normals
@@ -135,5 +136,16 @@ def d_D_to_each(new: np.ndarray, model: PointGroups, epsilon_m: float, new_tree:
     tree = new_tree if new_tree is not None else cKDTree(new)
     pairs = tree.sparse_distance_matrix(model.tree, epsilon_m, output_type="ndarray")
     best = np.ones((len(new), model.n_groups))
-    np.minimum.at(best, (pairs["i"], model.labels[pairs["j"]]), pairs["v"] / epsilon_m)
+    _scatter_min(best, pairs["i"], model.labels[pairs["j"]], pairs["v"] / epsilon_m)
     return best.mean(axis=0)
+
+
+@njit(cache=True, nogil=True)
+def _scatter_min(best, rows, cols, values):
+    """best[r, c] = min(best[r, c], v) over the pairs: ``np.minimum.at``,
+    which a dense laser's snapshots (hundreds of pairs a point) made the
+    shape stage's largest cost."""
+    for k in range(rows.shape[0]):
+        r, c = rows[k], cols[k]
+        if values[k] < best[r, c]:
+            best[r, c] = values[k]

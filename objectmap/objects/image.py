@@ -40,6 +40,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial import ConvexHull, QhullError
 
 from objectmap.geometry import as_points, readonly
@@ -58,26 +59,55 @@ def projection_entropy(points: np.ndarray, angles: np.ndarray, bin_m: float) -> 
     """Entropy (nats) of the x-projection of `points` rotated by each angle.
 
     Row ``a`` of the work is x' = cos θ_a · x − sin θ_a · y for every point,
-    binned from its minimum with width `bin_m`; all angles are histogrammed
-    in one ``bincount`` by offsetting each angle's bins into its own block.
+    binned from its minimum with width `bin_m` (linear binning, module doc).
     """
     pts = as_points(points, "points")
     if bin_m <= 0:
         raise ValueError(f"bin_m must be > 0, got {bin_m}")
     angles = np.atleast_1d(np.asarray(angles, dtype=np.float64))
-    n, m = len(pts), len(angles)
-    x = pts[:, :1] * np.cos(angles) - pts[:, 1:] * np.sin(angles)  # (n, m)
-    u = (x - x.min(axis=0)) / bin_m
-    k = np.floor(u).astype(np.int64)
-    f = u - k
-    nb = int(k.max()) + 2
-    block = (np.arange(m) * nb)[None, :]
-    counts = np.bincount((k + block).ravel(), weights=(1.0 - f).ravel(), minlength=m * nb)
-    counts += np.bincount((k + 1 + block).ravel(), weights=f.ravel(), minlength=m * nb)
-    p = counts.reshape(m, nb) / n
+    counts = _projection_counts(np.ascontiguousarray(pts), np.cos(angles), np.sin(angles), float(bin_m))
+    p = counts / len(pts)
     with np.errstate(divide="ignore", invalid="ignore"):
         terms = np.where(p > 0, p * np.log(p), 0.0)
     return -terms.sum(axis=1)
+
+
+@njit(cache=True, nogil=True)
+def _projection_counts(pts, cos_a, sin_a, bin_m):
+    """The (angles × bins) linear-binned histograms of the projections.
+
+    Compiled: in numpy this is five (points × angles) temporaries and two
+    bincounts, and a 1081-beam laser's model holds thousands of points
+    (18 ms a call, twice per standard image). Each bin sums its weights in
+    point order, the two halves (1 − f into k, f into k + 1) apart and then
+    added, exactly as two bincounts do, so the result is bit-identical."""
+    n, m = pts.shape[0], cos_a.shape[0]
+    lo = np.empty(m)
+    top = 0
+    for a in range(m):
+        c, s = cos_a[a], sin_a[a]
+        x_min = np.inf
+        for i in range(n):
+            x = pts[i, 0] * c - pts[i, 1] * s
+            if x < x_min:
+                x_min = x
+        lo[a] = x_min
+        for i in range(n):
+            k = int(math.floor((pts[i, 0] * c - pts[i, 1] * s - x_min) / bin_m))
+            if k > top:
+                top = k
+    nb = top + 2
+    low = np.zeros((m, nb))
+    high = np.zeros((m, nb))
+    for a in range(m):
+        c, s = cos_a[a], sin_a[a]
+        for i in range(n):
+            u = (pts[i, 0] * c - pts[i, 1] * s - lo[a]) / bin_m
+            k = int(math.floor(u))
+            f = u - k
+            low[a, k] += 1.0 - f
+            high[a, k + 1] += f
+    return low + high
 
 
 def primary_axis_rotation(points: np.ndarray, bin_m: float) -> float:
