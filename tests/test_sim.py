@@ -336,6 +336,25 @@ def test_scenario_errors_name_the_file_and_the_dotted_key(tmp_path):
         }])))
 
 
+def test_a_scenario_extends_another_and_refines_its_mappings(tmp_path):
+    lab = load_scenario("lab")
+    fast = load_scenario("lab_utm30")
+    assert (fast.laser.beams, fast.laser.rate_hz, fast.laser.max_range_m) == (1081, 40, 30)
+    assert fast.laser.fov_deg == lab.laser.fov_deg and fast.laser.mixed_pixels == lab.laser.mixed_pixels
+    assert fast.world == lab.world and fast.objects == lab.objects and fast.name == "lab_utm30"
+    base = _write(tmp_path, "name: base\nduration_s: 5\nworld: {walls: [{points_m: [[0, 0], [1, 0]]}]}\n"
+                  "laser: {beams: 90, fov_deg: 90}\n", "base.yaml")
+    child = load_scenario(_write(tmp_path, f"extends: {base.name}\nname: child\nlaser: {{beams: 45}}\n", "child.yaml"))
+    assert (child.name, child.duration_s, child.laser.beams, child.laser.fov_deg) == ("child", 5, 45, 90)
+    with pytest.raises(ScenarioError, match=r"child\.yaml: extends: 'nope' is neither a file next to it nor a built-in"):
+        load_scenario(_write(tmp_path, "extends: nope\n", "child.yaml"))
+    _write(tmp_path, "extends: b.yaml\nname: a\n", "a.yaml")
+    with pytest.raises(ScenarioError, match=r"b\.yaml: extends: a cycle \(b\.yaml -> a\.yaml -> b\.yaml\)"):
+        load_scenario(_write(tmp_path, "extends: a.yaml\nname: b\n", "b.yaml"))
+    with pytest.raises(ScenarioError, match=r"child\.yaml: extends: expected the name"):
+        load_scenario(_write(tmp_path, "extends: [lab]\n", "child.yaml"))
+
+
 def test_objects_move_along_their_path_and_stop():
     s = scenario_from_dict(_room(duration_s=12, objects=[{
         "name": "r", "class": "small_robot", "pose": {"x_m": 0, "y_m": 2}, "leave_s": 10,

@@ -24,6 +24,11 @@ there over time (objects of the built-in classes, pedestrians)::
         appear_s: 3
         path: [{x_m: -5, y_m: 3}, {x_m: 0, y_m: 3, pause_s: 2}, {x_m: 5, y_m: 3, speed_mps: 0.6}]
 
+A scenario may start from another: ``extends: lab`` (a built-in name, or a
+path relative to the file) takes every key of that one, and the file's own
+keys replace or, for mappings, refine them (``laser: {beams: 1081}`` keeps the
+base laser's other settings).
+
 Every key carries its unit (``_m``, ``_deg``, ``_s``, ``_hz``, ``_mps``);
 unknown keys are errors. :func:`load_scenario` takes a path or the name of a
 built-in scenario (``objectmap/sim/scenarios/NAME.yaml``) and raises
@@ -323,8 +328,42 @@ def load_scenario(path_or_name: str | os.PathLike) -> Scenario:
             raise ScenarioError(f"{text}: no such file, and not a built-in scenario (built-in: {names})")
     if path.is_dir():
         raise ScenarioError(f"{path}: a folder, expected a scenario YAML file")
+    return scenario_from_dict(_load_extended(path, ()), source=path.name)
+
+
+def _load_extended(path: Path, chain: tuple[Path, ...]) -> Any:
+    """A scenario file's mapping, with ``extends: BASE`` (a built-in name or a
+    path relative to the file) resolved: the file's keys are merged into the
+    base's, mappings key by key, anything else (lists included) replaced."""
     data = load_yaml_file(path, ScenarioError, "scenario")
-    return scenario_from_dict(data, source=path.name)
+    if not isinstance(data, dict) or "extends" not in data:
+        return data
+    base_name = data.pop("extends")
+    if not isinstance(base_name, str) or not base_name:
+        raise ScenarioError(f"{path.name}: extends: expected the name of a built-in scenario or a YAML path, "
+                            f"got {base_name!r}")
+    base_path = path.parent / base_name
+    if not base_path.is_file():
+        builtins = builtin_scenarios()
+        if base_name not in builtins:
+            raise ScenarioError(f"{path.name}: extends: {base_name!r} is neither a file next to it nor a built-in "
+                                f"scenario ({', '.join(builtins) or 'none'})")
+        base_path = builtins[base_name]
+    chain = (*chain, path.resolve())
+    if base_path.resolve() in chain:
+        cycle = " -> ".join(p.name for p in (*chain, base_path))
+        raise ScenarioError(f"{chain[0].name}: extends: a cycle ({cycle})")
+    base = _load_extended(base_path, chain)
+    if not isinstance(base, dict):
+        raise ScenarioError(f"{base_path.name}: expected a mapping at the top level (extended by {path.name})")
+    return _merged(base, data)
+
+
+def _merged(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = _merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
 
 
 def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
