@@ -117,6 +117,7 @@ objects:
     align_with_slam: true
     max_model_snapshots: 60
     align_after_snapshots: 4  # re-align a model after this many new snapshots (and when it fills a bucket or is complete)
+    max_alignments_per_scan: 1  # models aligned in one scan (0: no limit); the others wait, longest-waiting first
     entropy_bins_m: 0.05
   categorization:
     delta_C: 0.33            # δ_C (§Categorization)
@@ -134,6 +135,7 @@ live:                        # `objectmap live`: a serial laser through the same
   skip_stale: true           # skip processing (never recording) of scans older than max_lag_s
   max_lag_s: 1.0
   snapshot_period_s: 5.0     # map, trajectory, tracks and scene rewritten atomically this often
+  snapshot_in_child: true    # ... by a forked child process, so processing does not wait (POSIX)
   fsync_period_s: 0.5        # recording.clf flushed and fsync'd at least this often (<= 1 s)
   read_timeout_s: 0.1
   stall_s: 1.0               # no byte for this long while streaming is a stall

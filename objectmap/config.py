@@ -376,6 +376,11 @@ class ShapeConfig(_Section):
         "its last alignment (it is also aligned whenever it fills a new bearing bucket, before categorization, and "
         "whenever a complete model grows)."
     )
+    max_alignments_per_scan: int = Field(
+        1, ge=0, le=10_000, description="With align_with_slam: at most this many models are aligned in one scan (0: no "
+        "limit); a model due beyond it waits for a later scan, the longest-waiting first. An alignment costs a few ms "
+        "(7-10 ms with a 1081-beam laser), and several models falling due together stalled a scan."
+    )
     entropy_bins_m: float = Field(0.05, ge=0.001, le=10.0, description="Bin width of the x-projection histogram for the standard shape image.")
 
 
@@ -418,6 +423,11 @@ class LiveConfig(_Section):
     )
     snapshot_period_s: float = Field(
         5.0, gt=0.0, le=3600.0, description="Map, trajectory, tracks and scene are rewritten (atomically) this often."
+    )
+    snapshot_in_child: bool = Field(
+        True, description="Write each snapshot from a forked child process (POSIX), a consistent copy of the pipeline "
+        "at that scan, so processing does not wait for it (a snapshot of a long session took 300 ms, twelve scans at "
+        "40 Hz); false, or where os.fork is missing, writes it between two scans."
     )
     fsync_period_s: float = Field(
         0.5, gt=0.0, le=1.0, description="recording.clf is flushed and fsync'd at least this often (≤ 1 s)."

@@ -9,10 +9,10 @@ The output names and formats are a contract (README, "Outputs of a run"):
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import os
 import platform
-import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -76,12 +76,26 @@ class TracksWriter:
         }
         self._fh.write(json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n")
 
-    def snapshot(self) -> None:
-        """An atomic copy of what has been written so far under the final
-        name, for a viewer following a live session; the stream goes on."""
+    def flushed(self) -> int:
+        """Flush the stream; the bytes written so far."""
         self._fh.flush()
+        return self._fh.tell()
+
+    def snapshot(self, size: int | None = None) -> None:
+        """An atomic copy of the first ``size`` bytes (default: all written so
+        far) under the final name, for a viewer following a live session; the
+        stream goes on. With ``size`` nothing is flushed, so a forked child
+        can copy what its parent flushed without writing to the shared file."""
+        if size is None:
+            size = self.flushed()
         with open(self._tmp, "rb") as src, atomic_open(self.path, "wb", fsync=False) as dst:
-            shutil.copyfileobj(src, dst)
+            left = size
+            while left > 0:
+                chunk = src.read(min(left, 1 << 20))
+                if not chunk:
+                    break
+                dst.write(chunk)
+                left -= len(chunk)
 
     def commit(self) -> None:
         self._fh.flush()
@@ -231,23 +245,24 @@ def execute(
         tracks = TracksWriter(out / "tracks.jsonl") if cfg.output.tracks else None
         labels = LabelsWriter(out / "labels.npz") if cfg.output.reading_labels else None
         it = iter(scans)
-        while True:
-            t_read = time.perf_counter()
-            scan = next(it, None)
-            io_seconds["read"] += time.perf_counter() - t_read
-            if scan is None:
-                break
-            result = pipe.step(scan)
-            first = scan.stamp if first is None else first
-            last = scan.stamp
-            t_out = time.perf_counter()
-            if tracks is not None:
-                _stream(tracks, result)
-            if labels is not None:
-                _stream(labels, result)
-            io_seconds["outputs"] += time.perf_counter() - t_out
-            if progress is not None:
-                progress.update(1)
+        with startup_objects_frozen():
+            while True:
+                t_read = time.perf_counter()
+                scan = next(it, None)
+                io_seconds["read"] += time.perf_counter() - t_read
+                if scan is None:
+                    break
+                result = pipe.step(scan)
+                first = scan.stamp if first is None else first
+                last = scan.stamp
+                t_out = time.perf_counter()
+                if tracks is not None:
+                    _stream(tracks, result)
+                if labels is not None:
+                    _stream(labels, result)
+                io_seconds["outputs"] += time.perf_counter() - t_out
+                if progress is not None:
+                    progress.update(1)
         if pipe.scans == 0:
             raise _no_scans(input_path, reader)
         pipe.finish()
@@ -303,6 +318,24 @@ def execute(
                 raise
             # e.g. a full disk: the error already on its way is the one to tell
     return summary
+
+
+@contextlib.contextmanager
+def startup_objects_frozen():
+    """Keep what exists now (modules, compiled kernels, the configuration) out
+    of the cyclic garbage collector's full passes while a run goes on.
+
+    A full pass visits every tracked object; after importing gtsam, scipy,
+    numba and pydantic that is ~170,000 of them, and a pass stalled one scan
+    of the 40 Hz lab (lab_utm30) for 70 ms, three times its budget. The
+    pipeline itself makes almost no cyclic garbage (7 objects over that log),
+    so nothing it leaves for the collector is held back by this."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def peak_rss_mb() -> float | None:

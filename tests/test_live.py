@@ -116,6 +116,30 @@ def test_faults_and_a_port_drop_lose_no_good_scan(tmp_path, scans, slow_open_flu
     assert clean > 15
 
 
+@pytest.mark.parametrize("in_child", [True, False], ids=["forked", "inline"])
+def test_snapshots_mid_session_are_whole_and_never_outlive_the_final_outputs(tmp_path, scans, in_child):
+    seen = []
+
+    def look(reading, result):
+        # Between scans: whatever a snapshot has put in place so far is whole.
+        run = tmp_path / "run.json"
+        if run.exists() and json.loads(run.read_text())["status"] == "running":
+            lines = (tmp_path / "tracks.jsonl").read_text().splitlines()
+            seen.append(len(lines))
+            assert all(json.loads(line)["stamp"] is not None for line in lines)
+            json.loads((tmp_path / "scene.json").read_text())
+        time.sleep(0.02)  # let the snapshot writer get ahead of the session's end
+
+    cfg = config(f"live.snapshot_in_child={str(in_child).lower()}", "live.snapshot_period_s=0.05")
+    with SickEmulator(scans, speed=0) as emu:
+        session, summary = run_session(emu, "sick", tmp_path, cfg, max_scans=N, on_result=look)
+    s = summary.stats
+    assert s.snapshots >= 2 and s.snapshots_failed == 0 and seen and max(seen) <= N
+    run = check_outputs(tmp_path, N, N)  # the final outputs, all N scans: no late snapshot overwrote them
+    assert run["status"] == "ok" and run["live"]["snapshots"] == s.snapshots
+    assert not [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
 def test_stale_scans_are_skipped_but_recorded(tmp_path, scans):
     class Slow(Pipeline):
         def step(self, scan):

@@ -413,6 +413,35 @@ def test_models_are_aligned_when_they_fill_a_bucket_not_on_every_snapshot():
     assert all(e.aligned is not None for e in model.entries)
 
 
+@pytest.mark.parametrize("budget", [0, 1])
+def test_alignments_keep_to_the_per_scan_budget_and_none_waits_for_ever(budget):
+    # Two trackers on the same views: their alignments fall due on the same frames.
+    sigma = np.array([0.01, 0.01, math.radians(0.5)])
+    rng = np.random.default_rng(12)
+    look = Lookup(cov=np.diag(sigma**2))
+    stage = ImageDescription(ShapeConfig(max_alignments_per_scan=budget), look)
+    segs = box_segments(0, 0, 0.5, 0.3, angle_deg=17)
+    per_frame, waited = [], []
+    for k in range(36):
+        true = around((0, 0), 2 * math.pi * k / 36)
+        believed = true.compose(Pose.from_array(rng.normal(0.0, sigma)))
+        look.poses[k] = believed
+        ls, snap = observe(segs, true, k, rng, believed=believed, key=k)
+        before = stage.alignments
+        obs = tuple(TrackObservation(tid, snap, False, snap.centre) for tid in (1, 2))
+        stage.step(TrackingStep(float(k), k, obs, ()), ls)
+        per_frame.append(stage.alignments - before)
+        waited.append(sum(stage._tracks[t].waiting_since is not None for t in (1, 2)))
+    if budget == 0:
+        assert max(per_frame) == 2 and stage.alignments_deferred == 0
+    else:
+        assert max(per_frame) == 1 and stage.alignments_deferred > 0
+        # A model that waited was aligned on the next frame, before any newer one.
+        assert all(w == 0 or nxt == 1 for w, nxt in zip(waited, per_frame[1:]))
+    for t in (1, 2):
+        assert stage.model(t).complete and all(e.aligned is not None for e in stage.model(t).entries)
+
+
 def test_pair_links_survive_a_rigid_move_and_are_redone_when_one_snapshot_moves():
     stage, look, statuses = _circle_with_slam()
     tr = stage._tracks[1]

@@ -19,7 +19,8 @@ Two threads, one rule: *recording never waits for processing*.
   objects, categories and tracks are written atomically
   (:func:`objectmap.run.write_outputs`, which only reads the pipeline, so it
   is safe between two steps; ``Pipeline.finish`` is not called mid-run), and
-  ``run.json`` with status ``running``.
+  ``run.json`` with status ``running``. By default a forked child process
+  writes them (``live.snapshot_in_child``), so the next scans do not wait.
 
 On SIGINT/SIGTERM (:meth:`LiveSession.install_signal_handlers`) the current
 scan is finished, the reader stops (closing the port and the recording), the
@@ -46,12 +47,14 @@ pose there, and none live).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -64,10 +67,12 @@ from objectmap.io.atomic import write_json, write_text
 from objectmap.io.carmen import CarmenWriter
 from objectmap.io.sensors.base import Reading, SerialDriver
 from objectmap.pipeline import Pipeline, StepResult
-from objectmap.run import LabelsWriter, TracksWriter, memory_report, versions, write_outputs
+from objectmap.run import LabelsWriter, TracksWriter, memory_report, startup_objects_frozen, versions, write_outputs
+from objectmap.runfolder import remove_temp_files
 from objectmap.types import Pose, Scan
 
 RECORDING = "recording.clf"
+_SNAPSHOT_WAIT_S = 60.0  # longest the end of a session waits for a snapshot being written
 _JOIN_TIMEOUT_S = 15.0  # a reader inside a reconnect handshake may take a few seconds to notice
 
 
@@ -86,8 +91,10 @@ class LiveStats:
     odometry_missing: int = 0
     odometry_errors: int = 0
     fsyncs: int = 0
-    snapshots: int = 0
-    snapshot_seconds: float = 0.0
+    snapshots: int = 0  # written (by a forked child: counted once it exited cleanly)
+    snapshot_seconds: float = 0.0  # the main thread's time on them (forking, or writing inline)
+    snapshots_skipped: int = 0  # due while the previous child was still writing
+    snapshots_failed: int = 0  # a child that exited with an error
     latencies_s: list[float] = field(default_factory=list, repr=False)
 
     def latency_ms(self) -> dict[str, float | None]:
@@ -174,6 +181,8 @@ class LiveSession:
         self._signals: dict[int, Any] = {}
         self._first_stamp: float | None = None
         self._last_stamp: float | None = None
+        self._child: int | None = None  # the process writing a snapshot
+        self._killed_child = False
 
     # ------------------------------------------------------------ control
     def request_stop(self, reason: str = "") -> None:
@@ -288,8 +297,10 @@ class LiveSession:
         self._reader.start()
         status, error, files = "error", None, []
         try:
-            self._process(tracks, labels, t0)
+            with startup_objects_frozen():  # no full collector pass over every module's objects mid-stream
+                self._process(tracks, labels, t0)
             self._join_reader()
+            self._reap_snapshot(block=True)  # before the final outputs, which it must not overwrite
             if pipe.scans:
                 pipe.finish()
             if tracks is not None:
@@ -318,6 +329,9 @@ class LiveSession:
             self._stop.set()
             self._join_reader()
             self._restore_signals()
+            self._reap_snapshot(block=True)
+            if self._killed_child:
+                remove_temp_files(out)  # what the stopped snapshot writer left half-written
             self._write_run_json(status, error, files, started, time.monotonic() - t0)
         if error is not None:
             raise error
@@ -380,17 +394,78 @@ class LiveSession:
                 next_snapshot = time.monotonic() + cfg.snapshot_period_s
 
     def _snapshot(self, tracks: TracksWriter | None) -> None:
-        """The outputs so far, atomically, for a viewer (and a crash)."""
+        """The outputs so far, atomically, for a viewer (and a crash).
+
+        Forked (``live.snapshot_in_child``): the child holds a copy-on-write
+        image of the pipeline as it is between these two scans, writes from
+        it and exits, while this process goes on with the next scan (the
+        fork costs milliseconds; writing grew with the session to 300 ms).
+        The child writes nothing but the snapshot's own temporary files:
+        the streams' buffers are flushed here first, and it leaves with
+        ``os._exit`` (no buffer of this process is flushed twice)."""
         if not self.pipeline.scans:
             return
         t = time.perf_counter()
+        if self._child is not None and not self._reap_snapshot(block=False):
+            self.stats.snapshots_skipped += 1
+            return
+        if self.cfg.snapshot_in_child and hasattr(os, "fork"):
+            size = tracks.flushed() if tracks is not None else None
+            with warnings.catch_warnings():
+                # Python 3.12+ warns of forking with threads: the child only
+                # writes files and never takes a lock the reader thread uses.
+                warnings.simplefilter("ignore", DeprecationWarning)
+                pid = os.fork()
+            if pid == 0:  # the child
+                code = 1
+                try:
+                    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+                    self.stats.snapshots += 1
+                    self._write_snapshot(tracks, size)
+                    code = 0
+                except BaseException as exc:  # noqa: BLE001 - reported, then the child's exit code says it
+                    with contextlib.suppress(Exception):
+                        os.write(2, f"live: writing a snapshot failed: {type(exc).__name__}: {exc}\n".encode())
+                finally:
+                    os._exit(code)
+            self._child = pid
+        else:
+            self._write_snapshot(tracks, None)
+            self.stats.snapshots += 1
+        self.stats.snapshot_seconds += time.perf_counter() - t
+
+    def _write_snapshot(self, tracks: TracksWriter | None, size: int | None) -> None:
         files = write_outputs(self.pipeline, self.out)
         if tracks is not None:
-            tracks.snapshot()
+            tracks.snapshot(size)
             files.append("tracks.jsonl")
-        self.stats.snapshots += 1
-        self.stats.snapshot_seconds += time.perf_counter() - t
         self._write_run_json("running", None, files, None, None)
+
+    def _reap_snapshot(self, block: bool) -> bool:
+        """Has the snapshot child exited (waiting for it with ``block``)?"""
+        pid = self._child
+        if pid is None:
+            return True
+        deadline = time.monotonic() + _SNAPSHOT_WAIT_S
+        while True:
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                break
+            if not block:
+                return False
+            if time.monotonic() > deadline:
+                self.log(f"live: the snapshot writer (pid {pid}) did not finish in {_SNAPSHOT_WAIT_S:g} s; stopping it")
+                os.kill(pid, signal.SIGKILL)
+                _, status = os.waitpid(pid, 0)
+                self._killed_child = True
+                break
+            time.sleep(0.01)
+        self._child = None
+        if os.waitstatus_to_exitcode(status) == 0:
+            self.stats.snapshots += 1
+        else:
+            self.stats.snapshots_failed += 1
+        return True
 
     def _write_run_json(self, status: str, error: BaseException | None, files: list[str], started, wall) -> None:
         pipe = self.pipeline

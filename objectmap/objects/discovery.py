@@ -167,6 +167,8 @@ class ObjectDiscovery:
             "trackers": len(self.history.records()),
             "trackers_finished": len(finished),
             "categories": len(self.library.categories),
+            "model_alignments": self.description.alignments,
+            "model_alignments_deferred": self.description.alignments_deferred,
             **{f"classifications_{k}": v for k, v in sorted(self._classifications.items())},
         }
 

@@ -149,6 +149,7 @@ class _Track:
     uncertain: bool = False
     unaligned: int = 0  # snapshots added since the model was last aligned
     realign: bool = False  # SLAM moved snapshots relative to each other since then
+    waiting_since: int | None = None  # scan from which a due alignment waits for the per-scan budget
     pairs: dict[tuple[int, int], PairLink] = field(default_factory=dict)
 
 
@@ -188,6 +189,10 @@ class ImageDescription:
         fallback = [FALLBACK_SIGMA_XY_M, FALLBACK_SIGMA_XY_M, math.radians(FALLBACK_SIGMA_THETA_DEG)]
         self._fallback_cov = np.diag(np.square(fallback))
         self.alignments = 0  # graph alignments run (for profiling)
+        self.alignments_deferred = 0  # due alignments that waited for a later scan's budget
+        self._frame = 0
+        self._align_budget = 0
+        self._reserved: set[int] = set()
 
     # --------------------------------------------------------- projection
     def _sensor_covariance(self, key: int, relative: Pose) -> np.ndarray | None:
@@ -295,11 +300,14 @@ class ImageDescription:
             e.reproject(pose, cov, var)
         gone = {e.uid for e in moved}
         by_uid = {e.uid: e for e in model.entries}
+        # Links of snapshots that left the model (an alignment waiting for
+        # its turn has not dropped them yet) go without forcing one.
+        live = {k: link for k, link in tr.pairs.items() if k[0] in by_uid and k[1] in by_uid}
         kept = {}
-        for k, link in tr.pairs.items():
+        for k, link in live.items():
             if (k[0] not in gone and k[1] not in gone) or link.still_valid(by_uid[k[0]], by_uid[k[1]]):
                 kept[k] = link
-        if len(kept) < len(tr.pairs):
+        if len(kept) < len(live):
             tr.realign = True
         tr.pairs = kept
         model.changed()
@@ -315,6 +323,33 @@ class ImageDescription:
         model.changed()
         tr.unaligned = 0
         tr.realign = False
+
+    def _plan_alignments(self, tracking: TrackingStep) -> None:
+        """This scan's alignment budget: the models that have waited longest
+        get its first slots, so none waits for ever behind newer ones."""
+        limit = self.cfg.max_alignments_per_scan
+        self._align_budget = limit if limit > 0 else -1  # -1: no limit
+        waiting = sorted((tr.waiting_since, tid) for tid in {o.track_id for o in tracking.observations}
+                         if (tr := self._tracks.get(tid)) is not None and tr.waiting_since is not None)
+        self._reserved = {tid for _, tid in waiting[:limit]} if limit > 0 else set()
+
+    def _align_if_due(self, tid: int, tr: _Track, gained_bucket: bool) -> None:
+        due = self._due_for_alignment(tr, gained_bucket)
+        reserved = tid in self._reserved
+        self._reserved.discard(tid)
+        if not due:
+            tr.waiting_since = None
+            return
+        if self._align_budget < 0 or reserved or self._align_budget > len(self._reserved):
+            self._align(tr)
+            self._align_budget -= self._align_budget > 0
+            tr.waiting_since = None
+            return
+        # Over budget: stay due (gaining a bucket is an event of this scan only).
+        tr.realign = True
+        if tr.waiting_since is None:
+            tr.waiting_since = self._frame
+            self.alignments_deferred += 1
 
     def _due_for_alignment(self, tr: _Track, gained_bucket: bool) -> bool:
         if not self.cfg.align_with_slam or len(tr.model) < 2:
@@ -474,6 +509,8 @@ class ImageDescription:
         free: FreeSpace | None = None
         scan_cov: np.ndarray | None = None
         self._kf_memo, self._cov_memo = {}, {}
+        self._frame += 1
+        self._plan_alignments(tracking)
         out: dict[int, ModelStatus] = {}
         for obs in tracking.observations:
             if obs.track_id in tracking.ended:
@@ -489,8 +526,7 @@ class ImageDescription:
             if tr.frozen:
                 # Frozen, but still re-projected when SLAM moves its keyframes.
                 event = "frozen"
-                if self._due_for_alignment(tr, False):
-                    self._align(tr)
+                self._align_if_due(obs.track_id, tr, False)
             else:
                 if obs.moving:
                     self._discard(tr)
@@ -502,8 +538,7 @@ class ImageDescription:
                     event = "missed"
                 else:
                     event, seen = self._observe(tr, obs.snapshot)
-                if self._due_for_alignment(tr, len(model) > 0 and model.buckets_filled > filled):
-                    self._align(tr)
+                self._align_if_due(obs.track_id, tr, len(model) > 0 and model.buckets_filled > filled)
                 if len(model):
                     if free is None:
                         free = FreeSpace(scan, self.no_return_free_m)
