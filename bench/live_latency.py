@@ -24,10 +24,17 @@ each scan moves as far as at 4.7 Hz: matching is harder than for a true
 step is what the reader thread and the queue add) and the jitter of the
 host receive stamps around the send period.
 
+A true 40 Hz stream from a 1081-beam laser is the simulated ``lab_utm30``
+scenario (the lab seen by a Hokuyo UTM-30LX-class scanner, 4161 scans over
+104 s; ``--scenario`` simulates it first and replays it at its own rate, the
+whole log by default). The SICK emulator cannot send 1081 beams, so it is
+Hokuyo only.
+
 Usage::
 
     .venv/bin/python bench/live_latency.py                       # both sensors, 12 and 40 Hz
     .venv/bin/python bench/live_latency.py --scans 120 --json out/bench/live_latency.json
+    .venv/bin/python bench/live_latency.py --scenario lab_utm30 --sensors hokuyo --rates 40
 """
 
 from __future__ import annotations
@@ -156,10 +163,19 @@ def markdown(results: list[dict]) -> str:
     return "\n".join(rows) + "\n"
 
 
+def scenario_log(name: str, workdir: Path) -> Path:
+    """Simulate a built-in scenario (or a scenario file) into ``workdir``; its log."""
+    from objectmap.sim.simulate import simulate
+
+    simulate(name, workdir / "sim")
+    return workdir / "sim" / "log.clf"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--log", type=Path, default=DEFAULT_LOG, help="log to replay (default: the MIT CSAIL head excerpt)")
-    ap.add_argument("--scans", type=int, default=240, help="scans per measurement (default 240)")
+    ap.add_argument("--scenario", help="simulate this scenario (e.g. lab_utm30) and replay its log instead of --log")
+    ap.add_argument("--scans", type=int, help="scans per measurement (default 240; with --scenario its whole log)")
     ap.add_argument("--rates", default="12,40", help="scan rates in Hz (default 12,40)")
     ap.add_argument("--sensors", default="sick,hokuyo", help="emulated sensors (default sick,hokuyo)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -173,11 +189,14 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="objectmap-live-bench-") as tmp:
         work = Path(tmp)
         log = work / "log.clf"
-        write_carmen(log, load_scans(args.log)[: args.scans + 5])  # the emulator reads this whole
+        source = scenario_log(args.scenario, work) if args.scenario else args.log
+        scans = load_scans(source)
+        n = args.scans or (len(scans) - 5 if args.scenario else 240)
+        write_carmen(log, scans[: n + 5])  # the emulator reads this whole
         for sensor in sensors:
             for hz in rates:
                 try:
-                    results.append(measure(sensor, hz, log, args.scans, work, args.set))
+                    results.append(measure(sensor, hz, log, n, work, args.set))
                 except Exception as exc:  # noqa: BLE001 - one failed measurement is reported, the others still run
                     results.append({"sensor": sensor, "rate_hz": hz, "error": f"{type(exc).__name__}: {exc}"})
                     print(f"{sensor} at {hz:g} Hz failed: {exc}", file=sys.stderr, flush=True)
@@ -188,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         write_json(args.json, {
             "what": "live latency per scan: last byte received -> pose and tracks updated (objectmap live, emulator on a pty)",
-            "log": str(args.log),
+            "log": args.scenario or str(args.log),
             "machine": {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
                         "load_1min_start": round(load, 2), "load_1min_end": round(os.getloadavg()[0], 2)},
             "results": results,

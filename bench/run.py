@@ -1012,6 +1012,13 @@ def bench_online(ctx: Context) -> list[dict]:
         for sensor in ("sick", "hokuyo"):
             for hz in (12.0, 40.0):
                 results.append(live_latency.measure(sensor, hz, log, scans, Path(tmp)))
+        # Issue 15's live goal: a true 40 Hz stream of 1081 beams (simulated, so its motion is 40 Hz motion).
+        fast = live_latency.load_scans(live_latency.scenario_log("lab_utm30", Path(tmp)))
+        n = 800 if ctx.plan.quick else len(fast) - 5
+        live_latency.write_carmen(log, fast[: n + 5])
+        (Path(tmp) / "utm30").mkdir()
+        row = live_latency.measure("hokuyo", 40.0, log, n, Path(tmp) / "utm30")
+        results.append({**row, "sensor": "hokuyo (lab_utm30, 1081 beams)"})
     return results
 
 
@@ -1024,7 +1031,8 @@ def md_online(o: Outcome) -> list[str]:
         "MIT CSAIL excerpt at a fixed rate) to the updated pose and tracks, through `objectmap live`'s reader thread, "
         "queue and the same pipeline as `run` (default configuration). The budget is one scan period; stale scans "
         "(lag > 1 s) are skipped, never unrecorded. The excerpt was logged at 4.7 Hz, so each scan moves as far as "
-        "at 4.7 Hz whatever the send rate: matching is harder than for a true 40 Hz stream.",
+        "at 4.7 Hz whatever the send rate: matching is harder than for a true 40 Hz stream. The last row is that "
+        "stream: the simulated `lab_utm30` (the lab seen by a 1081-beam, 270°, 40 Hz laser, 104 s), whole.",
         "",
         *live_latency.markdown(o.result).rstrip("\n").split("\n"),
     ]
