@@ -62,15 +62,18 @@ def _one(log: Path, out: Path, overrides: Sequence[str], options: Sequence[str] 
     cmd = [sys.executable, "-c", _WRAPPER, str(hwm_file), "run", str(log), "--out", str(out), "--quiet", *options]
     for o in overrides:
         cmd += ["--set", o]
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "bench-stdout.txt", "wb") as so, open(out / "bench-stderr.txt", "wb") as se:
+    # The run's own console output goes next to its folder: `objectmap run`
+    # refuses an --out that holds files it did not write.
+    stdout, stderr = out.parent / f"{out.name}.stdout.txt", out.parent / f"{out.name}.stderr.txt"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(stdout, "wb") as so, open(stderr, "wb") as se:
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=so, stderr=se)
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
-        tail = (out / "bench-stderr.txt").read_text(errors="replace")[-500:]
+        tail = stderr.read_text(errors="replace")[-500:]
         raise RuntimeError(f"objectmap run {log} exited {proc.returncode}: {tail}")
     info = json.loads((out / "run.json").read_text())
     text = hwm_file.read_text().strip() if hwm_file.is_file() else ""
