@@ -119,22 +119,28 @@ def test_faults_and_a_port_drop_lose_no_good_scan(tmp_path, scans, slow_open_flu
 @pytest.mark.parametrize("in_child", [True, False], ids=["forked", "inline"])
 def test_snapshots_mid_session_are_whole_and_never_outlive_the_final_outputs(tmp_path, scans, in_child):
     seen = []
+    run = tmp_path / "run.json"
+
+    def running():
+        return run.exists() and json.loads(run.read_text())["status"] == "running"
 
     def look(reading, result):
-        # Between scans: whatever a snapshot has put in place so far is whole.
-        run = tmp_path / "run.json"
-        if run.exists() and json.loads(run.read_text())["status"] == "running":
+        if session.stats.processed == N // 2:  # half-way, wait for a snapshot however loaded the machine is
+            _wait_for(running, 30, "a snapshot mid-session")
+        if running():
+            # Between scans: whatever a snapshot has put in place so far is whole.
             lines = (tmp_path / "tracks.jsonl").read_text().splitlines()
             seen.append(len(lines))
             assert all(json.loads(line)["stamp"] is not None for line in lines)
             json.loads((tmp_path / "scene.json").read_text())
-        time.sleep(0.02)  # let the snapshot writer get ahead of the session's end
 
     cfg = config(f"live.snapshot_in_child={str(in_child).lower()}", "live.snapshot_period_s=0.05")
     with SickEmulator(scans, speed=0) as emu:
-        session, summary = run_session(emu, "sick", tmp_path, cfg, max_scans=N, on_result=look)
+        driver = make_driver("sick", emu.path, min_range=cfg.sensor.min_range_m, stall_s=0.3, reconnect_max_s=0.2)
+        session = LiveSession(driver, Pipeline(cfg), tmp_path, config=cfg.live, max_scans=N, on_result=look)
+        summary = session.run()
     s = summary.stats
-    assert s.snapshots >= 2 and s.snapshots_failed == 0 and seen and max(seen) <= N
+    assert s.snapshots >= 1 and s.snapshots_failed == 0 and seen and max(seen) <= N
     run = check_outputs(tmp_path, N, N)  # the final outputs, all N scans: no late snapshot overwrote them
     assert run["status"] == "ok" and run["live"]["snapshots"] == s.snapshots
     assert not [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
