@@ -135,7 +135,7 @@ live:                        # `objectmap live`: a serial laser through the same
   skip_stale: true           # skip processing (never recording) of scans older than max_lag_s
   max_lag_s: 1.0
   snapshot_period_s: 5.0     # map, trajectory, tracks and scene rewritten atomically this often
-  snapshot_in_child: true    # ... by a forked child process, so processing does not wait (POSIX)
+  snapshot_in_child: true    # ... by a forked child process, so processing does not wait (Linux)
   fsync_period_s: 0.5        # recording.clf flushed and fsync'd at least this often (<= 1 s)
   read_timeout_s: 0.1
   stall_s: 1.0               # no byte for this long while streaming is a stall

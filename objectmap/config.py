@@ -425,9 +425,9 @@ class LiveConfig(_Section):
         5.0, gt=0.0, le=3600.0, description="Map, trajectory, tracks and scene are rewritten (atomically) this often."
     )
     snapshot_in_child: bool = Field(
-        True, description="Write each snapshot from a forked child process (POSIX), a consistent copy of the pipeline "
+        True, description="Write each snapshot from a forked child process (Linux), a consistent copy of the pipeline "
         "at that scan, so processing does not wait for it (a snapshot of a long session took 300 ms, twelve scans at "
-        "40 Hz); false, or where os.fork is missing, writes it between two scans."
+        "40 Hz); false, or on other systems (where numpy after fork is not safe), writes it between two scans."
     )
     fsync_period_s: float = Field(
         0.5, gt=0.0, le=1.0, description="recording.clf is flushed and fsync'd at least this often (≤ 1 s)."

@@ -72,6 +72,9 @@ from objectmap.runfolder import remove_temp_files
 from objectmap.types import Pose, Scan
 
 RECORDING = "recording.clf"
+# A child that runs numpy after fork() without exec() is safe on Linux; on
+# macOS the system's BLAS (Accelerate) and libdispatch are not fork-safe.
+_FORK_SAFE = hasattr(os, "fork") and sys.platform.startswith("linux")
 _SNAPSHOT_WAIT_S = 60.0  # longest the end of a session waits for a snapshot being written
 _JOIN_TIMEOUT_S = 15.0  # a reader inside a reconnect handshake may take a few seconds to notice
 
@@ -409,7 +412,7 @@ class LiveSession:
         if self._child is not None and not self._reap_snapshot(block=False):
             self.stats.snapshots_skipped += 1
             return
-        if self.cfg.snapshot_in_child and hasattr(os, "fork"):
+        if self.cfg.snapshot_in_child and _FORK_SAFE:
             size = tracks.flushed() if tracks is not None else None
             with warnings.catch_warnings():
                 # Python 3.12+ warns of forking with threads: the child only
