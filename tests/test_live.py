@@ -146,6 +146,23 @@ def test_snapshots_mid_session_are_whole_and_never_outlive_the_final_outputs(tmp
     assert not [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
 
 
+def test_a_failed_fork_writes_snapshots_inline(tmp_path, scans, monkeypatch):
+    import objectmap.live.session as live_session
+
+    def no_fork():
+        raise OSError(12, "Cannot allocate memory")
+
+    monkeypatch.setattr(live_session.os, "fork", no_fork)
+    messages = []
+    cfg = config("live.snapshot_in_child=true", "live.snapshot_period_s=0.05")
+    with SickEmulator(scans, speed=0) as emu:
+        _, summary = run_session(emu, "sick", tmp_path, cfg, max_scans=N, log=messages.append,
+                                 on_result=lambda reading, result: time.sleep(0.01))
+    assert summary.status == "ok" and summary.stats.snapshots >= 1
+    assert sum("cannot fork a snapshot writer" in m for m in messages) == (1 if live_session._FORK_SAFE else 0)
+    check_outputs(tmp_path, N, N)
+
+
 def test_stale_scans_are_skipped_but_recorded(tmp_path, scans):
     class Slow(Pipeline):
         def step(self, scan):

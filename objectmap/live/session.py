@@ -186,6 +186,7 @@ class LiveSession:
         self._last_stamp: float | None = None
         self._child: int | None = None  # the process writing a snapshot
         self._killed_child = False
+        self._fork_failed = False
 
     # ------------------------------------------------------------ control
     def request_stop(self, reason: str = "") -> None:
@@ -418,8 +419,17 @@ class LiveSession:
                 # Python 3.12+ warns of forking with threads: the child only
                 # writes files and never takes a lock the reader thread uses.
                 warnings.simplefilter("ignore", DeprecationWarning)
-                pid = os.fork()
-            if pid == 0:  # the child
+                try:
+                    pid = os.fork()
+                except OSError as exc:  # out of memory or processes: write it here, as without the option
+                    pid = None
+                    if not self._fork_failed:
+                        self._fork_failed = True
+                        self.log(f"live: cannot fork a snapshot writer ({exc}); snapshots are written between scans")
+            if pid is None:
+                self._write_snapshot(tracks, None)
+                self.stats.snapshots += 1
+            elif pid == 0:  # the child
                 code = 1
                 try:
                     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
@@ -431,7 +441,8 @@ class LiveSession:
                         os.write(2, f"live: writing a snapshot failed: {type(exc).__name__}: {exc}\n".encode())
                 finally:
                     os._exit(code)
-            self._child = pid
+            else:
+                self._child = pid
         else:
             self._write_snapshot(tracks, None)
             self.stats.snapshots += 1
