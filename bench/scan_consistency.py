@@ -1,0 +1,177 @@
+"""Do our poses explain the scans worse than the reference does? Scan consistency on the corrected logs.
+
+    python bench/scan_consistency.py [--logs acapulco edmonton ...] [--seeds 1 2] [--jobs 2] [--json FILE]
+    python bench/scan_consistency.py --control --logs edmonton acapulco
+
+The corrected logs' reference poses are GMapping's, built with the robot's
+real odometry; ours are built from the scans and odometry perturbed at the
+strong strength (5 % scale, 3°/m heading bias; bench/corrected_logs.py). ATE
+against that reference cannot tell an error of ours from one of the
+reference's in a direction the scans do not pin. This asks the scans
+instead. For a pair of scans (i, j) and a trajectory, scan j's endpoints are
+moved into scan i's frame by the trajectory's relative pose, and the residual
+is the RMS distance to the nearest endpoint of scan i, each distance capped
+at 0.3 m (a return with no partner counts 0.3 m). Pairs: every consecutive
+pair, and every revisit (poses within 2 m in either trajectory, more than 30
+scans apart). For each log and seed: the mean residual under the reference
+and under our poses, and how often ours is the lower one. A trajectory that
+explains the scans as well as the reference yet sits far from it (ATE) is
+off along what the scans leave free: there, only odometry can say which is
+right, and ours is perturbed.
+
+``--control`` checks that the revisit residual sees a distortion of that size
+where there are revisits: the reference itself is bent by an extra heading
+increment per scan (its relative motions re-integrated) and scored the same
+way against the unbent one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+CAP_M = 0.3
+REVISIT_M = 2.0
+REVISIT_GAP = 30
+
+
+def _residual(points, trees, poses, i: int, j: int) -> float:
+    from objectmap.types import Pose
+
+    if trees[i] is None or not len(points[j]):
+        return float("nan")
+    rel = Pose.from_array(poses[i]).inverse().compose(Pose.from_array(poses[j]))
+    d, _ = trees[i].query(rel.transform(points[j]), distance_upper_bound=CAP_M)
+    return float(np.sqrt(np.mean(np.minimum(d, CAP_M) ** 2)))
+
+
+def _compare(points, trees, ref, est, pairs) -> dict:
+    r = np.array([[_residual(points, trees, ref, i, j), _residual(points, trees, est, i, j)] for i, j in pairs])
+    r = r[np.isfinite(r).all(axis=1)] if len(r) else np.empty((0, 2))
+    if not len(r):
+        return {"pairs": 0, "rms_ref_m": None, "rms_ours_m": None, "ours_lower": None}
+    return {"pairs": len(r), "rms_ref_m": round(float(r[:, 0].mean()), 4), "rms_ours_m": round(float(r[:, 1].mean()), 4),
+            "ours_lower": round(float(np.mean(r[:, 1] < r[:, 0])), 3)}
+
+
+def one(args) -> dict:
+    path, seed = args
+    from scipy.spatial import cKDTree
+
+    from objectmap import load_config
+    from objectmap.eval.trajectory import absolute_trajectory_error
+    from objectmap.pipeline import Pipeline
+    from run import read_scans, with_synthetic_odometry
+
+    raw, _ = read_scans(Path(path), None)
+    scans, ref, _ = with_synthetic_odometry(raw, seed, scale_bias=0.05, yaw_bias_deg_per_m=3.0)
+    pipe = Pipeline(load_config(overrides=["objects.enabled=false"]))
+    for s in scans:
+        pipe.step(s)
+    pipe.finish()
+    _, est = pipe.slam.poses()
+    order = np.arange(len(scans), dtype=np.float64)  # paired by order: some logs' stamps are all 0
+    points = [s.points() for s in raw]
+    trees = [cKDTree(p) if len(p) else None for p in points]
+    consecutive = [(k, k + 1) for k in range(len(raw) - 1)]
+    revisits = set()
+    for poses in (ref, est):
+        revisits |= {(i, j) for i, j in cKDTree(poses[:, :2]).query_pairs(REVISIT_M) if abs(i - j) > REVISIT_GAP}
+    return {
+        "log": Path(path).name.replace("-corrected.log.gz", ""),
+        "seed": seed,
+        "scans": len(scans),
+        "ate_m": round(absolute_trajectory_error(order, ref, order, est).rmse_m, 3),
+        "closures": pipe.slam.counts.loop_closures,
+        "consecutive": _compare(points, trees, ref, est, consecutive),
+        "revisits": _compare(points, trees, ref, est, sorted(revisits)),
+    }
+
+
+def _bent(poses: np.ndarray, deg_per_scan: float) -> np.ndarray:
+    from objectmap.types import Pose
+
+    out = [Pose.from_array(poses[0])]
+    turn = Pose(0.0, 0.0, np.radians(deg_per_scan))
+    for k in range(1, len(poses)):
+        step = Pose.from_array(poses[k - 1]).inverse().compose(Pose.from_array(poses[k]))
+        out.append(out[-1].compose(turn).compose(step))
+    return np.array([p.as_array() for p in out])
+
+
+def control(path: Path, bends=(0.002, 0.005, 0.01)) -> list[dict]:
+    """The reference against itself bent by ``bends`` degrees per scan."""
+    from scipy.spatial import cKDTree
+
+    from objectmap.eval.trajectory import absolute_trajectory_error
+    from run import read_scans
+
+    raw, _ = read_scans(path, None)
+    ref = np.array([s.logged_pose.as_array() for s in raw])
+    points = [s.points() for s in raw]
+    trees = [cKDTree(p) if len(p) else None for p in points]
+    order = np.arange(len(raw), dtype=np.float64)
+    revisits = sorted({(i, j) for i, j in cKDTree(ref[:, :2]).query_pairs(REVISIT_M) if abs(i - j) > REVISIT_GAP})
+    rows = []
+    for d in bends:
+        bent = _bent(ref, d)
+        rows.append({"log": path.name.replace("-corrected.log.gz", ""), "bend_deg_per_scan": d,
+                     "ate_m": round(absolute_trajectory_error(order, ref, order, bent).rmse_m, 3),
+                     "revisits": _compare(points, trees, ref, bent, revisits)})
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    out = ["| log | seed | ATE vs reference | closures | consecutive pairs: RMS reference / ours, ours lower | "
+           "revisits: pairs, RMS reference / ours, ours lower |", "| --- | ---: | ---: | ---: | --- | --- |"]
+    for r in rows:
+        c, v = r["consecutive"], r["revisits"]
+        rev = "none" if not v["pairs"] else (f"{v['pairs']}, {v['rms_ref_m']:.4f} / {v['rms_ours_m']:.4f} m, "
+                                             f"{100 * v['ours_lower']:.0f} %")
+        out.append(f"| {r['log']} | {r['seed']} | {r['ate_m']:.3f} m | {r['closures']} | "
+                   f"{c['rms_ref_m']:.4f} / {c['rms_ours_m']:.4f} m, {100 * c['ours_lower']:.0f} % | {rev} |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared/data/carmen")
+    ap.add_argument("--logs", nargs="*", help="log names (e.g. acapulco edmonton); default all")
+    ap.add_argument("--seeds", nargs="+", type=int, default=[1])
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--control", action="store_true", help="score the reference bent against itself instead (no SLAM)")
+    a = ap.parse_args(argv)
+    logs = sorted(a.data.glob("*-corrected.log.gz"))
+    if a.logs:
+        logs = [p for p in logs if p.name.replace("-corrected.log.gz", "") in a.logs]
+    if not logs:
+        ap.error(f"no corrected logs under {a.data}")
+    if a.control:
+        print("| log | bend (°/scan) | ATE vs reference | revisits: RMS reference / bent, bent lower |")
+        print("| --- | ---: | ---: | --- |")
+        for p in logs:
+            for r in control(p):
+                v = r["revisits"]
+                print(f"| {r['log']} | {r['bend_deg_per_scan']} | {r['ate_m']:.3f} m | "
+                      f"{v['rms_ref_m']:.4f} / {v['rms_ours_m']:.4f} m, {100 * v['ours_lower']:.0f} % |")
+        return 0
+    tasks = [(str(p), s) for p in logs for s in a.seeds]
+    with mp.get_context("spawn").Pool(a.jobs, maxtasksperchild=1) as pool:
+        rows = sorted(pool.imap_unordered(one, tasks), key=lambda r: (r["log"], r["seed"]))
+    print(markdown(rows), end="")
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
