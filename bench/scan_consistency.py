@@ -28,7 +28,6 @@ way against the unbent one.
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
 import sys
 from pathlib import Path
@@ -168,8 +167,10 @@ def main(argv=None) -> int:
         rows = sorted(pool.imap_unordered(one, tasks), key=lambda r: (r["log"], r["seed"]))
     print(markdown(rows), end="")
     if a.json:
+        from objectmap.io.atomic import write_json
+
         a.json.parent.mkdir(parents=True, exist_ok=True)
-        a.json.write_text(json.dumps(rows, indent=1))
+        write_json(a.json, rows)
     return 0
 
 
