@@ -64,6 +64,7 @@ slam:
     consistency_xy_m: 0.3
     consistency_theta_deg: 3.0
     every_n_keyframes: 1
+    on_next_scan: true       # a keyframe's closures are searched at the start of the next scan (same trajectory, no scan pays for both)
     matches_per_keyframe: 3  # budget; candidates beyond it wait for the next keyframes
     informative_sigma_m: 0.02  # the graph already knows the pair this well: no match (repeated laps)
     informative_sigma_deg: 0.5

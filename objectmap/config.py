@@ -178,6 +178,12 @@ class LoopClosureConfig(_Section):
     consistency_xy_m: float = Field(0.3, gt=0.0, le=100.0)
     consistency_theta_deg: float = Field(3.0, gt=0.0, le=180.0)
     every_n_keyframes: int = Field(1, ge=1, le=1_000_000, description="Search for closures at every n-th keyframe.")
+    on_next_scan: bool = Field(
+        True, description="Search for a keyframe's closures at the start of the scan after it, not in the keyframe's own "
+        "scan, which already adds the keyframe to the graph and builds the matcher's new local map: the graph sees the "
+        "same updates in the same order, so the trajectory is the same, but no scan pays for both (a 40 Hz, 1081-beam "
+        "laser: 7-10 ms of loop closing on top of 7 ms of matching and 5-8 ms of grid)."
+    )
     matches_per_keyframe: int = Field(
         3, ge=1, le=100, description="Budget: candidate matches run per keyframe. Candidates beyond it wait in a queue for "
         "the next keyframes (oldest first), so no scan pays for a burst; with max_search_nodes per match this bounds "

@@ -545,3 +545,34 @@ def test_place_radius_admits_nearby_keyframes_beyond_a_tight_window():
     assert found[1.0].candidates and all(abs(k - 20) <= 2 for k in found[1.0].candidates)
     for k, w in zip(found[1.0].candidates, found[1.0].windows_m):
         assert w == pytest.approx(1.0)
+
+
+def test_closures_searched_on_the_next_scan_give_the_same_trajectory_and_spare_the_keyframe_scan():
+    from pathlib import Path
+
+    from objectmap.config import load_config
+    from objectmap.io import open_log
+    from objectmap.slam.mapping import Slam
+
+    with open_log(Path(__file__).parent / "data" / "mit-csail-head.clf.gz") as log:
+        scans = list(log)
+
+    def run(on_next_scan: bool):
+        cfg = load_config(overrides=[f"slam.loop_closure.on_next_scan={str(on_next_scan).lower()}"])
+        slam = Slam(cfg.slam, cfg.grid)
+        searched_in_keyframe_scan = 0
+        for s in scans:
+            keyframes, t = slam.counts.keyframes, slam.times.loop_closure
+            slam.step(s)
+            if slam.counts.keyframes > keyframes and slam.times.loop_closure > t:
+                searched_in_keyframe_scan += 1
+        slam.finish()
+        return slam, searched_in_keyframe_scan
+
+    (now, in_own), (before, in_own_before) = run(True), run(False)
+    assert now.counts.loop_closures == before.counts.loop_closures > 0
+    # The graph sees the same updates in the same order: the same trajectory (to rounding).
+    np.testing.assert_allclose(now.poses()[1], before.poses()[1], rtol=0, atol=1e-9)
+    # Only a keyframe that follows another at once (the previous one's search opens its scan) pays for one.
+    consecutive = sum(1 for a, b in itertools.pairwise(now.trajectory.keys) if b == a + 1)
+    assert in_own_before == now.counts.keyframes and in_own <= consecutive < now.counts.keyframes

@@ -174,6 +174,8 @@ class Slam:
         self._finished = False
         self._grid_stale = False
         self._recomposed_at = 0
+        self._pending_loops: tuple[int, np.ndarray] | None = None  # loop_closure.on_next_scan
+        self._unremembered: tuple[Scan, tuple] | None = None  # the keyframe scan's motion bookkeeping, to redo
         kernels.warm_up()  # here, not in the first scan's step (about 0.5 s when loaded from numba's cache)
 
     def _closure_matcher(self):
@@ -189,14 +191,18 @@ class Slam:
         points = scan.points()
         near = points[np.einsum("ij,ij->i", points, points) <= self.cfg.matcher.max_point_range_m**2]
         thinned = voxel_downsample(near, self.cfg.matcher.voxel_m) if len(near) else near
+        loop_closed = self._close_pending_loops()
         pose, score, quality = self._register(thinned, self._predict(scan))
-        loop_closed = False
         is_keyframe = self._needs_keyframe(pose, scan.stamp)
         if is_keyframe:
-            loop_closed = self._add_keyframe(scan, thinned, pose)
+            loop_closed = self._add_keyframe(scan, thinned, pose) or loop_closed
             pose = self.graph.pose(self._keyframes[-1].key)
         kf = self._keyframes[-1]
         relative = self.graph.pose(kf.key).between(pose)
+        if is_keyframe and self._pending_loops is not None:
+            # Should its closure search move this keyframe, the motion model
+            # is redone from the moved pose (loop_closure.on_next_scan).
+            self._unremembered = (scan, self._motion_state())
         self._remember(scan, pose)
         self.trajectory.stamps.append(scan.stamp)
         self.trajectory.keys.append(kf.key)
@@ -357,11 +363,45 @@ class Slam:
         self._anchors.setdefault(submap, key)
         self._keyframes.append(_Keyframe(key, scan.stamp, thinned, submap))
         self.counts.keyframes += 1
-        loop_closed = self._close_loops(key, thinned)
+        if self.cfg.loop_closure.on_next_scan:
+            self._pending_loops = (key, thinned)
+            loop_closed = False
+        else:
+            loop_closed = self._close_loops(key, thinned)
+        self._prepare_reference()
+        return loop_closed
+
+    def _prepare_reference(self) -> None:
         t0 = time.perf_counter()
         self._reference = self.matcher.prepare(self._local_map_points())
         self.times.matching += time.perf_counter() - t0
-        return loop_closed
+
+    def _close_pending_loops(self) -> bool:
+        """The last keyframe's closure search (loop_closure.on_next_scan),
+        before this scan is registered. A closure moves the local map's
+        keyframes, so the reference is built again, as it would have been
+        after the search in the keyframe's own scan."""
+        if self._pending_loops is None:
+            return False
+        key, thinned = self._pending_loops
+        self._pending_loops = None
+        closed = self._close_loops(key, thinned)
+        if closed:
+            self._prepare_reference()
+            if self._unremembered is not None:
+                scan, state = self._unremembered
+                self._set_motion_state(state)
+                self._remember(scan, self.graph.pose(key))
+        self._unremembered = None
+        return closed
+
+    def _motion_state(self) -> tuple:
+        return (deque(self._recent), self._last_pose, self._last_step, self._velocity, self._velocity_valid,
+                self._last_stamp, self._last_odom)
+
+    def _set_motion_state(self, state: tuple) -> None:
+        (self._recent, self._last_pose, self._last_step, self._velocity, self._velocity_valid,
+         self._last_stamp, self._last_odom) = state
 
     def _close_loops(self, key: int, thinned: np.ndarray) -> bool:
         if self.loops is None:
@@ -503,6 +543,7 @@ class Slam:
         if self._finished or self.counts.keyframes == 0:
             self._finished = True
             return
+        self._close_pending_loops()
         t0 = time.perf_counter()
         if self.cfg.graph.final_batch:
             self.graph.finalize()
