@@ -172,7 +172,10 @@ class ImageDescription:
     or when SLAM moved its snapshots relative to each other; in
     between, new snapshots sit at their SLAM pose and a re-projected snapshot
     keeps its correction. Pair links survive re-projection when the two
-    snapshots' relative pose did not change.
+    snapshots' relative pose did not change. At most
+    ``max_alignments_per_scan`` models are aligned in one scan; the others
+    stay due and go first in the next scans, so no scan stalls on several
+    models that fill a bucket together.
     """
 
     def __init__(self, cfg: ShapeConfig, poses: PoseLookup | None = None, *, no_return_free_m: float = 8.0) -> None:
@@ -342,7 +345,8 @@ class ImageDescription:
             return
         if self._align_budget < 0 or reserved or self._align_budget > len(self._reserved):
             self._align(tr)
-            self._align_budget -= self._align_budget > 0
+            if self._align_budget > 0:
+                self._align_budget -= 1
             tr.waiting_since = None
             return
         # Over budget: stay due (gaining a bucket is an event of this scan only).
