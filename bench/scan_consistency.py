@@ -33,42 +33,60 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from run import read_scans, with_synthetic_odometry  # noqa: E402 - bench/run.py also puts the repository on the path
+
+from objectmap import load_config  # noqa: E402
+from objectmap.eval.trajectory import absolute_trajectory_error  # noqa: E402
+from objectmap.pipeline import Pipeline  # noqa: E402
+from objectmap.types import Pose  # noqa: E402
 
 CAP_M = 0.3
 REVISIT_M = 2.0
 REVISIT_GAP = 30
 
 
-def _residual(points, trees, poses, i: int, j: int) -> float:
-    from objectmap.types import Pose
+class _Endpoints:
+    """Every scan's endpoints (sensor frame) and their KD-trees."""
 
-    if trees[i] is None or not len(points[j]):
-        return float("nan")
-    rel = Pose.from_array(poses[i]).inverse().compose(Pose.from_array(poses[j]))
-    d, _ = trees[i].query(rel.transform(points[j]), distance_upper_bound=CAP_M)
-    return float(np.sqrt(np.mean(np.minimum(d, CAP_M) ** 2)))
+    def __init__(self, scans) -> None:
+        self.points = [s.points() for s in scans]
+        self.trees = [cKDTree(p) if len(p) else None for p in self.points]
+
+    def residual(self, poses: np.ndarray, i: int, j: int) -> float:
+        if self.trees[i] is None or not len(self.points[j]):
+            return float("nan")
+        rel = Pose.from_array(poses[i]).inverse().compose(Pose.from_array(poses[j]))
+        d, _ = self.trees[i].query(rel.transform(self.points[j]), distance_upper_bound=CAP_M)
+        return float(np.sqrt(np.mean(np.minimum(d, CAP_M) ** 2)))
+
+    def compare(self, ref: np.ndarray, est: np.ndarray, pairs) -> dict:
+        r = np.array([[self.residual(ref, i, j), self.residual(est, i, j)] for i, j in pairs]).reshape(-1, 2)
+        r = r[np.isfinite(r).all(axis=1)]
+        if not len(r):
+            return {"pairs": 0, "rms_ref_m": None, "rms_ours_m": None, "ours_lower": None}
+        return {"pairs": len(r), "rms_ref_m": round(float(r[:, 0].mean()), 4),
+                "rms_ours_m": round(float(r[:, 1].mean()), 4), "ours_lower": round(float(np.mean(r[:, 1] < r[:, 0])), 3)}
 
 
-def _compare(points, trees, ref, est, pairs) -> dict:
-    r = np.array([[_residual(points, trees, ref, i, j), _residual(points, trees, est, i, j)] for i, j in pairs])
-    r = r[np.isfinite(r).all(axis=1)] if len(r) else np.empty((0, 2))
-    if not len(r):
-        return {"pairs": 0, "rms_ref_m": None, "rms_ours_m": None, "ours_lower": None}
-    return {"pairs": len(r), "rms_ref_m": round(float(r[:, 0].mean()), 4), "rms_ours_m": round(float(r[:, 1].mean()), 4),
-            "ours_lower": round(float(np.mean(r[:, 1] < r[:, 0])), 3)}
+def _revisits(*trajectories: np.ndarray) -> list[tuple[int, int]]:
+    """Scan pairs within REVISIT_M in any of the trajectories, more than REVISIT_GAP scans apart."""
+    pairs = set()
+    for poses in trajectories:
+        pairs |= {(i, j) for i, j in cKDTree(poses[:, :2]).query_pairs(REVISIT_M) if abs(i - j) > REVISIT_GAP}
+    return sorted(pairs)
+
+
+def _ate(ref: np.ndarray, est: np.ndarray) -> float:
+    order = np.arange(len(ref), dtype=np.float64)  # paired by order: some logs' stamps are all 0
+    return round(absolute_trajectory_error(order, ref, order, est).rmse_m, 3)
 
 
 def one(args) -> dict:
     path, seed = args
-    from scipy.spatial import cKDTree
-
-    from objectmap import load_config
-    from objectmap.eval.trajectory import absolute_trajectory_error
-    from objectmap.pipeline import Pipeline
-    from run import read_scans, with_synthetic_odometry
-
     raw, _ = read_scans(Path(path), None)
     scans, ref, _ = with_synthetic_odometry(raw, seed, scale_bias=0.05, yaw_bias_deg_per_m=3.0)
     pipe = Pipeline(load_config(overrides=["objects.enabled=false"]))
@@ -76,27 +94,19 @@ def one(args) -> dict:
         pipe.step(s)
     pipe.finish()
     _, est = pipe.slam.poses()
-    order = np.arange(len(scans), dtype=np.float64)  # paired by order: some logs' stamps are all 0
-    points = [s.points() for s in raw]
-    trees = [cKDTree(p) if len(p) else None for p in points]
-    consecutive = [(k, k + 1) for k in range(len(raw) - 1)]
-    revisits = set()
-    for poses in (ref, est):
-        revisits |= {(i, j) for i, j in cKDTree(poses[:, :2]).query_pairs(REVISIT_M) if abs(i - j) > REVISIT_GAP}
+    ends = _Endpoints(raw)
     return {
         "log": Path(path).name.replace("-corrected.log.gz", ""),
         "seed": seed,
         "scans": len(scans),
-        "ate_m": round(absolute_trajectory_error(order, ref, order, est).rmse_m, 3),
+        "ate_m": _ate(ref, est),
         "closures": pipe.slam.counts.loop_closures,
-        "consecutive": _compare(points, trees, ref, est, consecutive),
-        "revisits": _compare(points, trees, ref, est, sorted(revisits)),
+        "consecutive": ends.compare(ref, est, [(k, k + 1) for k in range(len(raw) - 1)]),
+        "revisits": ends.compare(ref, est, _revisits(ref, est)),
     }
 
 
 def _bent(poses: np.ndarray, deg_per_scan: float) -> np.ndarray:
-    from objectmap.types import Pose
-
     out = [Pose.from_array(poses[0])]
     turn = Pose(0.0, 0.0, np.radians(deg_per_scan))
     for k in range(1, len(poses)):
@@ -107,23 +117,15 @@ def _bent(poses: np.ndarray, deg_per_scan: float) -> np.ndarray:
 
 def control(path: Path, bends=(0.002, 0.005, 0.01)) -> list[dict]:
     """The reference against itself bent by ``bends`` degrees per scan."""
-    from scipy.spatial import cKDTree
-
-    from objectmap.eval.trajectory import absolute_trajectory_error
-    from run import read_scans
-
     raw, _ = read_scans(path, None)
     ref = np.array([s.logged_pose.as_array() for s in raw])
-    points = [s.points() for s in raw]
-    trees = [cKDTree(p) if len(p) else None for p in points]
-    order = np.arange(len(raw), dtype=np.float64)
-    revisits = sorted({(i, j) for i, j in cKDTree(ref[:, :2]).query_pairs(REVISIT_M) if abs(i - j) > REVISIT_GAP})
+    ends = _Endpoints(raw)
+    revisits = _revisits(ref)
     rows = []
     for d in bends:
         bent = _bent(ref, d)
         rows.append({"log": path.name.replace("-corrected.log.gz", ""), "bend_deg_per_scan": d,
-                     "ate_m": round(absolute_trajectory_error(order, ref, order, bent).rmse_m, 3),
-                     "revisits": _compare(points, trees, ref, bent, revisits)})
+                     "ate_m": _ate(ref, bent), "revisits": ends.compare(ref, bent, revisits)})
     return rows
 
 

@@ -413,40 +413,39 @@ class LiveSession:
         if self._child is not None and not self._reap_snapshot(block=False):
             self.stats.snapshots_skipped += 1
             return
-        if self.cfg.snapshot_in_child and _FORK_SAFE:
-            size = tracks.flushed() if tracks is not None else None
-            with warnings.catch_warnings():
-                # Python 3.12+ warns of forking with threads: the child only
-                # writes files and never takes a lock the reader thread uses.
-                warnings.simplefilter("ignore", DeprecationWarning)
-                try:
-                    pid = os.fork()
-                except OSError as exc:  # out of memory or processes: write it here, as without the option
-                    pid = None
-                    if not self._fork_failed:
-                        self._fork_failed = True
-                        self.log(f"live: cannot fork a snapshot writer ({exc}); snapshots are written between scans")
-            if pid is None:
-                self._write_snapshot(tracks, None)
-                self.stats.snapshots += 1
-            elif pid == 0:  # the child
-                code = 1
-                try:
-                    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
-                    self.stats.snapshots += 1
-                    self._write_snapshot(tracks, size)
-                    code = 0
-                except BaseException as exc:  # noqa: BLE001 - reported, then the child's exit code says it
-                    with contextlib.suppress(Exception):
-                        os.write(2, f"live: writing a snapshot failed: {type(exc).__name__}: {exc}\n".encode())
-                finally:
-                    os._exit(code)
-            else:
-                self._child = pid
-        else:
+        if not (self.cfg.snapshot_in_child and _FORK_SAFE and self._fork_snapshot(tracks)):
             self._write_snapshot(tracks, None)
             self.stats.snapshots += 1
         self.stats.snapshot_seconds += time.perf_counter() - t
+
+    def _fork_snapshot(self, tracks: TracksWriter | None) -> bool:
+        """Fork a child that writes the snapshot; False if no process could be forked."""
+        size = tracks.flushed() if tracks is not None else None
+        with warnings.catch_warnings():
+            # Python 3.12+ warns of forking with threads: the child only
+            # writes files and never takes a lock the reader thread uses.
+            warnings.simplefilter("ignore", DeprecationWarning)
+            try:
+                pid = os.fork()
+            except OSError as exc:  # out of memory or processes: written here, as without the option
+                if not self._fork_failed:
+                    self._fork_failed = True
+                    self.log(f"live: cannot fork a snapshot writer ({exc}); snapshots are written between scans")
+                return False
+        if pid:
+            self._child = pid
+            return True
+        code = 1  # the child, from here on
+        try:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+            self.stats.snapshots += 1
+            self._write_snapshot(tracks, size)
+            code = 0
+        except BaseException as exc:  # noqa: BLE001 - reported, then the child's exit code says it
+            with contextlib.suppress(Exception):
+                os.write(2, f"live: writing a snapshot failed: {type(exc).__name__}: {exc}\n".encode())
+        finally:
+            os._exit(code)
 
     def _write_snapshot(self, tracks: TracksWriter | None, size: int | None) -> None:
         files = write_outputs(self.pipeline, self.out)

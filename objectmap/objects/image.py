@@ -86,16 +86,14 @@ def _projection_counts(pts, cos_a, sin_a, bin_m):
     top = 0
     for a in range(m):
         c, s = cos_a[a], sin_a[a]
-        x_min = np.inf
+        x_min, x_max = np.inf, -np.inf
         for i in range(n):
             x = pts[i, 0] * c - pts[i, 1] * s
-            if x < x_min:
-                x_min = x
+            x_min = min(x_min, x)
+            x_max = max(x_max, x)
         lo[a] = x_min
-        for i in range(n):
-            k = int(math.floor((pts[i, 0] * c - pts[i, 1] * s - x_min) / bin_m))
-            if k > top:
-                top = k
+        # (x − x_min) / bin_m is monotone in x, so the top bin is the farthest point's.
+        top = max(top, int(math.floor((x_max - x_min) / bin_m)))
     nb = top + 2
     low = np.zeros((m, nb))
     high = np.zeros((m, nb))

@@ -194,8 +194,8 @@ class ImageDescription:
         self.alignments = 0  # graph alignments run (for profiling)
         self.alignments_deferred = 0  # due alignments that waited for a later scan's budget
         self._frame = 0
-        self._align_budget = 0
-        self._reserved: set[int] = set()
+        self._align_budget: float = 0  # alignments left this scan (inf: no limit)
+        self._reserved: set[int] = set()  # waiting models that get this scan's first slots
 
     # --------------------------------------------------------- projection
     def _sensor_covariance(self, key: int, relative: Pose) -> np.ndarray | None:
@@ -331,10 +331,10 @@ class ImageDescription:
         """This scan's alignment budget: the models that have waited longest
         get its first slots, so none waits for ever behind newer ones."""
         limit = self.cfg.max_alignments_per_scan
-        self._align_budget = limit if limit > 0 else -1  # -1: no limit
+        self._align_budget = limit if limit > 0 else math.inf
         waiting = sorted((tr.waiting_since, tid) for tid in {o.track_id for o in tracking.observations}
                          if (tr := self._tracks.get(tid)) is not None and tr.waiting_since is not None)
-        self._reserved = {tid for _, tid in waiting[:limit]} if limit > 0 else set()
+        self._reserved = {tid for _, tid in waiting[:limit]}  # none without a limit: nobody waits then
 
     def _align_if_due(self, tid: int, tr: _Track, gained_bucket: bool) -> None:
         due = self._due_for_alignment(tr, gained_bucket)
@@ -343,10 +343,9 @@ class ImageDescription:
         if not due:
             tr.waiting_since = None
             return
-        if self._align_budget < 0 or reserved or self._align_budget > len(self._reserved):
+        if reserved or self._align_budget > len(self._reserved):  # the unserved reserved keep their slots
             self._align(tr)
-            if self._align_budget > 0:
-                self._align_budget -= 1
+            self._align_budget -= 1
             tr.waiting_since = None
             return
         # Over budget: stay due (gaining a bucket is an event of this scan only).

@@ -174,8 +174,8 @@ class Slam:
         self._finished = False
         self._grid_stale = False
         self._recomposed_at = 0
-        self._pending_loops: tuple[int, np.ndarray] | None = None  # loop_closure.on_next_scan
-        self._unremembered: tuple[Scan, tuple] | None = None  # the keyframe scan's motion bookkeeping, to redo
+        # loop_closure.on_next_scan: the last keyframe's key, points and scan, until its closure search has run
+        self._pending_loops: tuple[int, np.ndarray, Scan] | None = None
         kernels.warm_up()  # here, not in the first scan's step (about 0.5 s when loaded from numba's cache)
 
     def _closure_matcher(self):
@@ -199,11 +199,9 @@ class Slam:
             pose = self.graph.pose(self._keyframes[-1].key)
         kf = self._keyframes[-1]
         relative = self.graph.pose(kf.key).between(pose)
-        if is_keyframe and self._pending_loops is not None:
-            # Should its closure search move this keyframe, the motion model
-            # is redone from the moved pose (loop_closure.on_next_scan).
-            self._unremembered = (scan, self._motion_state())
-        self._remember(scan, pose)
+        if self._pending_loops is None:
+            self._remember(scan, pose)
+        # else the motion model learns this keyframe's pose once its closure search may have moved it
         self.trajectory.stamps.append(scan.stamp)
         self.trajectory.keys.append(kf.key)
         self.trajectory.relative.append((relative.x, relative.y, relative.theta))
@@ -364,7 +362,7 @@ class Slam:
         self._keyframes.append(_Keyframe(key, scan.stamp, thinned, submap))
         self.counts.keyframes += 1
         if self.cfg.loop_closure.on_next_scan:
-            self._pending_loops = (key, thinned)
+            self._pending_loops = (key, thinned, scan)
             loop_closed = False
         else:
             loop_closed = self._close_loops(key, thinned)
@@ -379,29 +377,18 @@ class Slam:
     def _close_pending_loops(self) -> bool:
         """The last keyframe's closure search (loop_closure.on_next_scan),
         before this scan is registered. A closure moves the local map's
-        keyframes, so the reference is built again, as it would have been
-        after the search in the keyframe's own scan."""
+        keyframes, so the reference is built again, and the motion model
+        learns the keyframe's pose as it stands now: both as they would have
+        been after the search in the keyframe's own scan."""
         if self._pending_loops is None:
             return False
-        key, thinned = self._pending_loops
+        key, thinned, scan = self._pending_loops
         self._pending_loops = None
         closed = self._close_loops(key, thinned)
         if closed:
             self._prepare_reference()
-            if self._unremembered is not None:
-                scan, state = self._unremembered
-                self._set_motion_state(state)
-                self._remember(scan, self.graph.pose(key))
-        self._unremembered = None
+        self._remember(scan, self.graph.pose(key))
         return closed
-
-    def _motion_state(self) -> tuple:
-        return (deque(self._recent), self._last_pose, self._last_step, self._velocity, self._velocity_valid,
-                self._last_stamp, self._last_odom)
-
-    def _set_motion_state(self, state: tuple) -> None:
-        (self._recent, self._last_pose, self._last_step, self._velocity, self._velocity_valid,
-         self._last_stamp, self._last_odom) = state
 
     def _close_loops(self, key: int, thinned: np.ndarray) -> bool:
         if self.loops is None:
