@@ -478,3 +478,23 @@ def test_threads_are_cleaned_up(scans):
     with SickEmulator(scans[:3], speed=0) as emu:
         make_driver("sick", emu.path).open().close()
     assert threading.active_count() == before
+
+
+def test_a_reopen_waits_until_the_host_has_read_everything_and_gives_up_only_without_progress(scans):
+    emu = HokuyoEmulator(scans[:3], speed=0)  # not started: its drain test is driven by hand
+    try:
+        unread = iter([None, 800, 800, 400, 400, 0, 0])
+        emu._host_unread = lambda: next(unread)
+        emu._last_write = 100.0
+        assert not emu._drained(100.0)  # the slave could not be asked: not drained
+        assert not emu._drained(101.0)  # 800 unread
+        assert not emu._drained(102.9)  # still 800, but 1.9 s without the host reading
+        assert not emu._drained(104.0)  # it read some: the wait goes on
+        assert not emu._drained(105.9)
+        emu._last_write = 105.7  # the last bytes of the scan before the reopen
+        assert not emu._drained(106.0)  # queue empty, but written 0.3 s ago: bytes may still be in flight
+        assert emu._drained(106.3)  # empty 0.6 s after the last write
+        emu._host_unread = lambda: 5
+        assert not emu._drained(200.0) and not emu._drained(201.9) and emu._drained(202.1)  # no progress for 2 s
+    finally:
+        emu.stop()

@@ -63,7 +63,12 @@ from objectmap.types import Scan
 
 _CHUNK = 4096
 _MAX_BACKLOG = 1 << 18  # bytes queued for a host that does not read; beyond it real-rate scans are lost
-_REOPEN_DRAIN_S = 2.0  # longest a reopen waits for the host to read what was sent
+_REOPEN_DRAIN_S = 2.0  # longest a reopen waits for the host to read more of what was sent
+# Closing the master hangs the slave up and drops what the host has not read,
+# and bytes written to the master reach the slave's queue (where FIONREAD sees
+# them) through a kernel work item: a queue seen empty counts as read only
+# this long after the last write (a loaded machine delays that work).
+_DRAIN_QUIET_S = 0.5
 # pyserial flushes the input queue right after it opens a port, so a scan sent
 # the moment a host appears may be thrown away by the host itself. The stream
 # waits until the host has spoken (every driver's handshake does), or this long
@@ -228,7 +233,8 @@ class Emulator(abc.ABC):
         self._thread: threading.Thread | None = None
         self._stall_until: float | None = None
         self._down_until: float | None = None
-        self._draining_since: float | None = None
+        self._draining_since: float | None = None  # a reopen's drain wait: since when the host last read
+        self._drain_unread: int | None = None
         self._t0 = time.monotonic()
         self.error: BaseException | None = None
         self._master = -1
@@ -321,16 +327,17 @@ class Emulator(abc.ABC):
         except (termios.error, OSError):
             return None
 
-    def _host_unread(self) -> int:
-        """Bytes sent that the host has not read yet (the slave's input queue)."""
+    def _host_unread(self) -> int | None:
+        """Bytes sent that the host has not read yet (the slave's input
+        queue); None when the slave cannot be asked (e.g. opened exclusively)."""
         try:
             fd = os.open(self.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         except OSError:
-            return 0
+            return None
         try:
             raw = fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0")
         except OSError:
-            return 0
+            return None
         finally:
             os.close(fd)
         return struct.unpack("i", raw)[0]
@@ -432,6 +439,8 @@ class Emulator(abc.ABC):
     def _wait_time(self) -> float:
         if not (self._host_ready(time.monotonic()) and self._streaming() and self._k < len(self.scans)):
             return 0.05
+        if self._draining_since is not None:
+            return 0.01  # a reopen waits for the host to read: look again soon, without spinning
         if self.speed == 0:
             return 0.0 if not self._out else 0.05
         due = (self._offsets[self._k] - self._replay) / self.speed
@@ -476,13 +485,13 @@ class Emulator(abc.ABC):
                 return
 
     def _drained(self, now: float) -> bool:
-        """Before a reopen: has the host read everything sent (or waited long enough)?"""
-        if self._draining_since is None:
-            self._draining_since = now
-        # Bytes just written may still sit in the kernel between master and
-        # slave, where FIONREAD does not see them: wait for a quiet moment too.
-        quiet = now - self._last_write >= 0.1
-        if (not self._out and quiet and self._host_unread() == 0) or now - self._draining_since > _REOPEN_DRAIN_S:
+        """Before a reopen: has the host read everything sent? Gives up only
+        after ``_REOPEN_DRAIN_S`` in which the host read nothing."""
+        unread = self._host_unread()
+        if self._draining_since is None or unread != self._drain_unread:
+            self._draining_since, self._drain_unread = now, unread  # the start, or the host read some
+        quiet = now - self._last_write >= _DRAIN_QUIET_S
+        if (not self._out and quiet and unread == 0) or now - self._draining_since > _REOPEN_DRAIN_S:
             self._draining_since = None
             return True
         return False
