@@ -4,7 +4,7 @@
 
 Each row is one `objectmap run` of the bag with the row's `--set` overrides,
 then `eval mot --bag --sector -80 12` (benchmark protocol, movers unless the
-row says otherwise). The rows are the table of the README's "People on real
+row says otherwise; `--seen-only` where it says so). The rows are the table of the README's "People on real
 lasers": the paper's reading, each switch added to it alone, and the defaults.
 """
 
@@ -26,7 +26,8 @@ PAPER = [
     "objects.tracking.mover_missing_frames_tolerated=null",
     "objects.tracking.movers_survive_merges=false",
 ]
-# (label, overrides, people, protocol)
+STRAIGHT = "objects.tracking.moving_min_straightness=0.6"
+# (label, overrides, people, protocol[, seen only])
 ROWS = [
     ("the paper: " + " ".join(f"`{o}`" for o in PAPER), PAPER, "mover", "benchmark"),
     ("… scoring moving tracks instead (`--people moving`)", PAPER, "moving", "benchmark"),
@@ -43,6 +44,8 @@ ROWS = [
         "benchmark",
     ),
     ("paper + `objects.tracking.mover_filter=true`", [*PAPER, "objects.tracking.mover_filter=true"], "mover", "benchmark"),
+    ("paper + `objects.tracking.moving_min_straightness=0.6`", [*PAPER, "objects.tracking.moving_min_straightness=0.6"],
+     "mover", "benchmark"),
     ("defaults + `objects.tracking.mover_filter=true`", ["objects.tracking.mover_filter=true"], "mover", "benchmark"),
     (
         "defaults without `mover_missing_frames_tolerated=3 movers_survive_merges=true`",
@@ -51,11 +54,24 @@ ROWS = [
         "benchmark",
     ),
     ("defaults + `slam.use_odometry=false`", ["slam.use_odometry=false"], "mover", "benchmark"),
+    ("defaults + `objects.tracking.moving_min_straightness=0.6`", ["objects.tracking.moving_min_straightness=0.6"],
+     "mover", "benchmark"),
+    ("defaults + `objects.tracking.moving_min_straightness=0.5`", ["objects.tracking.moving_min_straightness=0.5"],
+     "mover", "benchmark"),
+    ("defaults + `objects.tracking.moving_min_straightness=0.8`", ["objects.tracking.moving_min_straightness=0.8"],
+     "mover", "benchmark"),
+    ("defaults, scored `--seen-only`", [], "mover", "benchmark", True),
+    ("defaults + `objects.tracking.moving_min_straightness=0.6`, scored `--seen-only`", [STRAIGHT], "mover",
+     "benchmark", True),
+    ("… + `objects.tracking.mover_min_moving_frames=1`, scored `--seen-only`",
+     [STRAIGHT, "objects.tracking.mover_min_moving_frames=1"], "mover", "benchmark", True),
+    ("… + `objects.tracking.mover_filter=true`, scored `--seen-only`",
+     [STRAIGHT, "objects.tracking.mover_filter=true"], "mover", "benchmark", True),
     ("**defaults**", [], "mover", "benchmark"),
 ]
 
 
-def run_row(bag: Path, out: Path, i: int, overrides: list[str], people: str, protocol: str) -> dict:
+def run_row(bag: Path, out: Path, i: int, overrides: list[str], people: str, protocol: str, seen_only: bool = False) -> dict:
     d = out / f"row{i:02d}"
     sets = [a for o in overrides for a in ("--set", o)]
     cmd = [sys.executable, "-m", "objectmap", "run", str(bag), "--out", str(d), "--set", "output.progress=false", *sets]
@@ -63,7 +79,7 @@ def run_row(bag: Path, out: Path, i: int, overrides: list[str], people: str, pro
     js = out / f"row{i:02d}.mot.json"  # beside the run folder: a run folder holds only what a run writes
     subprocess.run(
         [sys.executable, "-m", "objectmap", "eval", "mot", str(d), "--bag", str(bag), "--sector", "-80", "12",
-         "--people", people, "--protocol", protocol, "--json", str(js)],
+         "--people", people, "--protocol", protocol, "--json", str(js), *(["--seen-only"] if seen_only else [])],
         check=True, stdout=subprocess.DEVNULL,
     )  # fmt: skip
     run = json.loads((d / "run.json").read_text())
@@ -88,7 +104,7 @@ def main(argv=None) -> int:
             bag = Path(tmp) / name
         picked = [(i, r) for i, r in enumerate(ROWS) if not a.rows or i in a.rows]
         with ThreadPoolExecutor(a.jobs) as pool:
-            results = list(pool.map(lambda ir: run_row(bag, a.out, ir[0], ir[1][1], ir[1][2], ir[1][3]), picked))
+            results = list(pool.map(lambda ir: run_row(bag, a.out, ir[0], *ir[1][1:]), picked))
     lines = [
         "| configuration (`--set`) | MOTA | MOTP | matches | misses | FP | switches |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",

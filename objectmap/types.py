@@ -326,7 +326,8 @@ class TrackStatus:
 
     ``moving`` is "moving now"; ``kind`` is one of :data:`TRACK_KINDS`.
     ``radius`` is the last snapshot's (kept through missed scans), so every
-    field written is finite.
+    field written is finite. ``missed`` counts the scans in a row, up to this
+    one, without a snapshot of the tracker (0: seen in this scan).
     """
 
     id: int
@@ -356,6 +357,7 @@ class TrackStatus:
             "state": self.state,
             "category": self.category,
             "kind": self.kind,
+            "missed": self.missed,
         }
         if self.vx is not None and self.vy is not None:
             out["vx"] = round(self.vx, 4)

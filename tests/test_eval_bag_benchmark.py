@@ -82,7 +82,8 @@ def _make_bag(path: Path) -> None:
             w.write(conns[topic], int(round(t * NS)), store.serialize_ros1(msg, conns[topic].msgtype))
 
 
-def _make_run(folder: Path) -> None:
+def _make_run(folder: Path, missed: dict[tuple[int, int], int] | None = None) -> None:
+    """The run of TRACKS; with ``missed`` ((scan, track id) -> count, else 0) its rows say which scans saw them."""
     folder.mkdir()
     stamps = SCAN_RECEIVED - HEADER_LAG
     write_tum(folder / "trajectory.tum", stamps, np.zeros((len(stamps), 3)))
@@ -90,6 +91,9 @@ def _make_run(folder: Path) -> None:
     for k, s in enumerate(stamps):
         tracks = [{"id": i, "x": x, "y": y, "radius": 0.2, "moving": kind == "mover", "state": "tracking",
                    "category": None, "kind": kind} for i, x, y, kind in TRACKS[k]]
+        if missed is not None:
+            for t in tracks:
+                t["missed"] = missed.get((k, t["id"]), 0)
         lines.append(json.dumps({"stamp": float(s), "pose": [0.0, 0.0, 0.0], "tracks": tracks}))
     (folder / "tracks.jsonl").write_text("\n".join(lines) + "\n")
 
@@ -130,6 +134,20 @@ def test_benchmark_protocol_without_sector_and_other_people(bag_and_run):
     # and at scan 2 track 10 takes person 1 remembered with 12: one more switch.
     assert everything.hypotheses == 10
     assert (everything.matches, everything.false_positives, everything.id_switches) == (7, 3, 3)
+
+
+def test_seen_only_scores_a_track_only_at_the_scans_that_saw_it(bag_and_run, tmp_path):
+    bag, old_run = bag_and_run
+    # Track 10 coasts through scan 1 (no snapshot of it there): the annotators mark only people with returns.
+    run = tmp_path / "run"
+    _make_run(run, missed={(1, 10): 1})
+    assert evaluate_bag_mot(run, bag, sector_deg=(-80, 12)).false_positives == 2  # as the run without "missed"
+    r = evaluate_bag_mot(run, bag, sector_deg=(-80, 12), seen_only=True)
+    # Scan 1's false positive goes; at scan 2 track 10 still holds person 1 (remembered across scan 1).
+    assert r.hypotheses == 8
+    assert (r.matches, r.misses, r.false_positives, r.id_switches) == (7, 0, 1, 2)
+    with pytest.raises(RunFileError, match="missed"):
+        evaluate_bag_mot(old_run, bag, sector_deg=(-80, 12), seen_only=True)
 
 
 def test_earlier_protocol_puts_annotations_one_scan_late(bag_and_run):
@@ -181,3 +199,24 @@ def test_benchmark_remembers_a_correspondence_across_frames_without_it():
     assert (r.matches, r.false_positives, r.id_switches, r.frames) == (3, 1, 0, 3)
     with pytest.raises(ValueError, match="rules"):
         clear_mot(frames, rules="nope")
+
+
+def test_tracks_reader_checks_missed(tmp_path):
+    from objectmap.eval.runfiles import read_tracks
+
+    def line(missed):
+        return json.dumps({"stamp": 1.0, "pose": [0.0, 0.0, 0.0], "tracks": [
+            {"id": 1, "x": 0.0, "y": 0.0, "radius": 0.1, "moving": False, "state": "tracking", "category": None,
+             "kind": "unknown", **({} if missed is None else {"missed": missed})}]})
+
+    good = tmp_path / "good.jsonl"
+    good.write_text(line(0) + "\n" + line(2) + "\n")
+    assert read_tracks(good).missed.tolist() == [0, 2]
+    older = tmp_path / "older.jsonl"
+    older.write_text(line(None) + "\n" + line(0) + "\n")
+    assert read_tracks(older).missed is None  # one row does not say: the run cannot tell seen rows
+    for bad in (-1, 1.5, True, "0"):
+        path = tmp_path / "bad.jsonl"
+        path.write_text(line(0) + "\n" + line(bad) + "\n")
+        with pytest.raises(RunFileError, match=r"bad\.jsonl:2: .*missed must be a count"):
+            read_tracks(path)

@@ -235,6 +235,14 @@ def test_bag_mot_on_a_real_run_of_the_excerpt(tmp_path, capsys):
     details = json.loads((tmp_path / "m.json").read_text())
     assert details["tracking"]["frames"] == n_scans and details["tracking"]["protocol"] == "benchmark"
     assert details["tracking"]["matches"] + details["tracking"]["misses"] == details["tracking"]["annotations"]
+    # Scored only at the scans that saw each track: a subset of the hypotheses, the same annotations.
+    assert main(["eval", "mot", str(out), "--bag", str(BAG), "--sector", "-80", "12", "--seen-only",
+                 "--json", str(tmp_path / "seen.json")]) == 0
+    assert "people = mover seen in the scan" in capsys.readouterr().out
+    seen = json.loads((tmp_path / "seen.json").read_text())["tracking"]
+    assert seen["seen_only"] is True and details["tracking"]["seen_only"] is False
+    assert seen["annotations"] == details["tracking"]["annotations"]
+    assert seen["hypotheses"] <= details["tracking"]["hypotheses"]
 
 
 def test_bag_mot_errors(tmp_path, capsys):

@@ -272,6 +272,8 @@ def test_cli_eval_all_labels_and_mot_truth(world, capsys):
     assert json.loads((run / "l.json").read_text())["metrics"]["individuation.readings"] == 220
     assert main(["eval", "mot", str(run), "--truth", str(sim)]) == 0
     assert "| MOTA | 90.0 % |" in capsys.readouterr().out
+    assert main(["eval", "mot", str(run), "--truth", str(sim), "--seen-only", "--sector", "-80", "12"]) == 2
+    assert "--sector, --seen-only: only for an annotated bag" in capsys.readouterr().err
 
 
 def test_cli_missing_truth_folder_is_exit_2_with_a_clear_message(world, tmp_path, capsys):

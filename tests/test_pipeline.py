@@ -79,11 +79,15 @@ def test_run_outputs_contract(tmp_path):
     records = [json.loads(x, parse_constant=strict) for x in (tmp_path / "tracks.jsonl").read_text().splitlines()]
     assert len(records) == 60
     np.testing.assert_allclose([r["stamp"] for r in records], stamps, atol=1e-6)
+    last_missed: dict[int, int] = {}
     for r in records:
         assert set(r) == {"stamp", "pose", "tracks"} and len(r["pose"]) == 3
         for t in r["tracks"]:
-            assert {"id", "x", "y", "radius", "moving", "state", "category", "kind"} <= set(t)
+            assert {"id", "x", "y", "radius", "moving", "state", "category", "kind", "missed"} <= set(t)
             assert t["kind"] in ("mover", "object", "unknown") and t["radius"] is not None
+            # Scans in a row without a snapshot of the track: 0 when seen, else one more than the scan before.
+            assert type(t["missed"]) is int and t["missed"] in (0, last_missed.get(t["id"], 0) + 1)
+            last_missed[t["id"]] = t["missed"]
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["status"] == "ok" and run["counts"]["scans"] == 60
     assert len(run["input"]["sha256"]) == 64 and run["versions"]["gtsam"] != "not installed"

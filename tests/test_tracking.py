@@ -477,3 +477,21 @@ def test_mover_filter_revises_a_mover_confirmed_before_it_had_learned():
     steps = run(tr, frames)
     assert obs_by_id(steps[9])[1].mover  # confirmed while the model was empty
     assert not obs_by_id(steps[-1])[1].mover and obs_by_id(steps[-1])[2].mover
+
+
+def test_moving_needs_a_straight_path_when_asked():
+    # A still cluster at range whose readings blink: its centre hops to a spot 0.4 m away and back every
+    # third frame; a walker does 0.12 m per frame. Once the tracker is a window old (frame 8), a hop is
+    # moving without the test and never with it (within one window: path ≥ 0.8 m for a 0.4 m shift).
+    hops = [snap(3.0 + (0.4 if k % 3 == 0 else 0.0), 0.0) for k in range(24)]
+    cfg = {"moving_needs_displaced_snapshot": False, "moving_window_s": 1.0, "moving_displacement_m": 0.3}
+    plain = [s.observations[0].moving for s in run(paper(**cfg), [[h] for h in hops])]
+    straight = [s.observations[0].moving for s in run(paper(**cfg, moving_min_straightness=0.6), [[h] for h in hops])]
+    assert any(plain[8:]) and not any(straight[8:])
+    walker = [[snap(0.12 * k, 0.0)] for k in range(12)]
+    both = [[s.observations[0].moving for s in run(paper(**c), walker)] for c in (cfg, {**cfg, "moving_min_straightness": 0.6})]
+    assert both[0] == both[1] == [False] * 3 + [True] * 9
+    # A walker who turns 90° half-way through the window: displacement/path = √2/2 ≈ 0.71, still moving at 0.6.
+    turn = [[snap(0.12 * min(k, 8), 0.12 * max(k - 8, 0))] for k in range(13)]  # window at frame 12: frames 4-12
+    assert [s.observations[0].moving for s in run(paper(**cfg, moving_min_straightness=0.6), turn)][-1]
+    assert not [s.observations[0].moving for s in run(paper(**cfg, moving_min_straightness=0.75), turn)][-1]

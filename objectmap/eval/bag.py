@@ -178,6 +178,7 @@ def evaluate_bag_mot(
     protocol: str = "benchmark",
     sector_deg: tuple[float, float] | None = None,
     people: str = "mover",
+    seen_only: bool = False,
     scan_topic: str | None = None,
     pose_source: str = "trajectory",
     gate_m: float = GATE_M,
@@ -185,7 +186,9 @@ def evaluate_bag_mot(
 ) -> MOTResult:
     """CLEAR MOT of the run's people (``people``) against the bag's annotated
     people, in the laser frame of each scan, with the benchmark's or the
-    earlier ``protocol`` (module docstring)."""
+    earlier ``protocol`` (module docstring). With ``seen_only`` a track is one of
+    the tracker's people only at scans that saw it (a snapshot of it in that
+    scan), as the annotators marked only people with returns in the scan."""
     if pose_source not in POSE_SOURCES:
         raise ValueError(f"pose_source must be one of {POSE_SOURCES}, got {pose_source!r}")
     if protocol not in PROTOCOLS:
@@ -233,7 +236,7 @@ def evaluate_bag_mot(
         raise RunFileError(f"{run_dir}: no scan of the run lies within {tolerance_s} s of a scan of "
                            f"{bag_path} (is it a run of this bag?)")
 
-    candidates = tracks.people(people, f"{run_dir}/tracks.jsonl")
+    candidates = tracks.people(people, f"{run_dir}/tracks.jsonl", seen_only=seen_only)
     row_scan = tracks.scan[candidates]
     order = np.argsort(a_scan, kind="stable")
     a_scan, a_id, a_xy = a_scan[order], a_id[order], a_xy[order]

@@ -70,6 +70,10 @@ def register(command) -> dict:
     q.add_argument("--people", choices=["mover", "moving", "all"],
                    help="--bag: which tracks are the tracker's people: kind 'mover' (default with --protocol "
                         "benchmark), moving at that scan (default with --protocol objectmap), or all")
+    q.add_argument("--seen-only", action="store_true",
+                   help="--bag: a track is one of the people only at scans that saw it (tracks.jsonl \"missed\": 0), "
+                        "not while it coasts through scans without a snapshot of it; the benchmark's annotators "
+                        "marked only people with returns in the scan")
     _add_outputs(q)
     return {"eval": run}
 
@@ -148,12 +152,20 @@ def run(args) -> int:
         result = evaluate_labels(args.run_dir, read_truth(check_truth_dir(args.truth_dir)))
         text, metrics, details = result.to_markdown(), result.metrics(), {"individuation": result.to_dict()}
     else:
+        if not args.bag:
+            given = [f for f, v in (("--sector", args.sector), ("--people", args.people), ("--seen-only", args.seen_only),
+                                    ("--scan-topic", args.scan_topic)) if v]
+            if given:
+                print(f"objectmap: error: {', '.join(given)}: only for an annotated bag (--bag BAG), not with --truth",
+                      file=sys.stderr)
+                return EXIT_BAD_INPUT
         if args.bag:
             from objectmap.eval.bag import evaluate_bag_mot
 
             people = args.people or ("mover" if args.protocol == "benchmark" else "moving")
             result = evaluate_bag_mot(args.run_dir, args.bag, scan_topic=args.scan_topic, pose_source=args.pose,
-                                      protocol=args.protocol, sector_deg=args.sector, people=people)
+                                      protocol=args.protocol, sector_deg=args.sector, people=people,
+                                      seen_only=args.seen_only)
         else:
             from objectmap.eval.all import evaluate_tracking, pair_run_with_truth
 
@@ -161,8 +173,8 @@ def run(args) -> int:
         text, metrics, details = result.to_markdown(), result.metrics(), {"tracking": result.to_dict()}
     print(text, end="" if text.endswith("\n") else "\n")
     if args.metric == "mot" and args.bag:
-        print(_protocol_note(args.protocol, args.sector, people))
-        details["tracking"].update(protocol=args.protocol, people=people,
+        print(_protocol_note(args.protocol, args.sector, people + (" seen in the scan" if args.seen_only else "")))
+        details["tracking"].update(protocol=args.protocol, people=people, seen_only=args.seen_only,
                                    sector_deg=None if args.sector is None else list(args.sector))
     write_metrics(metrics, csv_path=args.csv, json_path=args.json, details=details)
     return 0

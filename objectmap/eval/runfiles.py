@@ -63,7 +63,9 @@ class TrackRows:
     frame unless moved with :meth:`transformed`), ``moving[k]``, ``state[k]``
     and ``category[k]`` (−1 for none), ``kind[k]`` (``"mover"``, ``"object"``
     or ``"unknown"``; ``kind`` is None for a run written before tracks carried
-    it). Rows are in file order, so each tracker's rows are in time order.
+    it) and ``missed[k]`` (scans in a row without a snapshot of the tracker, 0
+    when it was seen in that scan; None for a run written before tracks
+    carried it). Rows are in file order, so each tracker's rows are in time order.
     """
 
     stamps: np.ndarray
@@ -75,29 +77,38 @@ class TrackRows:
     state: np.ndarray
     category: np.ndarray
     kind: np.ndarray | None = None
+    missed: np.ndarray | None = None
 
     @property
     def scans(self) -> int:
         return len(self.stamps)
 
-    def people(self, which: str = "mover", where: str = "tracks.jsonl") -> np.ndarray:
+    def people(self, which: str = "mover", where: str = "tracks.jsonl", *, seen_only: bool = False) -> np.ndarray:
         """Row indices of the tracker's people: ``"mover"`` (kind mover), ``"moving"`` (moving at that
-        scan) or ``"all"``. A run without ``kind`` cannot name its movers: :class:`RunFileError`."""
+        scan) or ``"all"``; with ``seen_only`` only at scans where the tracker has a snapshot. A run
+        without ``kind`` cannot name its movers, nor one without ``missed`` its seen rows: :class:`RunFileError`."""
         if which == "all":
-            return np.arange(len(self.track_id))
-        if which == "moving":
-            return np.flatnonzero(self.moving)
-        if which != "mover":
+            rows = np.ones(len(self.track_id), dtype=bool)
+        elif which == "moving":
+            rows = self.moving.copy()
+        elif which == "mover":
+            if self.kind is None:
+                raise RunFileError(f"{where}: its tracks carry no \"kind\" (a run of an older objectmap); "
+                                   "re-run it, or score the tracks moving at each scan (--people moving)")
+            rows = self.kind == "mover"
+        else:
             raise ValueError(f"people must be 'mover', 'moving' or 'all', got {which!r}")
-        if self.kind is None:
-            raise RunFileError(f"{where}: its tracks carry no \"kind\" (a run of an older objectmap); "
-                               "re-run it, or score the tracks moving at each scan (--people moving)")
-        return np.flatnonzero(self.kind == "mover")
+        if seen_only:
+            if self.missed is None:
+                raise RunFileError(f"{where}: its tracks carry no \"missed\" (a run of an older objectmap), so "
+                                   "the scans that saw each track are unknown; re-run it, or score without --seen-only")
+            rows &= self.missed == 0
+        return np.flatnonzero(rows)
 
     def transformed(self, T: Pose) -> TrackRows:
         """The same rows with positions mapped by ``T`` (e.g. map → world)."""
         return TrackRows(self.stamps, self.poses, self.scan, self.track_id, _frozen(T.transform(self.xy)),
-                         self.moving, self.state, self.category, self.kind)
+                         self.moving, self.state, self.category, self.kind, self.missed)
 
 
 def read_tracks(path: str | Path) -> TrackRows:
@@ -112,6 +123,7 @@ def read_tracks(path: str | Path) -> TrackRows:
     state: list[str] = []
     category: list[int] = []
     kind: list[str] = []
+    missed: list[int] = []  # -1 where a row does not say
     try:
         fh = path.open()
     except OSError as exc:
@@ -142,6 +154,10 @@ def read_tracks(path: str | Path) -> TrackRows:
                     if k not in TRACK_KINDS and k != "":
                         raise ValueError(f"kind must be one of {TRACK_KINDS}, got {k!r}")
                     kind.append(k)
+                    m = t.get("missed")
+                    if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 0):
+                        raise ValueError(f"missed must be a count of scans (an integer >= 0), got {m!r}")
+                    missed.append(-1 if m is None else m)
                     scan.append(s)
             except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as exc:
                 raise RunFileError(
@@ -162,6 +178,7 @@ def read_tracks(path: str | Path) -> TrackRows:
         state=_frozen(np.array(state, dtype=str)),
         category=_frozen(np.array(category, dtype=np.int64)),
         kind=_frozen(np.array(kind, dtype=str)) if any(kind) else None,
+        missed=_frozen(np.array(missed, dtype=np.int64)) if missed and min(missed) >= 0 else None,
     )
 
 

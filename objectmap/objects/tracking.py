@@ -75,6 +75,13 @@ the old snapshot does not explain, so a cluster that *grows* (more of a still
 object turning dynamic as the robot approaches) passes it; with
 ``displaced_both_ways`` the old snapshot must also be unexplained by the new.
 
+With ``moving_min_straightness`` ρ the displacement must also be at least ρ
+times the path the position took within the window, Σ‖p_i − p_{i−1}‖ over
+the samples kept: a centre that hops back and forth between two parts of a
+still object (readings blinking in and out at range) covers a long path for
+the displacement it shows, while a walker's one-second path is nearly
+straight. It cannot tell a person who sways on the spot from such clutter.
+
 Movers
 ------
 A tracker is a *mover* (``TrackObservation.mover``, kind "mover") from its
@@ -289,11 +296,12 @@ class _Tracker:
 
     def update_moving(
         self, stamp: float, position: np.ndarray, window_s: float, threshold_m: float,
-        displaced: tuple[float, float, bool] | None = None,
+        displaced: tuple[float, float, bool] | None = None, min_straightness: float = 0.0,
     ) -> None:
         """Moving ⇔ displacement since the newest sample at or before ``stamp − window_s`` exceeds the threshold
         (and, with ``displaced = (ε, δ_M, both_ways)``, d_D(last snapshot, that sample's snapshot) > δ_M, and
-        with ``both_ways`` also d_D(that sample's snapshot, last snapshot) > δ_M).
+        with ``both_ways`` also d_D(that sample's snapshot, last snapshot) > δ_M; and at least
+        ``min_straightness`` times the path from that sample to now).
 
         The deque keeps one sample at or before the window start and the ones
         after it, so it holds about window × frame rate entries; each sample
@@ -309,6 +317,10 @@ class _Tracker:
         shift = math.hypot(position[0] - ref[0], position[1] - ref[1])
         self.speed = shift / (stamp - ref_stamp) if stamp > ref_stamp else 0.0
         self.moving = shift > threshold_m
+        if self.moving and min_straightness > 0.0:
+            xy = np.array([s[1] for s in w])
+            path = float(np.hypot(*np.diff(xy, axis=0).T).sum())
+            self.moving = shift >= min_straightness * path
         if self.moving and displaced is not None:
             epsilon_m, delta_M, both_ways = displaced
             self.moving = shape_d_D(self.last.points, ref_points, epsilon_m) > delta_M
@@ -566,7 +578,8 @@ class _SuccessorTracking:
         position = self._position(t)
         if t.start_pos is None:
             t.start_pos = np.array(position, dtype=np.float64)
-        t.update_moving(stamp, position, cfg.moving_window_s, cfg.moving_displacement_m, self._displaced)
+        t.update_moving(stamp, position, cfg.moving_window_s, cfg.moving_displacement_m, self._displaced,
+                        cfg.moving_min_straightness)
         t.moving_run = t.moving_run + 1 if t.moving else 0
         t.travel = max(t.travel, math.hypot(position[0] - t.start_pos[0], position[1] - t.start_pos[1]))
         if snapshot is not None:

@@ -1,0 +1,122 @@
+"""What a perfect tracker of the annotated bag's walkers would score, under the benchmark's protocol.
+
+    python bench/people_ceiling.py RUN_DIR BAG [--sector -80 12] [--walker-min-travel-m 1.0]
+
+No tracker is run: the hypotheses are the annotations themselves, so the
+scores are ceilings set by the annotation and the protocol alone. The run
+folder (any `objectmap run` of the bag) gives only the poses that carry an
+annotation between scans through the map frame.
+
+Rows, each scored exactly as `objectmap eval mot --bag --sector` scores a run:
+
+- *walkers, annotated scans only*: every walker (a person who moves at least
+  ``--walker-min-travel-m`` in the map while annotated), matched on exactly
+  the scans that carry their annotation. No tracker can know those scans.
+- *walkers, whole annotated span*: a tracker that follows each walker
+  continuously from their first annotated scan to their last, positions
+  interpolated in the map frame between annotations. The annotators skipped
+  scans; a hypothesis on a skipped scan is a false positive.
+- *everyone, whole annotated span*: the same for the people who stand too.
+
+These are the figures behind the README's "the goal needs the standing people".
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from objectmap.eval.bag import _annotations, _in_sector, _scans, bag_file
+from objectmap.eval.mot import GATE_M, MOTFrame, clear_mot
+from objectmap.eval.runfiles import run_file
+from objectmap.io.tum import read_tum
+from objectmap.types import Pose
+
+
+def _frames(scans: int, hyps: dict[int, list[tuple[int, np.ndarray]]], gt, sector):
+    """One MOTFrame per scan: the in-sector annotations and the in-sector hypotheses (laser frame)."""
+    g_scan, g_id, g_xy = gt
+    out = []
+    for s in range(scans):
+        m = g_scan == s
+        h = hyps.get(s, [])
+        h_ids = np.array([i for i, _ in h], dtype=np.int64)
+        h_xy = np.array([p for _, p in h], dtype=np.float64).reshape(-1, 2)
+        inside = _in_sector(h_xy, sector)
+        out.append(MOTFrame(g_id[m], g_xy[m], h_ids[inside], h_xy[inside], float(s)))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("bag", type=Path)
+    ap.add_argument("--sector", type=float, nargs=2, default=(-80.0, 12.0), metavar=("MIN", "MAX"))
+    ap.add_argument("--walker-min-travel-m", type=float, default=1.0)
+    a = ap.parse_args(argv)
+    pose_stamps, poses = read_tum(run_file(a.run, "trajectory.tum"))
+    with bag_file(a.bag) as path:
+        a_stamp, a_id, a_xy = _annotations(path)
+        scan_stamps, received, flipped = _scans(path, None)
+    if len(poses) != len(scan_stamps):
+        raise SystemExit(f"{a.run} has {len(poses)} poses, {a.bag} {len(scan_stamps)} scans: not a run of this bag")
+    sector = tuple(np.radians(a.sector))
+    a_scan = np.searchsorted(received, a_stamp, side="right") - 1
+    keep = a_scan >= 0
+    a_scan, a_id, a_xy = a_scan[keep], a_id[keep], np.asarray(a_xy[keep], dtype=np.float64)
+    inside = _in_sector(a_xy, sector)
+    gt = (a_scan[inside], a_id[inside], a_xy[inside])
+
+    def to_map(s: int, xy: np.ndarray) -> np.ndarray:
+        q = xy.copy()
+        if flipped:
+            q[1] *= -1.0
+        return Pose.from_array(poses[s]).transform(q[None])[0]
+
+    def to_laser(s: int, xy: np.ndarray) -> np.ndarray:
+        q = Pose.from_array(poses[s]).inverse().transform(xy[None])[0]
+        if flipped:
+            q[1] *= -1.0
+        return q
+
+    track: dict[int, dict[int, np.ndarray]] = defaultdict(dict)
+    for s, i, xy in zip(a_scan, a_id, a_xy):
+        track[int(i)][int(s)] = to_map(int(s), xy)
+    travel = {i: max(float(np.hypot(*(p - next(iter(d.values()))))) for p in d.values()) for i, d in track.items()}
+    walkers = {i for i, t in travel.items() if t >= a.walker_min_travel_m}
+
+    def hypotheses(ids, span: bool):
+        hyps: dict[int, list[tuple[int, np.ndarray]]] = defaultdict(list)
+        for i in ids:
+            d = track[i]
+            scans = sorted(d)
+            xy = np.array([d[s] for s in scans])
+            for s in range(scans[0], scans[-1] + 1) if span else scans:
+                p = np.array([np.interp(s, scans, xy[:, 0]), np.interp(s, scans, xy[:, 1])])
+                hyps[s].append((i, to_laser(s, p)))
+        return hyps
+
+    n_walk = int(sum(np.isin(gt[1], list(walkers))))
+    moved = sorted(travel[i] for i in walkers)
+    still = sorted(travel[i] for i in set(track) - walkers)
+    print(f"{len(gt[1])} annotations in the sector: {n_walk} of {len(walkers)} walkers (moved "
+          f"{moved[0]:.2f}-{moved[-1]:.2f} m while annotated), {len(gt[1]) - n_walk} of {len(still)} people who "
+          f"stand ({still[0]:.2f}-{still[-1]:.2f} m)" if moved and still else f"{len(gt[1])} annotations")
+    print("| perfect tracker of | MOTA | matches | misses | FP |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    for label, ids, span in (
+        ("walkers, on their annotated scans only", walkers, False),
+        ("walkers, over their whole annotated span", walkers, True),
+        ("everyone, over their whole annotated span", set(track), True),
+    ):
+        r = clear_mot(_frames(len(scan_stamps), hypotheses(sorted(ids), span), gt, sector), gate_m=GATE_M,
+                      rules="benchmark")
+        print(f"| {label} | {100 * r.mota:.1f} % | {r.matches} | {r.misses} | {r.false_positives} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
