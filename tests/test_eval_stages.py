@@ -142,16 +142,17 @@ def _write_run(folder: Path, truth: Truth) -> None:
     labels[10, 1] = 1  # one wall reading wrongly dynamic
     np.savez(folder / "labels.npz", labels=labels.ravel(), offsets=np.arange(N + 1) * B, stamps=STAMPS)
 
-    def track(tid, xy, moving, state, cat=None):
+    def track(tid, xy, moving, state, cat=None, missed=0):
         x, y = _to_map(xy)
-        return {"id": tid, "x": x, "y": y, "radius": 0.2, "moving": moving, "state": state, "category": cat}
+        return {"id": tid, "x": x, "y": y, "radius": 0.2, "moving": moving, "state": state, "category": cat,
+                "missed": missed}
 
     lines = []
     for k in range(N):
         person = truth.entity_poses[k, 0, :2] + (0.1, 0.0)  # every estimate 0.1 m off: MOTP 0.1
         tracks = [track(7 if k < 10 else 8, person, True, "moving")]  # one id switch at scan 10
         if k == 3:
-            tracks.append(track(9, (20.0, 20.0), True, "moving"))  # one false positive
+            tracks.append(track(9, (20.0, 20.0), True, "moving", missed=1))  # one false positive, coasting
         tracks.append(track(20, (3.05, -1.0), False, "modelling" if k < 8 else "complete" if k < 10 else "classified",
                             0 if k >= 10 else None))
         if k >= 5:
@@ -272,8 +273,15 @@ def test_cli_eval_all_labels_and_mot_truth(world, capsys):
     assert json.loads((run / "l.json").read_text())["metrics"]["individuation.readings"] == 220
     assert main(["eval", "mot", str(run), "--truth", str(sim)]) == 0
     assert "| MOTA | 90.0 % |" in capsys.readouterr().out
-    assert main(["eval", "mot", str(run), "--truth", str(sim), "--seen-only", "--sector", "-80", "12"]) == 2
-    assert "--sector, --seen-only: only for an annotated bag" in capsys.readouterr().err
+    for flag, name in (([], "all.json"), (["--seen-only"], "seen.json")):
+        assert main(["eval", "mot", str(run), "--truth", str(sim), *flag, "--json", str(run / name)]) == 0
+    capsys.readouterr()
+    every, seen = (json.loads((run / n).read_text())["tracking"] for n in ("all.json", "seen.json"))
+    # Track 9 coasts through scan 3 (no snapshot of it there): scored only where seen, it is no false positive.
+    assert seen["annotations"] == every["annotations"] and seen["hypotheses"] == every["hypotheses"] - 1
+    assert seen["false_positives"] == every["false_positives"] - 1 == 0
+    assert main(["eval", "mot", str(run), "--truth", str(sim), "--sector", "-80", "12"]) == 2
+    assert "--sector: only for an annotated bag" in capsys.readouterr().err
 
 
 def test_cli_missing_truth_folder_is_exit_2_with_a_clear_message(world, tmp_path, capsys):

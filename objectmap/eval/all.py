@@ -165,6 +165,7 @@ class RunVsTruth:
     row_truth_scan: np.ndarray
     truth_trajectory: tuple[np.ndarray, np.ndarray]
     run_trajectory: tuple[np.ndarray, np.ndarray]
+    tracks_path: str = "tracks.jsonl"  # for errors about the tracks
 
 
 def truth_trajectory(truth_dir: str | Path, truth: Truth) -> tuple[np.ndarray, np.ndarray]:
@@ -189,14 +190,15 @@ def pair_run_with_truth(run_dir: str | Path, truth_dir: str | Path, *, tolerance
     ts, tp = truth_trajectory(truth_dir, truth)
     rs, rp = read_tum(run_file(run_dir, "trajectory.tum"))
     ate = map_to_world(rs, rp, ts, tp, tolerance_s=tolerance_s)
-    tracks = read_tracks(run_file(run_dir, "tracks.jsonl")).transformed(ate.alignment)
+    tracks_path = run_file(run_dir, "tracks.jsonl")
+    tracks = read_tracks(tracks_path).transformed(ate.alignment)
     it, ir = associate(truth.stamps, tracks.stamps, tolerance_s)
     truth_to_run = np.full(truth.scans, -1, dtype=np.int64)
     truth_to_run[it] = ir
     run_to_truth = np.full(tracks.scans, -1, dtype=np.int64)
     run_to_truth[ir] = it
     row_truth_scan = run_to_truth[tracks.scan] if len(tracks.scan) else np.zeros(0, dtype=np.int64)
-    return RunVsTruth(truth, ate, tracks, truth_to_run, row_truth_scan, (ts, tp), (rs, rp))
+    return RunVsTruth(truth, ate, tracks, truth_to_run, row_truth_scan, (ts, tp), (rs, rp), str(tracks_path))
 
 
 # --------------------------------------------------------------- tracking
@@ -207,12 +209,13 @@ def true_movers(truth: Truth, *, min_beams: int = MIN_MOVER_BEAMS) -> np.ndarray
     return mover & (truth.beams_on() >= min_beams)
 
 
-def tracking_frames(pair: RunVsTruth, *, min_beams: int = MIN_MOVER_BEAMS) -> list[MOTFrame]:
+def tracking_frames(pair: RunVsTruth, *, min_beams: int = MIN_MOVER_BEAMS, seen_only: bool = False) -> list[MOTFrame]:
     """One :class:`MOTFrame` per truth scan (world frame): the true movers and
-    the run's movers of the same scan (none when the run lacks it)."""
+    the run's movers of the same scan (none when the run lacks it); with
+    ``seen_only`` only the movers with a snapshot in that scan."""
     truth, tracks = pair.truth, pair.tracks
     movers = true_movers(truth, min_beams=min_beams)
-    moving_rows = tracks.people("mover" if tracks.kind is not None else "moving")
+    moving_rows = tracks.people("mover" if tracks.kind is not None else "moving", pair.tracks_path, seen_only=seen_only)
     row_scan = tracks.scan[moving_rows]  # sorted: tracks.jsonl is in scan order
     lo = np.searchsorted(row_scan, pair.truth_to_run, side="left")
     hi = np.searchsorted(row_scan, pair.truth_to_run, side="right")
@@ -225,9 +228,10 @@ def tracking_frames(pair: RunVsTruth, *, min_beams: int = MIN_MOVER_BEAMS) -> li
     return frames
 
 
-def evaluate_tracking(pair: RunVsTruth, *, gate_m: float = GATE_M) -> MOTResult:
+def evaluate_tracking(pair: RunVsTruth, *, gate_m: float = GATE_M, seen_only: bool = False) -> MOTResult:
     missing = int((pair.truth_to_run < 0).sum())
-    return clear_mot(tracking_frames(pair), gate_m=gate_m, extra={"truth scans missing from the run": missing})
+    return clear_mot(tracking_frames(pair, seen_only=seen_only), gate_m=gate_m,
+                     extra={"truth scans missing from the run": missing})
 
 
 # ------------------------------------------------------------------- all

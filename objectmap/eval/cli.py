@@ -71,9 +71,10 @@ def register(command) -> dict:
                    help="--bag: which tracks are the tracker's people: kind 'mover' (default with --protocol "
                         "benchmark), moving at that scan (default with --protocol objectmap), or all")
     q.add_argument("--seen-only", action="store_true",
-                   help="--bag: a track is one of the people only at scans that saw it (tracks.jsonl \"missed\": 0), "
-                        "not while it coasts through scans without a snapshot of it; the benchmark's annotators "
-                        "marked only people with returns in the scan")
+                   help="a track is one of the people only at scans that saw it (tracks.jsonl \"missed\": 0), not "
+                        "while it coasts through scans without a snapshot of it; the benchmark's annotators marked "
+                        "only people with returns in the scan, as a simulation's truth counts a mover only while "
+                        "3 beams hit it")
     _add_outputs(q)
     return {"eval": run}
 
@@ -153,8 +154,8 @@ def run(args) -> int:
         text, metrics, details = result.to_markdown(), result.metrics(), {"individuation": result.to_dict()}
     else:
         if not args.bag:
-            given = [f for f, v in (("--sector", args.sector), ("--people", args.people), ("--seen-only", args.seen_only),
-                                    ("--scan-topic", args.scan_topic)) if v]
+            given = [f for f, v in (("--sector", args.sector), ("--people", args.people), ("--scan-topic", args.scan_topic))
+                     if v]
             if given:
                 print(f"objectmap: error: {', '.join(given)}: only for an annotated bag (--bag BAG), not with --truth",
                       file=sys.stderr)
@@ -169,7 +170,7 @@ def run(args) -> int:
         else:
             from objectmap.eval.all import evaluate_tracking, pair_run_with_truth
 
-            result = evaluate_tracking(pair_run_with_truth(args.run_dir, args.truth))
+            result = evaluate_tracking(pair_run_with_truth(args.run_dir, args.truth), seen_only=args.seen_only)
         text, metrics, details = result.to_markdown(), result.metrics(), {"tracking": result.to_dict()}
     print(text, end="" if text.endswith("\n") else "\n")
     if args.metric == "mot" and args.bag:
