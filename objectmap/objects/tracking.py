@@ -80,7 +80,8 @@ times the path the position took within the window, Σ‖p_i − p_{i−1}‖ ov
 the samples kept: a centre that hops back and forth between two parts of a
 still object (readings blinking in and out at range) covers a long path for
 the displacement it shows, while a walker's one-second path is nearly
-straight. It cannot tell a person who sways on the spot from such clutter.
+straight. It cannot tell a person who sways on the spot from such clutter,
+and a slow walker whose legs merge and split zigzags below it for a while.
 
 Movers
 ------
