@@ -25,8 +25,10 @@ PAPER = [
     "objects.tracking.mover_min_moving_frames=1",
     "objects.tracking.mover_missing_frames_tolerated=null",
     "objects.tracking.movers_survive_merges=false",
+    "objects.tracking.mover_filter=false",
 ]
 STRAIGHT = "objects.tracking.moving_min_straightness=0.6"
+NOMF = "objects.tracking.mover_filter=false"
 # (label, overrides, people, protocol[, seen only])
 ROWS = [
     ("the paper: " + " ".join(f"`{o}`" for o in PAPER), PAPER, "mover", "benchmark"),
@@ -46,7 +48,13 @@ ROWS = [
     ("paper + `objects.tracking.mover_filter=true`", [*PAPER, "objects.tracking.mover_filter=true"], "mover", "benchmark"),
     ("paper + `objects.tracking.moving_min_straightness=0.6`", [*PAPER, "objects.tracking.moving_min_straightness=0.6"],
      "mover", "benchmark"),
-    ("defaults + `objects.tracking.mover_filter=true`", ["objects.tracking.mover_filter=true"], "mover", "benchmark"),
+    ("defaults without the learned mover filter (`objects.tracking.mover_filter=false`)", [NOMF], "mover", "benchmark"),
+    ("… + `objects.tracking.moving_min_straightness=0.6`", [NOMF, STRAIGHT], "mover", "benchmark"),
+    ("… + `objects.tracking.moving_min_straightness=0.5`", [NOMF, STRAIGHT[:-1] + "5"], "mover", "benchmark"),
+    ("… + `objects.tracking.moving_min_straightness=0.8`", [NOMF, STRAIGHT[:-1] + "8"], "mover", "benchmark"),
+    ("… + `objects.tracking.moving_min_straightness=0.6`, scored `--seen-only`", [NOMF, STRAIGHT], "mover",
+     "benchmark", True),
+    ("… scored `--seen-only`", [NOMF], "mover", "benchmark", True),
     (
         "defaults without `mover_missing_frames_tolerated=3 movers_survive_merges=true`",
         ["objects.tracking.mover_missing_frames_tolerated=null", "objects.tracking.movers_survive_merges=false"],
@@ -54,19 +62,14 @@ ROWS = [
         "benchmark",
     ),
     ("defaults + `slam.use_odometry=false`", ["slam.use_odometry=false"], "mover", "benchmark"),
-    ("defaults + `objects.tracking.moving_min_straightness=0.6`", ["objects.tracking.moving_min_straightness=0.6"],
-     "mover", "benchmark"),
-    ("defaults + `objects.tracking.moving_min_straightness=0.5`", ["objects.tracking.moving_min_straightness=0.5"],
-     "mover", "benchmark"),
-    ("defaults + `objects.tracking.moving_min_straightness=0.8`", ["objects.tracking.moving_min_straightness=0.8"],
-     "mover", "benchmark"),
+    ("defaults + `objects.tracking.moving_min_straightness=0.6`", [STRAIGHT], "mover", "benchmark"),
+    ("defaults + `objects.tracking.mover_filter_sigma=2.5`", ["objects.tracking.mover_filter_sigma=2.5"], "mover",
+     "benchmark"),
+    ("defaults + `objects.tracking.mover_filter_sigma=3.5`", ["objects.tracking.mover_filter_sigma=3.5"], "mover",
+     "benchmark"),
+    ("defaults + `objects.tracking.mover_min_moving_frames=1`, scored `--seen-only`",
+     ["objects.tracking.mover_min_moving_frames=1"], "mover", "benchmark", True),
     ("defaults, scored `--seen-only`", [], "mover", "benchmark", True),
-    ("defaults + `objects.tracking.moving_min_straightness=0.6`, scored `--seen-only`", [STRAIGHT], "mover",
-     "benchmark", True),
-    ("… + `objects.tracking.mover_min_moving_frames=1`, scored `--seen-only`",
-     [STRAIGHT, "objects.tracking.mover_min_moving_frames=1"], "mover", "benchmark", True),
-    ("… + `objects.tracking.mover_filter=true`, scored `--seen-only`",
-     [STRAIGHT, "objects.tracking.mover_filter=true"], "mover", "benchmark", True),
     ("**defaults**", [], "mover", "benchmark"),
 ]
 

@@ -366,11 +366,15 @@ class TrackingConfig(_Section):
         "that are movers miss the frame, the rest end as in the paper.",
     )
     mover_filter: bool = Field(
-        False, description="Bootstrap-learned mover filter: learn online, without labels, what the snapshots of "
+        True, description="Bootstrap-learned mover filter: learn online, without labels, what the snapshots of "
         "confidently moving trackers look like (log radius, log number of returns, speed) and confirm a tracker as "
-        "a mover only when its recent snapshots fit that model (within mover_filter_sigma), at its first moving "
-        "verdict (mover_min_moving_frames applies until the model has learned); a mover whose shape stops fitting "
-        "is no longer one. Until enough is learned, every moving tracker qualifies.",
+        "a mover only when its recent snapshots and its speed fit that model (within mover_filter_sigma, speed on "
+        "either side: clutter that jitters past the moving threshold crawls), at its first moving verdict "
+        "(mover_min_moving_frames applies until the model has learned); a mover whose shape stops fitting is no "
+        "longer one. Until enough is learned, every moving tracker qualifies. general_tracking_moving_1 (benchmark "
+        "protocol, movers): MOTA -15.8 % -> -0.8 % (matches 19 -> 25, FP 39 -> 25), 5.3 % scored --seen-only "
+        "(sigma 2.5: 6.0 %, 3.5: -8.3 %); simulated lab 86.4 % and follow 12.2 % either way, crowd 28.9 -> "
+        "28.7 %, hallway 77.0 -> 78.1 %. (False: every moving verdict confirms, the paper's reading.)",
     )
     mover_filter_confident_travel_m: float = Field(
         1.5, gt=0.0, le=100.0, description="mover_filter: a moving tracker this far from its start teaches the filter."

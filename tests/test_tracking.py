@@ -36,8 +36,9 @@ def run(tracking, frames, dt=DT):
     return [tracking.step(tuple(f), k * dt, k) for k, f in enumerate(frames)]
 
 
-# The paper's tracker: movers end like any tracker (the defaults keep them through missed frames and merges).
-PAPER_MOVERS = {"mover_missing_frames_tolerated": None, "movers_survive_merges": False}
+# The paper's tracker: movers end like any tracker (the defaults keep them through missed frames and merges)
+# and every moving verdict counts (the defaults' learned mover filter is asked for by the tests that test it).
+PAPER_MOVERS = {"mover_missing_frames_tolerated": None, "movers_survive_merges": False, "mover_filter": False}
 
 
 def paper(**kw):
@@ -436,6 +437,8 @@ def test_mover_model_learns_from_confident_movers_and_rejects_what_does_not_look
     assert not m.accepts([(math.log(1.2), math.log(4))], 1.0)  # a wall patch: far too large
     assert not m.accepts([(math.log(0.1), math.log(60))], 1.0)  # far too many returns
     assert not m.accepts([(math.log(0.1), math.log(4))], 4.0)  # jumps faster than anything learned
+    assert not m.accepts([(math.log(0.1), math.log(4))], 0.4)  # crawls: clutter just past the moving threshold
+    assert m.accepts([(math.log(0.1), math.log(4))], None)  # shape only: a mover that stands keeps its verdict
 
 
 def test_mover_filter_in_the_tracker_rejects_a_large_jittering_cluster_after_learning():
@@ -495,3 +498,18 @@ def test_moving_needs_a_straight_path_when_asked():
     turn = [[snap(0.12 * min(k, 8), 0.12 * max(k - 8, 0))] for k in range(13)]  # window at frame 12: frames 4-12
     assert [s.observations[0].moving for s in run(paper(**cfg, moving_min_straightness=0.6), turn)][-1]
     assert not [s.observations[0].moving for s in run(paper(**cfg, moving_min_straightness=0.75), turn)][-1]
+
+
+def test_mover_filter_rejects_a_person_sized_cluster_that_crawls():
+    # A walker at 1.2 m/s crosses 7 m and teaches the filter; then a cluster of the same size drifts at
+    # 0.4 m/s: moving (0.4 m over the 1 s window), but not at any speed the movers walked: never a mover.
+    walker = [snap(0.15 * k, 0.0, 0.1, n=4) for k in range(50)]
+    crawler = [snap(10.0 + 0.05 * k, 5.0, 0.1, n=4) for k in range(50)]
+    frames = [[w] + ([c] if k >= 25 else []) for k, (w, c) in enumerate(zip(walker, crawler))]
+    kw = {"moving_needs_displaced_snapshot": False, "mover_filter": True, "mover_filter_min_samples": 10}
+    steps = run(paper(**kw), frames)
+    crawl = [o for s in steps[25:] for o in s.observations if o.track_id != 1]
+    assert any(o.moving for o in crawl) and not any(o.mover for o in crawl)
+    assert steps[-1].observations[0].mover
+    plain = run(paper(**{**kw, "mover_filter": False}), frames)
+    assert any(o.mover for s in plain[25:] for o in s.observations if o.track_id != 1)

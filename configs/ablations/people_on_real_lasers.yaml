@@ -27,7 +27,7 @@ zip:
   objects.tracking.mover_min_travel_m:             [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.5, 0.0, 0.0]
   objects.tracking.mover_missing_frames_tolerated: [null, null, null, null, null, null, null, 3, null, 3, 3, null]
   objects.tracking.movers_survive_merges:          [false, false, false, false, false, false, false, true, false, true, true, false]
-  objects.tracking.mover_filter:                   [false, false, false, false, false, false, false, false, true, true, false, false]
+  objects.tracking.mover_filter:                   [false, false, false, false, false, false, false, false, true, true, true, false]
   objects.tracking.moving_min_straightness:        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.6]
 seeds: [0]
 metrics: ["individuation.*", "tracking.*", "categories.purity", "run.readings_dynamic_fraction", "run.trackers"]

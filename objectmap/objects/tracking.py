@@ -354,9 +354,12 @@ class MoverModel:
     radius, log number of returns and speed. A tracker that turns moving is
     then confirmed a mover only when the median of its recent snapshots' log
     radius and log returns lies within ``sigma`` standard deviations of the
-    learned means and its speed is not above mean + ``sigma``·std, and a mover
-    confirmed before the model had learned enough loses the verdict when its
-    shape does not fit (its speed is not held against it: people stand). Once
+    learned means and so does its speed, on either side: clutter that
+    jitters just past the moving threshold "moves" at a crawl (0.3–0.7 m/s on
+    general_tracking_moving_1, where the confident movers walk at
+    1.3 ± 0.2 m/s), and a jump is faster than any walk. A mover confirmed
+    before the model had learned enough loses the verdict when its shape does
+    not fit (its speed is not held against it: people stand). Once
     learned, the model also accepts a young tracker at its first moving
     verdict, where ``mover_min_moving_frames`` asks an unvouched one for
     several in a row. Wall
@@ -388,12 +391,14 @@ class MoverModel:
         # A floor keeps a model learned from near-identical snapshots from rejecting everything else.
         return np.maximum(np.sqrt(self._m2 / max(self.n - 1, 1)), (0.1, 0.1, 0.05))
 
-    def accepts(self, features, speed: float) -> bool:
+    def accepts(self, features, speed: float | None) -> bool:
+        """Whether recent snapshot ``features`` (and ``speed``, m/s; None: shape only) look like a mover's."""
         if not self.ready or not features:
             return True
         z_shape = np.abs(np.median(np.asarray(features), axis=0) - self.mean[:2]) / self.std[:2]
-        z_speed = (speed - self.mean[2]) / self.std[2]
-        return bool(np.all(z_shape <= self.sigma) and z_speed <= self.sigma)
+        if not np.all(z_shape <= self.sigma):
+            return False
+        return speed is None or abs(speed - self.mean[2]) <= self.sigma * self.std[2]
 
 
 class _SuccessorTracking:
@@ -592,7 +597,7 @@ class _SuccessorTracking:
         need = 1 if learned else cfg.mover_min_moving_frames
         if t.moving_run >= need and not t.mover and t.travel >= cfg.mover_min_travel_m:
             t.mover = model is None or model.accepts(t.features, t.speed)
-        elif t.mover and model is not None and snapshot is not None and not model.accepts(t.features, 0.0):
+        elif t.mover and model is not None and snapshot is not None and not model.accepts(t.features, None):
             # Confirmed before the model knew what movers look like (a still object circled early in the log):
             # the verdict is revised by shape alone, so a person who stands keeps it.
             t.mover = False
