@@ -338,10 +338,11 @@ class TrackingConfig(_Section):
         "fraction of the path the position took within it (0: off, the paper's plain displacement). Clutter whose "
         "centre hops back and forth as its readings blink in and out travels a long path for a short displacement; "
         "a walker's path over one window is nearly straight (general_tracking_moving_1: 95 % of the moving windows "
-        "of tracks that travel 1.6-8 m >= 0.66, half of the jittering clutter's < 0.6). With 0.6 on the defaults: "
-        "that bag -15.8 % -> -3.0 % MOTA (benchmark protocol; 39 -> 22 FP, matches unchanged), simulated follow "
-        "12.2 -> 13.9 %, crowd 28.9 -> 28.3 %, but the lab 86.4 -> 81.4 %: its visitor, walking off slowly after a "
-        "pause, zigzags as its legs merge and split and is a mover 6 scans later, so it stays off by default.",
+        "of tracks that travel 1.6-8 m >= 0.66, half of the jittering clutter's < 0.6). With 0.6 and "
+        "mover_filter=false: that bag -15.8 % -> -3.0 % MOTA (benchmark protocol; 39 -> 22 FP, matches unchanged), "
+        "simulated follow 12.2 -> 13.9 %, but the lab 86.4 -> 81.4 % (its visitor, walking off slowly after a pause, "
+        "zigzags as its legs merge and split and is a mover 6 scans later), hallway 77.0 -> 68.4 %, long_loop 78.3 "
+        "-> 43.5 %. The learned mover filter rejects the same clutter by its crawl; with it this adds nothing.",
     )
     gate_sigma: float = Field(3.0, gt=0.0, le=1000.0, description="kalman_gated: Mahalanobis gate on the prediction.")
     mover_min_travel_m: float = Field(
