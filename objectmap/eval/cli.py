@@ -153,13 +153,6 @@ def run(args) -> int:
         result = evaluate_labels(args.run_dir, read_truth(check_truth_dir(args.truth_dir)))
         text, metrics, details = result.to_markdown(), result.metrics(), {"individuation": result.to_dict()}
     else:
-        if not args.bag:
-            given = [f for f, v in (("--sector", args.sector), ("--people", args.people), ("--scan-topic", args.scan_topic))
-                     if v]
-            if given:
-                print(f"objectmap: error: {', '.join(given)}: only for an annotated bag (--bag BAG), not with --truth",
-                      file=sys.stderr)
-                return EXIT_BAD_INPUT
         if args.bag:
             from objectmap.eval.bag import evaluate_bag_mot
 
@@ -170,6 +163,12 @@ def run(args) -> int:
         else:
             from objectmap.eval.all import evaluate_tracking, pair_run_with_truth
 
+            bag_only = [f for f, v in (("--sector", args.sector), ("--people", args.people),
+                                       ("--scan-topic", args.scan_topic)) if v]
+            if bag_only:
+                print(f"objectmap: error: {', '.join(bag_only)}: only for an annotated bag (--bag BAG), not with "
+                      "--truth", file=sys.stderr)
+                return EXIT_BAD_INPUT
             result = evaluate_tracking(pair_run_with_truth(args.run_dir, args.truth), seen_only=args.seen_only)
         text, metrics, details = result.to_markdown(), result.metrics(), {"tracking": result.to_dict()}
     print(text, end="" if text.endswith("\n") else "\n")

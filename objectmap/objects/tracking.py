@@ -364,7 +364,7 @@ class MoverModel:
     verdict, where ``mover_min_moving_frames`` asks an unvouched one for
     several in a row. Wall
     patches and clutter that jitter into "moving" are larger, carry more
-    returns or jump faster than people do. Until ``min_samples`` snapshots
+    returns, or jump or crawl where people walk. Until ``min_samples`` snapshots
     are learned it accepts everything (there is nothing to compare with).
     """
 
