@@ -215,6 +215,11 @@ def test_tracks_reader_checks_missed(tmp_path):
     older = tmp_path / "older.jsonl"
     older.write_text(line(None) + "\n" + line(0) + "\n")
     assert read_tracks(older).missed is None  # one row does not say: the run cannot tell seen rows
+    empty = tmp_path / "empty.jsonl"  # a run that never tracked anything (fr079-excerpt) is not an older run
+    empty.write_text(json.dumps({"stamp": 1.0, "pose": [0.0, 0.0, 0.0], "tracks": []}) + "\n")
+    rows = read_tracks(empty)
+    assert rows.kind.tolist() == [] and rows.missed.tolist() == []
+    assert rows.people("mover", seen_only=True).tolist() == []
     for bad in (-1, 1.5, True, "0"):
         path = tmp_path / "bad.jsonl"
         path.write_text(line(0) + "\n" + line(bad) + "\n")

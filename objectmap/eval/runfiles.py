@@ -177,8 +177,9 @@ def read_tracks(path: str | Path) -> TrackRows:
         moving=_frozen(np.array(moving, dtype=bool)),
         state=_frozen(np.array(state, dtype=str)),
         category=_frozen(np.array(category, dtype=np.int64)),
-        kind=_frozen(np.array(kind, dtype=str)) if any(kind) else None,
-        missed=_frozen(np.array(missed, dtype=np.int64)) if missed and min(missed) >= 0 else None,
+        # A run with no track at all has every field, trivially: only rows can lack one.
+        kind=None if kind and not any(kind) else _frozen(np.array(kind, dtype=str)),
+        missed=None if missed and min(missed) < 0 else _frozen(np.array(missed, dtype=np.int64)),
     )
 
 
