@@ -241,6 +241,15 @@ class GridConfig(_Section):
     free_margin_m: float = Field(
         0.1, ge=0.0, le=10.0, description="The free part of a beam stops this short of its return, so endpoint jitter does not carve walls."
     )
+    grazing_margin_max_m: float = Field(
+        3.0, ge=0.0, le=10.0, description="The free part of a return's beam stops free_margin_m short of the surface "
+        "it hit, not only of the return: free_margin_m / sin(incidence), the incidence taken from the chord through "
+        "its neighbouring returns, at most this far (0, or at most free_margin_m: the plain margin along the beam). "
+        "A beam grazing a wall otherwise runs through the wall's own cells nearer the robot and turns the wall "
+        "transient along its length. Readings labelled dynamic, 0 -> 3 m: MIT CSAIL 7.3 % -> 4.7 %, aces 7.1 -> "
+        "5.5 %, freiburg-079 9.2 -> 4.6 %; simulated lab dynamic precision 87.0 -> 90.4 % (recall 99.9 % both, "
+        "static recall 78.7 -> 93.5 %), hallway 59.6 -> 91.8 %.",
+    )
     clear_flanked_no_returns: bool = Field(
         True,
         description="A no-return beam between two valid returns clears up to min(r_L, r_R)·cos(gap) − free_margin_m, "
@@ -381,6 +390,12 @@ class TrackingConfig(_Section):
         1.5, gt=0.0, le=100.0, description="mover_filter: a moving tracker this far from its start teaches the filter."
     )
     mover_filter_min_samples: int = Field(30, ge=2, le=1_000_000, description="mover_filter: snapshots learned before it filters.")
+    mover_filter_min_trackers: int = Field(
+        3, ge=1, le=1000, description="mover_filter: distinct trackers it has learned from before it filters. A mean "
+        "and spread learned from one walker say nothing of how fast the next walks (simulated hallway: learned from "
+        "the first at 1.29 ± 0.09 m/s, it kept rejecting one at 0.8 m/s; MOTA 75.1 % with 1, 80.2 % with 2 or 3; the "
+        "lab, follow, crowd, long_loop and general_tracking_moving_1 the same with 1, 2 or 3).",
+    )
     mover_filter_sigma: float = Field(3.0, gt=0.0, le=100.0, description="mover_filter: accepted distance from the learned mean, in standard deviations per feature.")
     smoothing: SmoothingConfig = SmoothingConfig()
 

@@ -658,3 +658,53 @@ def test_a_record_that_cannot_reach_a_scan_starts_a_new_one_and_replay_stays_exa
     r, c = small.world_to_cell(centres)  # the grid may have grown while the submap was away
     np.testing.assert_array_equal(small.probability()[r, c], live_p.ravel())
     np.testing.assert_array_equal(small.cell_labels()[r, c], live_lab.ravel())
+
+
+# ---------------------------------------------------------- grazing beams
+def test_grazing_margins_keep_the_free_part_a_margin_away_from_the_surface_hit():
+    # Returns along the wall y = 1 seen from the origin; on a straight wall the
+    # chord through a return's neighbours is the wall, so sin α = 1 / r.
+    x = np.array([0.0, 0.5, 1.0, 2.0, 4.0, 35.0, 37.0, 38.0])
+    wall = np.column_stack((x, np.ones_like(x)))
+    rng = np.hypot(wall[:, 0], wall[:, 1])
+    m = grid_module.grazing_margins(wall, rng, 0.1, 3.0)
+    assert m[1:4] == pytest.approx(0.1 * rng[1:4])
+    assert m[0] == m[-1] == 0.1  # no neighbour on one side: the plain margin
+    assert m[4] == m[5] == 0.1  # a chord 31 m long is not taken for one surface
+    assert m[6] == 3.0  # nearly parallel: capped, or the beam would clear nothing
+    # Perpendicular incidence gains nothing.
+    face = np.column_stack((np.full(5, 2.0), np.linspace(-0.2, 0.2, 5)))
+    r = np.hypot(face[:, 0], face[:, 1])
+    assert grid_module.grazing_margins(face, r, 0.1, 3.0)[1:-1] == pytest.approx(0.1 * r[1:-1] / 2.0)
+
+
+def test_grazing_margins_fall_back_to_the_plain_margin_off_one_surface():
+    # A corner (the middle return off the chord by 0.5 m) and returns 7 m apart: not one surface.
+    corner = np.array([[2.0, 0.5], [2.5, 1.0], [2.0, 1.5]])
+    far = np.array([[1.0, 1.0], [4.5, 1.0], [8.0, 1.0]])
+    for pts in (corner, far):
+        assert grid_module.grazing_margins(pts, np.hypot(*pts.T), 0.1, 3.0).tolist() == [0.1, 0.1, 0.1]
+    assert grid_module.grazing_margins(np.zeros((2, 2)), np.zeros(2), 0.1, 3.0).tolist() == [0.1, 0.1]
+
+
+@pytest.mark.parametrize("grazing_max_m", [0.0, 3.0])
+def test_a_wall_seen_down_a_corridor_stays_permanent_with_the_grazing_margin(grazing_max_m):
+    # A robot drives down a corridor; its pose is off by a few centimetres across the
+    # wall from scan to scan (what any SLAM leaves). Beams far down the corridor graze
+    # the side walls: cut only free_margin_m short, they cross the walls' own cells,
+    # which leave the permanent label (to the rim here; transient where a wall is thick).
+    g = OccupancyGrid(GridConfig(resolution_m=0.05, free_margin_m=0.1, grazing_margin_max_m=grazing_max_m))
+    walls = [[-1.0, 1.0, 30.0, 1.0], [-1.0, -1.0, 30.0, -1.0]]
+    rng = np.random.default_rng(3)
+    for x in np.arange(0.0, 6.0, 0.25):
+        pts, _ = simulate(Pose(x, 0.0, 0.0), walls, n_beams=181, max_range=8.0)
+        believed = Pose(x, rng.normal(0.0, 0.03), math.radians(rng.normal(0.0, 0.3)))
+        g.insert(0, Pose(), believed, pts, NONE)
+    pts, _ = simulate(Pose(6.0, 0.0, 0.0), walls, n_beams=181, max_range=8.0)
+    labels = g.label_readings(Pose(6.0, 0.0, 0.0).transform(pts))
+    static = np.mean(labels == ReadingLabel.STATIC)
+    assert not np.any(labels == ReadingLabel.DYNAMIC)
+    if grazing_max_m == 0.0:
+        assert static < 0.5
+    else:
+        assert static > 0.9

@@ -441,6 +441,20 @@ def test_mover_model_learns_from_confident_movers_and_rejects_what_does_not_look
     assert m.accepts([(math.log(0.1), math.log(4))], None)  # shape only: a mover that stands keeps its verdict
 
 
+def test_mover_model_waits_for_several_teachers():
+    # One walker's snapshots, however many, are not what walkers look like: the next may walk slower.
+    from objectmap.objects.tracking import MoverModel
+
+    m = MoverModel(min_samples=5, sigma=3.0, min_trackers=3)
+    for k in range(40):
+        m.learn(math.log(0.1), math.log(4), 1.3 + 0.01 * (k % 3), teacher=7)
+    assert not m.ready and m.accepts([(math.log(0.1), math.log(4))], 0.8)
+    for teacher, speed in ((8, 0.8), (9, 1.0)):
+        m.learn(math.log(0.1), math.log(4), speed, teacher=teacher)
+    assert m.ready
+    assert not m.accepts([(math.log(0.1), math.log(4))], 4.0)
+
+
 def test_mover_filter_in_the_tracker_rejects_a_large_jittering_cluster_after_learning():
     # A walker crosses 8 m (teaches the filter), then a 1 m wide cluster jumps about: moving, never a mover.
     walker = [snap(0.15 * k, 0.0, 0.1, n=4) for k in range(60)]
@@ -448,6 +462,7 @@ def test_mover_filter_in_the_tracker_rejects_a_large_jittering_cluster_after_lea
     blob = [snap(*(np.array([20.0, 0.0]) + rng.choice([-0.3, 0.3], 2)), r=1.0, n=40) for _ in range(60)]
     frames = [[w] + ([b] if k >= 30 else []) for k, (w, b) in enumerate(zip(walker, blob))]
     kw = {"moving_needs_displaced_snapshot": False, "mover_filter": True, "mover_filter_min_samples": 10,
+          "mover_filter_min_trackers": 1,
           "mover_filter_confident_travel_m": 1.5}
     tr = paper(**kw)
     steps = run(tr, frames)
@@ -476,7 +491,8 @@ def test_mover_filter_revises_a_mover_confirmed_before_it_had_learned():
     rng = np.random.default_rng(4)
     blob = [snap(*(np.array([20.0, 0.0]) + rng.choice([-0.3, 0.3], 2)), r=1.0, n=40) for _ in range(70)]
     frames = [[blob[k]] + ([snap(0.15 * (k - 10), 0.0, 0.1, n=4)] if k >= 10 else []) for k in range(70)]
-    tr = paper(moving_needs_displaced_snapshot=False, mover_filter=True, mover_filter_min_samples=10)
+    tr = paper(moving_needs_displaced_snapshot=False, mover_filter=True, mover_filter_min_samples=10,
+               mover_filter_min_trackers=1)
     steps = run(tr, frames)
     assert obs_by_id(steps[9])[1].mover  # confirmed while the model was empty
     assert not obs_by_id(steps[-1])[1].mover and obs_by_id(steps[-1])[2].mover
@@ -506,7 +522,8 @@ def test_mover_filter_rejects_a_person_sized_cluster_that_crawls():
     walker = [snap(0.15 * k, 0.0, 0.1, n=4) for k in range(50)]
     crawler = [snap(10.0 + 0.05 * k, 5.0, 0.1, n=4) for k in range(50)]
     frames = [[w] + ([c] if k >= 25 else []) for k, (w, c) in enumerate(zip(walker, crawler))]
-    kw = {"moving_needs_displaced_snapshot": False, "mover_filter": True, "mover_filter_min_samples": 10}
+    kw = {"moving_needs_displaced_snapshot": False, "mover_filter": True, "mover_filter_min_samples": 10,
+          "mover_filter_min_trackers": 1}
     steps = run(paper(**kw), frames)
     crawl = [o for s in steps[25:] for o in s.observations if o.track_id != 1]
     assert any(o.moving for o in crawl) and not any(o.mover for o in crawl)

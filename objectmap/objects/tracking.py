@@ -368,15 +368,19 @@ class MoverModel:
     are learned it accepts everything (there is nothing to compare with).
     """
 
-    def __init__(self, min_samples: int, sigma: float) -> None:
+    def __init__(self, min_samples: int, sigma: float, min_trackers: int = 1) -> None:
         self.min_samples = min_samples
+        self.min_trackers = min_trackers
         self.sigma = sigma
         self.n = 0
+        self._teachers: set[int] = set()
         self.mean = np.zeros(3)
         self._m2 = np.zeros(3)
 
-    def learn(self, log_radius: float, log_size: float, speed: float) -> None:
+    def learn(self, log_radius: float, log_size: float, speed: float, teacher: int = 0) -> None:
         x = np.array([log_radius, log_size, speed])
+        if len(self._teachers) < self.min_trackers:
+            self._teachers.add(teacher)
         self.n += 1
         d = x - self.mean
         self.mean += d / self.n
@@ -384,7 +388,7 @@ class MoverModel:
 
     @property
     def ready(self) -> bool:
-        return self.n >= self.min_samples
+        return self.n >= self.min_samples and len(self._teachers) >= self.min_trackers
 
     @property
     def std(self) -> np.ndarray:
@@ -422,7 +426,8 @@ class _SuccessorTracking:
         self._finished: list[FinishedTrack] = []
         self._observations: tuple[TrackObservation, ...] = ()
         self._last_stamp = -math.inf
-        self.mover_model = MoverModel(cfg.mover_filter_min_samples, cfg.mover_filter_sigma) if cfg.mover_filter else None
+        self.mover_model = (MoverModel(cfg.mover_filter_min_samples, cfg.mover_filter_sigma, cfg.mover_filter_min_trackers)
+                            if cfg.mover_filter else None)
 
     # ------------------------------------------------------------ interface
     def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int, hold: bool = False) -> TrackingStep:
@@ -602,7 +607,7 @@ class _SuccessorTracking:
             # the verdict is revised by shape alone, so a person who stands keeps it.
             t.mover = False
         if model is not None and t.moving and snapshot is not None and t.travel >= cfg.mover_filter_confident_travel_m:
-            model.learn(*_features(snapshot), t.speed)
+            model.learn(*_features(snapshot), t.speed, t.id)
         t.record(stamp, scan_index, snapshot)
 
     def _observe(self, t: _Tracker, snapshot: Snapshot | None, started: bool) -> TrackObservation:

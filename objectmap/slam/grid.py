@@ -112,6 +112,12 @@ _TRANSIENT = np.uint8(4)  # ... with all 8 neighbours too (or without the rule)
 # Scratch bits, set and cleared within one call (never stored, never recorded):
 # they deduplicate a scan's cells without a grid-sized scratch array.
 _MARK = np.uint8(128)
+# grazing_margins: a return and its two neighbours lie on one surface when the
+# chord through the neighbours is at most this long and the return at most
+# this far off it (a grazing wall's returns lie metres apart; a leg, a corner
+# or a jump between surfaces bends the chord by more).
+_SURFACE_CHORD_MAX_M = 6.0
+_SURFACE_BEND_M = 0.1
 _HIT = np.uint8(64)
 # Log-odds are kept in thousandths, as int16: 2 bytes a cell instead of 8 (a
 # campus-sized map is tens of millions of cells, its records more), integer
@@ -408,6 +414,37 @@ class _SlotWindow:
         self.array[iy - self.origin[0], ix - self.origin[1]] = entries
 
 
+def grazing_margins(pts: np.ndarray, rng: np.ndarray, margin_m: float, max_m: float) -> np.ndarray:
+    """Per return, how far short of it its beam's free part stops so that it
+    stays ``margin_m`` away from the surface it hit, not only from the return.
+
+    A beam meeting a wall at incidence α (between the beam and the wall)
+    runs within ``margin_m`` of that wall over the last ``margin_m / sin α``
+    of its length. Cut only ``margin_m`` short, a grazing beam still crosses
+    the wall's own cells nearer the robot whenever the pose or the range is a
+    few centimetres off, and a wall seen down a corridor turns transient
+    along its whole length. The wall's direction at a return is the chord
+    through its two neighbouring returns when the three lie on one surface
+    (``_SURFACE_CHORD_MAX_M``, ``_SURFACE_BEND_M``); elsewhere, and for the
+    first and last return, the plain margin. ``max_m`` caps the margin: a
+    beam nearly parallel to a wall would otherwise clear nothing.
+    """
+    out = np.full(len(pts), margin_m)
+    if len(pts) < 3:
+        return out
+    prev, nxt, mid = pts[:-2], pts[2:], pts[1:-1]
+    chord = nxt - prev
+    length = np.hypot(chord[:, 0], chord[:, 1])
+    off = mid - prev
+    bend = np.abs(chord[:, 0] * off[:, 1] - chord[:, 1] * off[:, 0]) / np.maximum(length, 1e-12)
+    same = (length <= _SURFACE_CHORD_MAX_M) & (bend <= _SURFACE_BEND_M)
+    r = rng[1:-1]
+    sin_a = np.abs(chord[:, 0] * mid[:, 1] - chord[:, 1] * mid[:, 0]) / np.maximum(length * r, 1e-12)
+    grazing = same & (length > 0)
+    out[1:-1][grazing] = np.minimum(margin_m / np.maximum(sin_a[grazing], 1e-6), max_m)
+    return out
+
+
 class OccupancyGrid:
     """A growing log-odds occupancy grid with transient/permanent labels.
 
@@ -642,7 +679,10 @@ class OccupancyGrid:
         # free_margin_m, so a wall is not carved (and made transient) by the
         # very beams that see it.
         rng = np.hypot(pts[:, 0], pts[:, 1])
-        keep = np.clip(1.0 - self.cfg.free_margin_m / np.maximum(rng, 1e-9), 0.0, 1.0)
+        margin = self.cfg.free_margin_m
+        if self.cfg.grazing_margin_max_m > margin:
+            margin = grazing_margins(pts, rng, margin, self.cfg.grazing_margin_max_m)
+        keep = np.clip(1.0 - margin / np.maximum(rng, 1e-9), 0.0, 1.0)
         short_w = sensor.transform(pts * keep[:, None]) / self.resolution
 
         ends = np.concatenate((short_w, free_w))
