@@ -246,9 +246,9 @@ class GridConfig(_Section):
         "it hit, not only of the return: free_margin_m / sin(incidence), the incidence taken from the chord through "
         "its neighbouring returns, at most this far (0, or at most free_margin_m: the plain margin along the beam). "
         "A beam grazing a wall otherwise runs through the wall's own cells nearer the robot and turns the wall "
-        "transient along its length. Readings labelled dynamic, 0 -> 3 m: MIT CSAIL 7.3 % -> 4.7 %, aces 7.1 -> "
-        "5.5 %, freiburg-079 9.2 -> 4.6 %; simulated lab dynamic precision 87.0 -> 90.4 % (recall 99.9 % both, "
-        "static recall 78.7 -> 93.5 %), hallway 59.6 -> 91.8 %.",
+        "transient along its length. Readings labelled dynamic, 0 -> 3 m: MIT CSAIL 7.3 % -> 4.4 %, aces 7.1 -> "
+        "5.5 %, freiburg-079 9.4 -> 4.6 % (bench/dynamic_fraction.py); simulated lab dynamic precision 87.0 -> "
+        "90.9 % (recall 99.9 % both, static recall 78.7 -> 93.5 %), hallway 59.6 -> 91.8 %.",
     )
     clear_flanked_no_returns: bool = Field(
         True,

@@ -679,9 +679,9 @@ def test_grazing_margins_keep_the_free_part_a_margin_away_from_the_surface_hit()
 
 
 def test_grazing_margins_fall_back_to_the_plain_margin_off_one_surface():
-    # A corner (the middle return off the chord by 0.5 m) and returns 7 m apart: not one surface.
+    # A corner (the middle return off the chord by 0.5 m) and neighbours 14 m apart: not one surface.
     corner = np.array([[2.0, 0.5], [2.5, 1.0], [2.0, 1.5]])
-    far = np.array([[1.0, 1.0], [4.5, 1.0], [8.0, 1.0]])
+    far = np.array([[1.0, 1.0], [8.0, 1.0], [15.0, 1.0]])
     for pts in (corner, far):
         assert grid_module.grazing_margins(pts, np.hypot(*pts.T), 0.1, 3.0).tolist() == [0.1, 0.1, 0.1]
     assert grid_module.grazing_margins(np.zeros((2, 2)), np.zeros(2), 0.1, 3.0).tolist() == [0.1, 0.1]

@@ -116,7 +116,7 @@ _MARK = np.uint8(128)
 # chord through the neighbours is at most this long and the return at most
 # this far off it (a grazing wall's returns lie metres apart; a leg, a corner
 # or a jump between surfaces bends the chord by more).
-_SURFACE_CHORD_MAX_M = 6.0
+_SURFACE_CHORD_MAX_M = 12.0
 _SURFACE_BEND_M = 0.1
 _HIT = np.uint8(64)
 # Log-odds are kept in thousandths, as int16: 2 bytes a cell instead of 8 (a
