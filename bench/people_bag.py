@@ -62,7 +62,7 @@ ROWS = [
         "benchmark",
     ),
     ("defaults + `slam.use_odometry=false`", ["slam.use_odometry=false"], "mover", "benchmark"),
-    ("defaults + `grid.grazing_margin_max_m=0` (the plain free margin, the defaults before 2026-12-24's sixth session)",
+    ("defaults + `grid.grazing_margin_max_m=0` (the plain free margin, as before)",
      ["grid.grazing_margin_max_m=0"], "mover", "benchmark"),
     ("… scored `--seen-only`", ["grid.grazing_margin_max_m=0"], "mover", "benchmark", True),
     ("defaults + `objects.tracking.moving_min_straightness=0.6`", [STRAIGHT], "mover", "benchmark"),
