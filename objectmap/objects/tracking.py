@@ -365,7 +365,9 @@ class MoverModel:
     several in a row. Wall
     patches and clutter that jitter into "moving" are larger, carry more
     returns, or jump or crawl where people walk. Until ``min_samples`` snapshots
-    are learned it accepts everything (there is nothing to compare with).
+    are learned it accepts everything (there is nothing to compare with), and
+    so it does until ``min_trackers`` distinct trackers have taught it: one
+    walker's mean and spread say nothing of how fast the next one walks.
     """
 
     def __init__(self, min_samples: int, sigma: float, min_trackers: int = 1) -> None:
@@ -379,7 +381,7 @@ class MoverModel:
 
     def learn(self, log_radius: float, log_size: float, speed: float, teacher: int = 0) -> None:
         x = np.array([log_radius, log_size, speed])
-        if len(self._teachers) < self.min_trackers:
+        if len(self._teachers) < self.min_trackers:  # only their number matters: the set stays small
             self._teachers.add(teacher)
         self.n += 1
         d = x - self.mean

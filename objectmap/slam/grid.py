@@ -112,13 +112,13 @@ _TRANSIENT = np.uint8(4)  # ... with all 8 neighbours too (or without the rule)
 # Scratch bits, set and cleared within one call (never stored, never recorded):
 # they deduplicate a scan's cells without a grid-sized scratch array.
 _MARK = np.uint8(128)
+_HIT = np.uint8(64)
 # grazing_margins: a return and its two neighbours lie on one surface when the
 # chord through the neighbours is at most this long and the return at most
 # this far off it (a grazing wall's returns lie metres apart; a leg, a corner
 # or a jump between surfaces bends the chord by more).
 _SURFACE_CHORD_MAX_M = 12.0
 _SURFACE_BEND_M = 0.1
-_HIT = np.uint8(64)
 # Log-odds are kept in thousandths, as int16: 2 bytes a cell instead of 8 (a
 # campus-sized map is tens of millions of cells, its records more), integer
 # sums that replay exactly, and the same grid on every machine. The config
@@ -677,7 +677,8 @@ class OccupancyGrid:
         # A return's own range noise and the pose error scatter its endpoint
         # around the surface: the free part of the beam stops short of it by
         # free_margin_m, so a wall is not carved (and made transient) by the
-        # very beams that see it.
+        # very beams that see it; a beam grazing that wall stops farther short
+        # (grazing_margins).
         rng = np.hypot(pts[:, 0], pts[:, 1])
         margin = self.cfg.free_margin_m
         if self.cfg.grazing_margin_max_m > margin:

@@ -36,7 +36,9 @@ world:
 # 30 m, beams that hit the side walls far ahead graze them: the last metres of
 # such a beam run through the wall's own grid cells, beyond grid.free_margin_m,
 # so the walls turn transient and 20 % of their readings came out dynamic
-# (1.5 % at 8 m).
+# (1.5 % at 8 m). grid.grazing_margin_max_m stops such a beam short of the wall
+# it grazes; at 30 m it takes the dynamic precision from 10.6 % to 20.9 % and
+# MOTA from -93 % to 8 %, so 8 m stays (BENCHMARKS.md §13).
 laser: {max_range_m: 8}
 
 robot:
