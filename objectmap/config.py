@@ -348,7 +348,8 @@ class TrackingConfig(_Section):
         "centre hops back and forth as its readings blink in and out travels a long path for a short displacement; "
         "a walker's path over one window is nearly straight (general_tracking_moving_1: 95 % of the moving windows "
         "of tracks that travel 1.6-8 m >= 0.66, half of the jittering clutter's < 0.6). With 0.6 and "
-        "mover_filter=false: that bag -15.8 % -> -3.0 % MOTA (benchmark protocol; 39 -> 22 FP, matches unchanged), "
+        "mover_filter=false: that bag -15.8 % -> -3.0 % MOTA before grid.grazing_margin_max_m (benchmark protocol; 39 -> "
+        "22 FP, matches unchanged), -8.3 -> -4.5 % with it; "
         "simulated follow 12.2 -> 13.9 %, but the lab 86.4 -> 81.4 % (its visitor, walking off slowly after a pause, "
         "zigzags as its legs merge and split and is a mover 6 scans later), hallway 77.0 -> 68.4 %, long_loop 78.3 "
         "-> 43.5 %. The learned mover filter rejects the same clutter by its crawl; with it this adds nothing.",
@@ -368,7 +369,8 @@ class TrackingConfig(_Section):
     mover_missing_frames_tolerated: int | None = Field(
         3, ge=0, le=1000, description="Missed frames a mover survives (None: missing_frames_tolerated). A standing person "
         "whose legs blink in and out keeps its track. With movers_survive_merges, on general_tracking_moving_1 "
-        "(benchmark protocol, movers): MOTA -8.3 % -> -6.8 % (15 -> 19 matches, 26 -> 27 FP); simulated lab 86.4 % both.",
+        "(benchmark protocol, movers): MOTA -8.3 % -> -6.8 % (15 -> 19 matches, 26 -> 27 FP; with today's defaults, "
+        "-3.8 -> -3.0 %, and 1 instead of 3 gives -0.8 %); simulated lab 86.4 % both.",
     )
     movers_survive_merges: bool = Field(
         True, description="A mover whose successor is claimed by other trackers too (a merge) or is ambiguous (a "
@@ -382,9 +384,10 @@ class TrackingConfig(_Section):
         "either side: clutter that jitters past the moving threshold crawls), at its first moving verdict "
         "(mover_min_moving_frames applies until the model has learned); a mover whose shape stops fitting is no "
         "longer one. Until enough is learned, every moving tracker qualifies. general_tracking_moving_1 (benchmark "
-        "protocol, movers): MOTA -15.8 % -> -0.8 % (matches 19 -> 25, FP 39 -> 25), 5.3 % scored --seen-only "
-        "(sigma 2.5: 6.0 %, 3.5: -8.3 %); simulated lab 86.4 % and follow 12.2 % either way, crowd 28.9 -> "
-        "28.7 %, hallway 77.0 -> 78.1 %. (False: every moving verdict confirms, the paper's reading.)",
+        "protocol, movers): MOTA -8.3 % -> -3.0 % (matches 18 -> 24, FP 29 -> 28), 3.0 % scored --seen-only "
+        "(sigma 2.5: -3.0 %, 3.5: -7.5 %); before grid.grazing_margin_max_m, -15.8 % -> -0.8 %. Simulated lab "
+        "86.4 % and follow 12.2 % either way, crowd 28.9 -> 28.7 %, hallway 77.0 -> 78.1 % (measured before the "
+        "grazing margin). (False: every moving verdict confirms, the paper's reading.)",
     )
     mover_filter_confident_travel_m: float = Field(
         1.5, gt=0.0, le=100.0, description="mover_filter: a moving tracker this far from its start teaches the filter."
