@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from objectmap.eval.bag import _annotations, _in_sector, _scans, bag_file
+from objectmap.eval.bag import _annotations, _in_sector, _scans, bag_file, scan_before
 from objectmap.eval.mot import GATE_M, MOTFrame, clear_mot
 from objectmap.eval.runfiles import run_file
 from objectmap.io.tum import read_tum
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     if len(poses) != len(scan_stamps):
         raise SystemExit(f"{a.run} has {len(poses)} poses, {a.bag} {len(scan_stamps)} scans: not a run of this bag")
     sector = tuple(np.radians(a.sector))
-    a_scan = np.searchsorted(received, a_stamp, side="right") - 1
+    a_scan = scan_before(received, a_stamp)
     keep = a_scan >= 0
     a_scan, a_id, a_xy = a_scan[keep], a_id[keep], np.asarray(a_xy[keep], dtype=np.float64)
     inside = _in_sector(a_xy, sector)

@@ -23,7 +23,7 @@ import numpy as np
 
 from objectmap import Pipeline
 from objectmap.config import load_config
-from objectmap.eval.bag import _annotations, _scans, bag_file
+from objectmap.eval.bag import _annotations, _scans, bag_file, scan_before
 from objectmap.io import open_log
 from objectmap.types import ReadingLabel
 
@@ -33,7 +33,7 @@ NEAR_M, FAR_M = 0.3, 1.0
 def shares(bag: Path, overrides: list[str]) -> tuple[collections.Counter, collections.Counter]:
     a_stamp, _, a_xy = _annotations(bag)
     _, received, flipped = _scans(bag, None)
-    a_scan = np.searchsorted(received, a_stamp, side="right") - 1
+    a_scan = scan_before(received, a_stamp)
     by_scan: dict[int, list[np.ndarray]] = collections.defaultdict(list)
     for s, xy in zip(a_scan, a_xy):
         if s >= 0:

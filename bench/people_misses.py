@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from objectmap.eval.bag import _annotations, _in_sector, _scans, bag_file
+from objectmap.eval.bag import _annotations, _in_sector, _scans, bag_file, scan_before
 from objectmap.eval.mot import GATE_M
 from objectmap.eval.runfiles import read_tracks
 from objectmap.types import Pose
@@ -44,7 +44,7 @@ def main(argv=None) -> int:
         _, received, flipped = _scans(path, None)
     if tracks.scans != len(received):
         raise SystemExit(f"{a.run} has {tracks.scans} scans, {a.bag} {len(received)}: not a run of this bag")
-    a_scan = np.searchsorted(received, a_stamp, side="right") - 1
+    a_scan = scan_before(received, a_stamp)
     sector = tuple(np.radians(a.sector))
     keep = (a_scan >= 0) & _in_sector(a_xy, sector)
     a_scan, a_id, a_xy = a_scan[keep], a_id[keep], a_xy[keep]

@@ -152,6 +152,13 @@ def _scans(path: Path, scan_topic: str | None) -> tuple[np.ndarray, np.ndarray, 
     return np.array(header, dtype=np.float64), np.array(receive, dtype=np.float64), flipped
 
 
+def scan_before(received: np.ndarray, stamps: np.ndarray) -> np.ndarray:
+    """Index of the scan each annotation belongs to under the benchmark's rule:
+    the last scan received at or before it (annotations are written between
+    scan k and k+1 and belong to k); -1 before the first scan."""
+    return np.searchsorted(received, stamps, side="right") - 1
+
+
 def _in_sector(xy: np.ndarray, sector_rad: tuple[float, float] | None) -> np.ndarray:
     if sector_rad is None:
         return np.ones(len(xy), dtype=bool)
@@ -208,7 +215,7 @@ def evaluate_bag_mot(
         raise BagEvalError(f"{bag_path}: the scan topic holds no message")
     extra: dict[str, float] = {}
     if protocol == "benchmark":
-        a_scan = np.searchsorted(scan_received, a_stamp, side="right") - 1
+        a_scan = scan_before(scan_received, a_stamp)
         keep = a_scan >= 0
         extra["annotations before the first scan (left out)"] = int((~keep).sum())
         framed = np.arange(len(scan_stamps))

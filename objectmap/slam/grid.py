@@ -437,11 +437,9 @@ def grazing_margins(pts: np.ndarray, rng: np.ndarray, margin_m: float, max_m: fl
     length = np.hypot(chord[:, 0], chord[:, 1])
     off = mid - prev
     bend = np.abs(chord[:, 0] * off[:, 1] - chord[:, 1] * off[:, 0]) / np.maximum(length, 1e-12)
-    same = (length <= _SURFACE_CHORD_MAX_M) & (bend <= _SURFACE_BEND_M)
-    r = rng[1:-1]
-    sin_a = np.abs(chord[:, 0] * mid[:, 1] - chord[:, 1] * mid[:, 0]) / np.maximum(length * r, 1e-12)
-    grazing = same & (length > 0)
-    out[1:-1][grazing] = np.minimum(margin_m / np.maximum(sin_a[grazing], 1e-6), max_m)
+    same = (length > 0) & (length <= _SURFACE_CHORD_MAX_M) & (bend <= _SURFACE_BEND_M)
+    sin_a = np.abs(chord[:, 0] * mid[:, 1] - chord[:, 1] * mid[:, 0]) / np.maximum(length * rng[1:-1], 1e-12)
+    out[1:-1][same] = np.minimum(margin_m / np.maximum(sin_a[same], 1e-6), max_m)
     return out
 
 
