@@ -18,6 +18,19 @@ Rows, each scored exactly as `objectmap eval mot --bag --sector` scores a run:
   scans; a hypothesis on a skipped scan is a false positive.
 - *everyone, whole annotated span*: the same for the people who stand too.
 
+Then three rows that do read the run's tracks (``tracks.jsonl``), to say how
+much of the gap lies in the verdict on trackers and how much in trackers that
+never form:
+
+- *the run's movers in hindsight*: a tracker that is ever a mover counts as
+  one from its first scan, not from its verdict (what an offline pass that
+  relabels whole tracks could do at best with today's verdicts), every row,
+  then only the rows that saw it (``missed`` 0).
+- *the run's trackers, an oracle*: every row of every tracker, of any kind,
+  on the scans that saw it, kept only when an in-sector annotation of that
+  scan lies within the gate. No classifier of the run's trackers can score
+  more; the annotations it leaves as misses have no tracker near them.
+
 These are the figures behind the README's "the goal needs the standing people".
 """
 
@@ -31,7 +44,7 @@ import numpy as np
 
 from objectmap.eval.bag import _annotations, _in_sector, _scans, bag_file, scan_before
 from objectmap.eval.mot import GATE_M, MOTFrame, clear_mot
-from objectmap.eval.runfiles import run_file
+from objectmap.eval.runfiles import read_tracks, run_file
 from objectmap.io.tum import read_tum
 from objectmap.types import Pose
 
@@ -115,6 +128,38 @@ def main(argv=None) -> int:
         r = clear_mot(_frames(len(scan_stamps), hypotheses(sorted(ids), span), gt, sector), gate_m=GATE_M,
                       rules="benchmark")
         print(f"| {label} | {100 * r.mota:.1f} % | {r.matches} | {r.misses} | {r.false_positives} |")
+
+    tracks = read_tracks(run_file(a.run, "tracks.jsonl"))
+    if tracks.kind is None or tracks.missed is None:
+        raise SystemExit(f"{a.run}: its tracks carry no \"kind\" or \"missed\" (an older objectmap); re-run it")
+    if tracks.scans != len(scan_stamps):
+        raise SystemExit(f"{a.run} has {tracks.scans} scans in tracks.jsonl, {a.bag} {len(scan_stamps)}")
+    ever_mover = np.isin(tracks.track_id, np.unique(tracks.track_id[tracks.kind == "mover"]))
+    seen = tracks.missed == 0
+
+    def run_hypotheses(rows: np.ndarray, oracle: bool = False):
+        hyps: dict[int, list[tuple[int, np.ndarray]]] = defaultdict(list)
+        for k in np.flatnonzero(rows):
+            s = int(tracks.scan[k])
+            h = to_laser(s, tracks.xy[k])
+            if oracle:
+                here = gt[0] == s
+                if not here.any() or np.hypot(*(gt[2][here] - h).T).min() > GATE_M:
+                    continue
+            hyps[s].append((int(tracks.track_id[k]), h))
+        return hyps
+
+    print()
+    print("| the run's | MOTA | matches | misses | FP | id switches |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    for label, rows, oracle in (
+        ("movers, kind in hindsight, every row", ever_mover, False),
+        ("movers, kind in hindsight, rows that saw them", ever_mover & seen, False),
+        ("trackers of any kind, rows that saw them, kept by an oracle", seen, True),
+    ):
+        r = clear_mot(_frames(len(scan_stamps), run_hypotheses(rows, oracle), gt, sector), gate_m=GATE_M,
+                      rules="benchmark")
+        print(f"| {label} | {100 * r.mota:.1f} % | {r.matches} | {r.misses} | {r.false_positives} | {r.id_switches} |")
     return 0
 
 

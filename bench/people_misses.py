@@ -7,7 +7,11 @@ before it), the nearest track of the run at that scan within the benchmark's
 0.75 m gate, and its kind (mover / unknown / object) or "none". Per annotated
 person: the scans, how far they moved in the map while annotated, their range,
 and those counts. Then every mover row in the sector with no annotation within
-the gate (the false positives, by track). These are the figures behind the
+the gate (the false positives, by track). Last, every tracker that is never a
+mover and is seen on at least ``--still-min-rows`` scans in the sector: how
+many of those rows lie on an annotated person, its median radius (from
+``tracks.jsonl``) and how far it travelled, which is what a verdict on
+standing people would have to tell apart. These are the figures behind the
 README's "why the goal is missed" (people on real lasers).
 """
 
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import json
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +42,7 @@ def main(argv=None) -> int:
     ap.add_argument("run", type=Path)
     ap.add_argument("bag", type=Path)
     ap.add_argument("--sector", type=float, nargs=2, default=(-80.0, 12.0), metavar=("MIN", "MAX"))
+    ap.add_argument("--still-min-rows", type=int, default=10)
     a = ap.parse_args(argv)
     tracks = read_tracks(a.run / "tracks.jsonl")
     with bag_file(a.bag) as path:
@@ -82,6 +88,31 @@ def main(argv=None) -> int:
         scans = [x[0] for x in v]
         print(f"  track {tid}: {len(v)} rows, scans {min(scans)}-{max(scans)}, range {min(x[1] for x in v):.1f}-"
               f"{max(x[1] for x in v):.1f} m, {sum(x[2] for x in v)} of them on annotated scans")
+
+    # tracks.jsonl rows in file order, as read_tracks keeps them; a radius is null for an empty snapshot.
+    with open(a.run / "tracks.jsonl", encoding="utf-8") as f:
+        radius = np.array([np.nan if t["radius"] is None else t["radius"]
+                           for line in f for t in json.loads(line)["tracks"]], dtype=np.float64)
+    ever_mover = set(tracks.track_id[tracks.kind == "mover"].tolist())
+    still = collections.defaultdict(list)
+    for k in np.flatnonzero(tracks.missed == 0):
+        tid = int(tracks.track_id[k])
+        if tid in ever_mover:
+            continue
+        s = int(tracks.scan[k])
+        h = _laser_xy(tracks, np.array([k]), s, flipped)
+        if not _in_sector(h, sector)[0]:
+            continue
+        here = a_scan == s
+        on_person = bool(here.any() and np.hypot(*(a_xy[here] - h).T).min() <= GATE_M)
+        still[tid].append((s, on_person, radius[k], tracks.xy[k]))
+    rows = {tid: v for tid, v in still.items() if len(v) >= a.still_min_rows}
+    print(f"trackers never a mover, seen in the sector on at least {a.still_min_rows} scans: {len(rows)}")
+    for tid, v in sorted(rows.items()):
+        xy = np.array([x[3] for x in v])
+        print(f"  track {tid}: scans {v[0][0]}-{v[-1][0]}, {len(v)} rows, {sum(x[1] for x in v)} on annotated "
+              f"people, median radius {np.nanmedian([x[2] for x in v]):.2f} m, travelled "
+              f"{np.hypot(*(xy - xy[0]).T).max():.2f} m")
     return 0
 
 
