@@ -36,17 +36,14 @@ These are the figures behind the README's "the goal needs the standing people".
 
 from __future__ import annotations
 
-import argparse
 from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 
-from objectmap.eval.bag import _annotations, _in_sector, _scans, bag_file, scan_before
+from annotated_bag import arguments, load
+from objectmap.eval.bag import _in_sector
 from objectmap.eval.mot import GATE_M, MOTFrame, clear_mot
 from objectmap.eval.runfiles import read_tracks, run_file
-from objectmap.io.tum import read_tum
-from objectmap.types import Pose
 
 
 def _frames(scans: int, hyps: dict[int, list[tuple[int, np.ndarray]]], gt, sector):
@@ -64,41 +61,18 @@ def _frames(scans: int, hyps: dict[int, list[tuple[int, np.ndarray]]], gt, secto
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", type=Path)
-    ap.add_argument("bag", type=Path)
-    ap.add_argument("--sector", type=float, nargs=2, default=(-80.0, 12.0), metavar=("MIN", "MAX"))
-    ap.add_argument("--walker-min-travel-m", type=float, default=1.0)
-    a = ap.parse_args(argv)
-    pose_stamps, poses = read_tum(run_file(a.run, "trajectory.tum"))
-    with bag_file(a.bag) as path:
-        a_stamp, a_id, a_xy = _annotations(path)
-        scan_stamps, received, flipped = _scans(path, None)
-    if len(poses) != len(scan_stamps):
-        raise SystemExit(f"{a.run} has {len(poses)} poses, {a.bag} {len(scan_stamps)} scans: not a run of this bag")
+    a = arguments(__doc__).parse_args(argv)
+    ar = load(a.run, a.bag)
+    a_scan, a_id, a_xy = ar.a_scan, ar.a_id, ar.a_xy
     sector = tuple(np.radians(a.sector))
-    a_scan = scan_before(received, a_stamp)
-    keep = a_scan >= 0
-    a_scan, a_id, a_xy = a_scan[keep], a_id[keep], np.asarray(a_xy[keep], dtype=np.float64)
     inside = _in_sector(a_xy, sector)
     gt = (a_scan[inside], a_id[inside], a_xy[inside])
-
-    def to_map(s: int, xy: np.ndarray) -> np.ndarray:
-        q = xy.copy()
-        if flipped:
-            q[1] *= -1.0
-        return Pose.from_array(poses[s]).transform(q[None])[0]
-
-    def to_laser(s: int, xy: np.ndarray) -> np.ndarray:
-        q = Pose.from_array(poses[s]).inverse().transform(xy[None])[0]
-        if flipped:
-            q[1] *= -1.0
-        return q
+    to_map, to_laser = ar.to_map, ar.to_laser
 
     track: dict[int, dict[int, np.ndarray]] = defaultdict(dict)
     for s, i, xy in zip(a_scan, a_id, a_xy):
         track[int(i)][int(s)] = to_map(int(s), xy)
-    travel = {i: max(float(np.hypot(*(p - next(iter(d.values()))))) for p in d.values()) for i, d in track.items()}
+    travel = ar.travel()
     walkers = {i for i, t in travel.items() if t >= a.walker_min_travel_m}
 
     def hypotheses(ids, span: bool):
@@ -125,15 +99,15 @@ def main(argv=None) -> int:
         ("walkers, over their whole annotated span", walkers, True),
         ("everyone, over their whole annotated span", set(track), True),
     ):
-        r = clear_mot(_frames(len(scan_stamps), hypotheses(sorted(ids), span), gt, sector), gate_m=GATE_M,
+        r = clear_mot(_frames(ar.scans, hypotheses(sorted(ids), span), gt, sector), gate_m=GATE_M,
                       rules="benchmark")
         print(f"| {label} | {100 * r.mota:.1f} % | {r.matches} | {r.misses} | {r.false_positives} |")
 
     tracks = read_tracks(run_file(a.run, "tracks.jsonl"))
     if tracks.kind is None or tracks.missed is None:
         raise SystemExit(f"{a.run}: its tracks carry no \"kind\" or \"missed\" (an older objectmap); re-run it")
-    if tracks.scans != len(scan_stamps):
-        raise SystemExit(f"{a.run} has {tracks.scans} scans in tracks.jsonl, {a.bag} {len(scan_stamps)}")
+    if tracks.scans != ar.scans:
+        raise SystemExit(f"{a.run} has {tracks.scans} scans in tracks.jsonl, {a.bag} {ar.scans}")
     ever_mover = np.isin(tracks.track_id, np.unique(tracks.track_id[tracks.kind == "mover"]))
     seen = tracks.missed == 0
 
@@ -157,7 +131,7 @@ def main(argv=None) -> int:
         ("movers, kind in hindsight, rows that saw them", ever_mover & seen, False),
         ("trackers of any kind, rows that saw them, kept by an oracle", seen, True),
     ):
-        r = clear_mot(_frames(len(scan_stamps), run_hypotheses(rows, oracle), gt, sector), gate_m=GATE_M,
+        r = clear_mot(_frames(ar.scans, run_hypotheses(rows, oracle), gt, sector), gate_m=GATE_M,
                       rules="benchmark")
         print(f"| {label} | {100 * r.mota:.1f} % | {r.matches} | {r.misses} | {r.false_positives} | {r.id_switches} |")
     return 0
