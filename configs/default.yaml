@@ -84,6 +84,7 @@ grid:
   max_range_clear_m: 0.0       # no-return beams clear free space up to this; 0: not at all (they carve glass and dark walls)
   free_margin_m: 0.1           # a beam's free part stops this short of its return (endpoint jitter)
   grazing_margin_max_m: 3.0    # ... and this short of the surface it grazes: free_margin_m / sin(incidence), at most this
+  grazing_one_sided: true      # ... the incidence also from a triple the return ends, when its own neighbours are on two surfaces
   clear_flanked_no_returns: true  # a no-return beam between two returns clears up to min(r_L, r_R)·cos(gap) − free_margin_m
   neighbour_rule: true         # footnote 1: transient only if the 8 neighbours are unoccupied too
   max_extent_m: 100.0          # beams are integrated at most this far from the sensor (bounds map growth)

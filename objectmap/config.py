@@ -250,6 +250,16 @@ class GridConfig(_Section):
         "5.5 %, freiburg-079 9.4 -> 4.6 % (bench/dynamic_fraction.py); simulated lab dynamic precision 87.0 -> "
         "90.9 % (recall 99.9 % both, static recall 78.7 -> 93.5 %), hallway 59.6 -> 91.8 %.",
     )
+    grazing_one_sided: bool = Field(
+        True, description="grazing_margin_max_m also for a return whose two neighbours do not both lie on its surface: "
+        "the incidence from a triple of returns on one surface that it ends (it and the next two on one side). A "
+        "long beam's neighbours often hit a person or a nearer wall, and such a return alone on a grazed wall kept "
+        "the plain margin. Off -> on: readings labelled dynamic on MIT CSAIL 4.4 -> 3.5 %, lower on every carmen "
+        "log (bench/dynamic_fraction.py); dynamic precision hallway 91.8 -> 94.4 %, crowd 71.5 -> 76.5 %, "
+        "long_loop 32.8 -> 38.7 %, hallway with a 30 m laser 20.9 -> 35.6 % (its MOTA 8.2 -> 37.6 %); MOTA "
+        "hallway 80.2 -> 78.9 %, long_loop 78.3 -> 76.1 % (one match), lab, follow and crowd unchanged; "
+        "general_tracking_moving_1 -3.0 -> -2.3 % (benchmark protocol).",
+    )
     clear_flanked_no_returns: bool = Field(
         True,
         description="A no-return beam between two valid returns clears up to min(r_L, r_R)·cos(gap) − free_margin_m, "

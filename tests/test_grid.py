@@ -678,6 +678,20 @@ def test_grazing_margins_keep_the_free_part_a_margin_away_from_the_surface_hit()
     assert grid_module.grazing_margins(face, r, 0.1, 3.0)[1:-1] == pytest.approx(0.1 * r[1:-1] / 2.0)
 
 
+def test_grazing_margins_one_sided_cover_a_return_whose_other_neighbour_is_elsewhere():
+    # Returns along the wall y = 1, except that the beam after x = 4 hits a person at (1.5, 0.2):
+    # the triple centred on x = 4 fails, but x = 4 ends the triple (2, 3, 4) on the wall.
+    wall = np.array([[2.0, 1.0], [3.0, 1.0], [4.0, 1.0], [1.5, 0.2], [6.0, 1.0], [7.0, 1.0], [8.0, 1.0]])
+    rng = np.hypot(wall[:, 0], wall[:, 1])
+    plain = grid_module.grazing_margins(wall, rng, 0.1, 3.0)
+    sided = grid_module.grazing_margins(wall, rng, 0.1, 3.0, one_sided=True)
+    assert plain[2] == 0.1 and plain[4] == 0.1  # their centred triples cross the person
+    assert sided[2] == pytest.approx(0.1 * rng[2]) and sided[4] == pytest.approx(0.1 * rng[4])  # sin α = 1 / r
+    assert sided[1] == plain[1] == pytest.approx(0.1 * rng[1])  # a centred triple is used as before
+    assert sided[3] == plain[3] == 0.1  # the person's return ends no triple on one surface
+    assert sided[0] == pytest.approx(0.1 * rng[0])  # the first return ends the triple (0, 1, 2)
+
+
 def test_grazing_margins_fall_back_to_the_plain_margin_off_one_surface():
     # A corner (the middle return off the chord by 0.5 m) and neighbours 14 m apart: not one surface.
     corner = np.array([[2.0, 0.5], [2.5, 1.0], [2.0, 1.5]])
@@ -707,4 +721,10 @@ def test_a_wall_seen_down_a_corridor_stays_permanent_with_the_grazing_margin(gra
     if grazing_max_m == 0.0:
         assert static < 0.5
     else:
-        assert static > 0.9
+        # Every reading the grid has an opinion of is static: none lies in a cell some beam
+        # cleared (rim). The rest fall in cells no earlier beam reached: far down the walls,
+        # where only grazing returns at the laser's reach saw them.
+        rows, cols = g.world_to_cell(Pose(6.0, 0.0, 0.0).transform(pts))
+        cells = g.cell_labels()[rows, cols]
+        assert not np.any((cells == CellLabel.RIM) | (cells == CellLabel.TRANSIENT))
+        assert static > 0.85

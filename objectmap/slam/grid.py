@@ -414,7 +414,8 @@ class _SlotWindow:
         self.array[iy - self.origin[0], ix - self.origin[1]] = entries
 
 
-def grazing_margins(pts: np.ndarray, rng: np.ndarray, margin_m: float, max_m: float) -> np.ndarray:
+def grazing_margins(pts: np.ndarray, rng: np.ndarray, margin_m: float, max_m: float,
+                    one_sided: bool = False) -> np.ndarray:
     """Per return, how far short of it its beam's free part stops so that it
     stays ``margin_m`` away from the surface it hit, not only from the return.
 
@@ -428,6 +429,14 @@ def grazing_margins(pts: np.ndarray, rng: np.ndarray, margin_m: float, max_m: fl
     (``_SURFACE_CHORD_MAX_M``, ``_SURFACE_BEND_M``); elsewhere, and for the
     first and last return, the plain margin. ``max_m`` caps the margin: a
     beam nearly parallel to a wall would otherwise clear nothing.
+
+    With ``one_sided`` a return whose two neighbours do not lie on one
+    surface with it takes its direction from a triple it ends instead (it and
+    the next two returns on either side, the larger margin if both qualify).
+    A long beam's neighbours often hit something else, a person or a nearer
+    wall, and the return alone on its wall then kept the plain margin: with a
+    30 m laser down a hallway those isolated grazing returns turned the walls
+    transient (bench: the hallway scenario at 30 m).
     """
     out = np.full(len(pts), margin_m)
     if len(pts) < 3:
@@ -438,8 +447,25 @@ def grazing_margins(pts: np.ndarray, rng: np.ndarray, margin_m: float, max_m: fl
     off = mid - prev
     bend = np.abs(chord[:, 0] * off[:, 1] - chord[:, 1] * off[:, 0]) / np.maximum(length, 1e-12)
     same = (length > 0) & (length <= _SURFACE_CHORD_MAX_M) & (bend <= _SURFACE_BEND_M)
-    sin_a = np.abs(chord[:, 0] * mid[:, 1] - chord[:, 1] * mid[:, 0]) / np.maximum(length * rng[1:-1], 1e-12)
-    out[1:-1][same] = np.minimum(margin_m / np.maximum(sin_a[same], 1e-6), max_m)
+
+    def grazing(t: np.ndarray, i: np.ndarray) -> np.ndarray:
+        # Return i's margin from the chord of triple t (the triple through pts t, t+1, t+2).
+        q = pts[i]
+        sin_a = np.abs(chord[t, 0] * q[:, 1] - chord[t, 1] * q[:, 0]) / np.maximum(length[t] * rng[i], 1e-12)
+        return np.minimum(margin_m / np.maximum(sin_a, 1e-6), max_m)
+
+    t = np.flatnonzero(same)
+    out[t + 1] = grazing(t, t + 1)
+    if one_sided:
+        # A return whose own triple fails (a neighbour on another surface, a person or a gap in
+        # front of the wall) may still end a triple on one side: the larger margin of the two sides.
+        alone = np.ones(len(pts), dtype=bool)
+        alone[t + 1] = False
+        side = np.zeros(len(pts))
+        for i in (t, t + 2):
+            ok = alone[i]
+            np.maximum.at(side, i[ok], grazing(t[ok], i[ok]))
+        out[side > 0] = side[side > 0]
     return out
 
 
@@ -680,7 +706,7 @@ class OccupancyGrid:
         rng = np.hypot(pts[:, 0], pts[:, 1])
         margin = self.cfg.free_margin_m
         if self.cfg.grazing_margin_max_m > margin:
-            margin = grazing_margins(pts, rng, margin, self.cfg.grazing_margin_max_m)
+            margin = grazing_margins(pts, rng, margin, self.cfg.grazing_margin_max_m, self.cfg.grazing_one_sided)
         keep = np.clip(1.0 - margin / np.maximum(rng, 1e-9), 0.0, 1.0)
         short_w = sensor.transform(pts * keep[:, None]) / self.resolution
 
