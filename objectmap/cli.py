@@ -184,6 +184,8 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
         if bar is not None:
             bar.close()
     _warn_unknown_messages(reader, log_path)
+    for w in summary.warnings:
+        print(f"warning: {w}", file=sys.stderr)
     skipped = getattr(reader, "skipped", 0)
     if skipped:
         print(f"warning: skipped {skipped} bad line(s) in {log_path}; first: {reader.warnings[0]}", file=sys.stderr)

@@ -155,10 +155,19 @@ class RunSummary:
     data_seconds: float = 0.0
     files: list[str] = field(default_factory=list)
     stage_seconds: dict[str, float] = field(default_factory=dict)  # as in run.json
+    warnings: list[str] = field(default_factory=list)  # about the run as a whole, also in run.json
 
     @property
     def realtime_factor(self) -> float:
         return self.data_seconds / self.seconds if self.seconds > 0 else float("inf")
+
+
+def _frozen_clock_warning(input_path: str | None, repeated: int, scans: int) -> str:
+    # SLAM does not need time, but the object stages judge motion over a time window and in m/s.
+    where = f"{input_path}: " if input_path else ""
+    return (f"{where}{repeated} of {scans - 1} scans carry the stamp of the scan before them (the log's timestamps "
+            "are missing or too coarse): the object stages measure motion over time (objects.tracking.moving_window_s, "
+            "walking speeds), so on this log which trackers move, and which are movers, means little")
 
 
 def write_outputs(pipe: Pipeline, out: Path) -> list[str]:
@@ -235,6 +244,7 @@ def execute(
     tracks = labels = None
     t0 = time.perf_counter()
     first = last = None
+    repeated = 0  # scans stamped no later than the scan before them
     # Reading (parsing, the reader's own work) and writing outputs are timed
     # here, around the pipeline, so run.json accounts for the whole wall time.
     io_seconds = {"read": 0.0, "outputs": 0.0}
@@ -253,6 +263,7 @@ def execute(
                 if scan is None:
                     break
                 result = pipe.step(scan)
+                repeated += last is not None and scan.stamp <= last
                 first = scan.stamp if first is None else first
                 last = scan.stamp
                 t_out = time.perf_counter()
@@ -307,6 +318,11 @@ def execute(
                                                              for k, (n, first) in unknown.items()}
             if getattr(reader, "stamps_clamped", 0):
                 info["input_quality"]["stamps_clamped"] = reader.stamps_clamped
+        if repeated:
+            info.setdefault("input_quality", {})["stamps_repeated"] = repeated
+            if cfg.objects.enabled and 2 * repeated >= pipe.scans - 1:
+                summary.warnings.append(_frozen_clock_warning(input_path, repeated, pipe.scans))
+        info["warnings"] = [*info.get("warnings", []), *summary.warnings]
         if input_path is not None and not failed:
             info["input"]["sha256"] = _input_checksum(input_path, reader)
         info["outputs"] = summary.files + ["config.yaml", "run.json"]

@@ -553,3 +553,31 @@ def test_carmen_reader_hashes_gzip_and_plain_logs_as_it_reads(tmp_path):
             for _ in it:
                 pass
             assert reader.input_sha256 == file_checksum(path)
+
+
+def test_a_log_whose_stamps_do_not_advance_is_warned_about(log, tmp_path, capsys):
+    # Corrected logs may stamp every scan 0 (or print stamps too coarsely to differ): SLAM copes,
+    # but the object stages measure motion over time, and the user must hear that they cannot.
+    lines = []
+    for line in log.read_text().splitlines():
+        if line.startswith("FLASER"):
+            tok = line.split()
+            tok[-3] = tok[-1] = "0"
+            line = " ".join(tok)
+        lines.append(line)
+    frozen = tmp_path / "frozen.clf"
+    frozen.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "o"
+    assert main(["run", str(frozen), "--out", str(out), "--quiet"]) == 0
+    assert "14 of 14 scans carry the stamp of the scan before them" in capsys.readouterr().err
+    info = json.loads((out / "run.json").read_text())
+    assert info["input_quality"]["stamps_repeated"] == 14
+    assert any("moving_window_s" in w for w in info["warnings"])
+    # Without the object stages nothing depends on time: the count stays, the warning goes.
+    assert main(["run", str(frozen), "--out", str(tmp_path / "p"), "--quiet", "--set", "objects.enabled=false"]) == 0
+    assert "carry the stamp" not in capsys.readouterr().err
+    info = json.loads((tmp_path / "p" / "run.json").read_text())
+    assert info["input_quality"]["stamps_repeated"] == 14 and info["warnings"] == []
+    # A log whose stamps advance says nothing of it.
+    assert main(["run", str(log), "--out", str(tmp_path / "q"), "--quiet"]) == 0
+    assert "stamps_repeated" not in json.loads((tmp_path / "q" / "run.json").read_text())["input_quality"]
