@@ -72,9 +72,8 @@ def main(argv=None) -> int:
         for k, scan in enumerate(log):
             here = ar.a_scan == k
             for c in clusters(scan):
-                f = features(c)
                 centre = c.mean(0)
-                if f is None or not _in_sector(ar.to_sensor(centre)[None], sector)[0]:
+                if not _in_sector(ar.to_sensor(centre)[None], sector)[0] or (f := features(c)) is None:
                     continue
                 kind = "unannotated" if not here.any() else "other"
                 if here.any():
