@@ -1,6 +1,6 @@
-"""The 2D laser world simulator (objectmap.sim): geometry, people, odometry,
-determinism, the CARMEN round trip, scenario errors, the shipped scenarios
-and ``objectmap simulate``.
+"""The 2D laser world simulator (objectmap.sim): geometry, vegetation, people,
+odometry (and its absence), determinism, the CARMEN round trip, scenario
+errors, the shipped scenarios and ``objectmap simulate``.
 
 Worlds here are tiny and runs last a second or two, so the file stays fast.
 """
@@ -27,10 +27,10 @@ from objectmap.sim import (
     scenario_from_dict,
     simulate,
 )
-from objectmap.sim.laser import LaserSensor, raycast
+from objectmap.sim.laser import LaserSensor, foliage_ranges, raycast
 from objectmap.sim.scenario import Laser
-from objectmap.sim.simulate import FILES, odometry_step
-from objectmap.sim.world import PersonEntity, Shape, SimWorld, object_shape
+from objectmap.sim.simulate import FILES, STREAMS, odometry_step
+from objectmap.sim.world import Foliage, PersonEntity, Shape, SimWorld, foliage, object_shape
 from objectmap.types import Pose, wrap_angle
 
 QUIET_LASER = {"range_noise_sigma_m": 0.0, "dropout_probability": 0.0, "mixed_pixels": {"enabled": False}}
@@ -133,7 +133,7 @@ def test_no_returns_dropouts_and_mixed_pixels():
     # A box 1 m ahead in front of a wall 4 m ahead; nothing to either side.
     shape = Shape.union([Shape([[4.0, -2.0, 4.0, 2.0]]), object_shape("small_robot").placed(Pose(1.3, 0.0, math.pi / 2))])
     seg_ids = np.array([0] + [1] * (len(shape.segments) - 1), dtype=np.int32)
-    rngs = {k: np.random.default_rng(i) for i, k in enumerate(("noise", "dropout", "mixed"))}
+    rngs = {k: np.random.default_rng(i) for i, k in enumerate(("noise", "dropout", "mixed", "foliage"))}
     r, hit = laser.measure(shape, seg_ids, np.zeros(0, dtype=np.int32), Pose(), rngs)
     side = np.abs(laser.angles) > math.radians(80)
     assert np.all(r[side] == 10.0) and np.all(hit[side] == NO_RETURN)
@@ -149,6 +149,164 @@ def test_no_returns_dropouts_and_mixed_pixels():
                              Pose(), rngs)
     gone = hit == NO_RETURN
     assert 0.2 < gone.mean() < 0.3 and np.all(r[gone] == 10.0) and np.all(r[~gone] < 10.0)
+
+
+# --------------------------------------------------------------- vegetation
+def _inside_polygon(x: float, y: float, poly) -> bool:
+    inside = False
+    for (x1, y1), (x2, y2) in zip(poly, poly[1:] + poly[:1]):
+        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
+            inside = not inside
+    return inside
+
+
+def _leaf_walk(origin, angle, polygons, circles, reach, depth) -> float:
+    """One beam, the slow way: cut it wherever it meets any foliage outline,
+    ask each piece's midpoint which foliage it lies in, and walk the pieces
+    until the optical depth reaches ``depth``."""
+    o, d = np.asarray(origin, dtype=float), np.array([math.cos(angle), math.sin(angle)])
+    cuts = {0.0, reach}
+    for poly, _ in polygons:
+        for a, b in zip(poly, poly[1:] + poly[:1]):
+            a, e = np.asarray(a, dtype=float) - o, np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
+            den = d[0] * e[1] - d[1] * e[0]
+            if abs(den) > 1e-12:
+                t, u = (a[0] * e[1] - a[1] * e[0]) / den, (a[0] * d[1] - a[1] * d[0]) / den
+                if 0.0 < t < reach and 0.0 <= u <= 1.0:
+                    cuts.add(float(t))
+    for (cx, cy, r), _ in circles:
+        b = d @ (np.array([cx, cy]) - o)
+        disc = b * b - ((cx - o[0]) ** 2 + (cy - o[1]) ** 2 - r * r)
+        if disc > 0:
+            cuts.update(float(t) for t in (b - math.sqrt(disc), b + math.sqrt(disc)) if 0.0 < t < reach)
+    cuts = sorted(cuts)
+    tau = 0.0
+    for t0, t1 in zip(cuts, cuts[1:]):
+        x, y = o + d * (t0 + t1) / 2.0
+        rate = sum(k for poly, k in polygons if _inside_polygon(x, y, poly))
+        rate += sum(k for (cx, cy, r), k in circles if math.hypot(x - cx, y - cy) < r)
+        if rate > 0 and tau + rate * (t1 - t0) > depth:
+            return t0 + (depth - tau) / rate
+        tau += rate * (t1 - t0)
+    return math.inf
+
+
+def test_leaves_stop_a_beam_where_its_optical_depth_reaches_the_draw():
+    # Overlapping shrubs and hedges of both windings, the origin sometimes inside one:
+    # every beam against a beam-by-beam walk through the same foliage.
+    rng = np.random.default_rng(11)
+    for _ in range(12):
+        polygons = []
+        for _ in range(2):
+            # Corners at jittered bearings less than π apart round a centre: star-shaped, so simple.
+            centre, turn = rng.uniform(-3, 3, 2), 2 * math.pi * (np.arange(6) + rng.uniform(0, 0.8, 6)) / 6
+            pts = centre + rng.uniform(0.4, 1.8, 6)[:, None] * np.column_stack((np.cos(turn), np.sin(turn)))
+            pts = pts if rng.random() < 0.5 else pts[::-1]
+            polygons.append(([tuple(p) for p in pts.tolist()], float(rng.uniform(0.2, 3.0))))
+        circles = [((*rng.uniform(-3, 3, 2).tolist(), float(rng.uniform(0.2, 1.0))), float(rng.uniform(0.2, 3.0)))
+                   for _ in range(3)]
+        scenario = scenario_from_dict(_room(world={"vegetation": [
+            *({"polygon_m": poly, "mean_free_path_m": 1.0 / k} for poly, k in polygons),
+            *({"centre_m": c[:2], "radius_m": c[2], "mean_free_path_m": 1.0 / k} for c, k in circles),
+        ]}))
+        origin = tuple(rng.uniform(-2, 2, 2))
+        angles = np.linspace(-math.pi, 0.99 * math.pi, 60)
+        reach = np.full(60, 6.0)
+        depth = rng.exponential(size=60)
+        got = foliage_ranges(origin, angles, foliage(scenario), reach, depth)
+        want = np.array([_leaf_walk(origin, a, polygons, circles, 6.0, z) for a, z in zip(angles, depth)])
+        assert np.array_equal(np.isfinite(got), np.isfinite(want))
+        np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], atol=1e-9)
+    assert np.all(np.isinf(foliage_ranges((0, 0), angles, Foliage(), reach, depth)))
+
+
+SHRUB = {"name": "shrub", "centre_m": [2.5, 0.0], "radius_m": 0.4, "mean_free_path_m": 1.0}
+
+
+def _shrub_room(vegetation=(SHRUB,), **extra) -> dict:
+    """The robot at (0, 0) facing ``vegetation`` (by default a shrub 2.5 m
+    ahead, radius 0.4 m, mean free path 1 m), the room's wall 5 m ahead
+    behind it; a quiet 30° laser."""
+    return _room(
+        duration_s=2.0,
+        world={"walls": [{"points_m": [[-5, -4], [5, -4], [5, 4], [-5, 4]], "closed": True}], "vegetation": list(vegetation)},
+        laser={**QUIET_LASER, "fov_deg": 30, "beams": 121, "max_range_m": 8},
+        **extra,
+    )
+
+
+def test_a_shrub_returns_points_that_jitter_between_scans_and_lets_some_beams_through():
+    s = scenario_from_dict(_shrub_room())
+    frames = list(Simulator(s))
+    again = list(Simulator(s))
+    assert all(np.array_equal(a.scan.ranges, b.scan.ranges) for a, b in zip(frames, again))  # seeded
+    other = list(Simulator(s, seed=8))
+    assert not np.array_equal(frames[3].scan.ranges, other[3].scan.ranges)
+    # The exact chord of every beam through the shrub, from the sensor 0.15 m ahead of the robot's centre.
+    sensor = (0.15, 0.0)
+    angles = frames[0].scan.angles
+    b = (2.5 - sensor[0]) * np.cos(angles)
+    disc = b * b - ((2.5 - sensor[0]) ** 2 - 0.4 ** 2)
+    through = disc > 0
+    near, far = b - np.sqrt(np.maximum(disc, 0)), b + np.sqrt(np.maximum(disc, 0))
+    wall = (5.0 - sensor[0]) / np.cos(angles)
+    r = np.array([f.scan.ranges for f in frames])[:, through]
+    hit = np.array([f.beam_entity for f in frames])[:, through]
+    leaf = (r >= near[through] - 1e-5) & (r <= far[through] + 1e-5)
+    passed = np.abs(r - wall[through]) < 1e-5
+    assert np.all(leaf ^ passed)  # each beam either stops inside the shrub or reaches the wall
+    assert np.all(hit == STATIC_WORLD)  # leaves and the wall are both the static world
+    # P(through) = exp(-chord / mean free path), here 0.51 averaged over the beams
+    expected = float(np.mean(np.exp(-(far - near)[through] / 1.0)))
+    assert passed.mean() == pytest.approx(expected, abs=0.05)
+    # A beam returned by leaves in one scan returns elsewhere, or passes, in the next.
+    assert np.mean(np.any(np.abs(np.diff(r, axis=0)) > 0.01, axis=0)) > 0.9
+    # Beams that miss the shrub are untouched by it.
+    clear = np.array([f.scan.ranges for f in frames])[:, ~through & (np.abs(angles) < math.radians(14))]
+    assert np.allclose(clear, wall[~through & (np.abs(angles) < math.radians(14))], atol=1e-5)
+
+
+def test_a_beam_through_a_hedge_hits_the_person_behind_it():
+    hedge = {"name": "hedge", "polygon_m": [[1.5, -1.0], [1.5, 1.0], [2.0, 1.0], [2.0, -1.0]], "mean_free_path_m": 0.8}
+    pat = [{"name": "pat", "path": [{"x_m": 3.0, "y_m": 0.0}]}]
+    s = scenario_from_dict(_shrub_room([hedge], people=pat))
+    frames = list(Simulator(s))
+    hit = np.concatenate([f.beam_entity for f in frames])
+    r = np.concatenate([f.scan.ranges for f in frames])
+    x = 0.15 + r * np.cos(np.concatenate([f.scan.angles for f in frames]))  # how far ahead each return lies
+    static = hit == STATIC_WORLD
+    in_hedge = static & (x < 4.0)
+    assert np.all((x[in_hedge] > 1.5 - 1e-4) & (x[in_hedge] < 2.0 + 1e-4))  # the leaves, or the wall at 5 m
+    assert np.allclose(x[static & ~in_hedge], 5.0, atol=1e-4)
+    on_pat = hit == 1
+    assert np.all(np.abs(x[on_pat] - 3.0) < 0.25)  # the legs, behind the hedge
+    assert in_hedge.sum() > 20 and on_pat.sum() > 20
+    # Without the hedge the person's beams are all there is; with it, some of them stop in the leaves.
+    bare = scenario_from_dict(_shrub_room([], people=pat))
+    bare_hit = np.concatenate([f.beam_entity for f in Simulator(bare)])
+    assert 0 < on_pat.sum() < (bare_hit == 1).sum()
+
+
+def test_foliage_draws_one_value_per_beam_whatever_the_world_holds():
+    # A second shrub changes the beams that meet it and no other: every stream (noise,
+    # dropouts, foliage) draws the same values per scan with one shrub or two.
+    laser = {"fov_deg": 90, "beams": 181, "max_range_m": 8, "mixed_pixels": {"enabled": False},
+             "dropout_probability": 0.1}
+    left = {"name": "left", "centre_m": [2.0, 1.2], "radius_m": 0.3, "mean_free_path_m": 1.0}
+    right = {"name": "right", "centre_m": [2.0, -1.2], "radius_m": 0.3, "mean_free_path_m": 1.0}
+    walls = [{"points_m": [[-5, -4], [5, -4], [5, 4], [-5, 4]], "closed": True}]
+    one = list(Simulator(scenario_from_dict(_room(duration_s=1.0, laser=laser, world={"walls": walls, "vegetation": [left]}))))
+    two = list(Simulator(scenario_from_dict(_room(duration_s=1.0, laser=laser,
+                                                  world={"walls": walls, "vegetation": [left, right]}))))
+    angles = one[0].scan.angles
+    rel = np.arctan2(-1.2, 2.0 - 0.15)
+    half = math.asin(0.3 / math.hypot(2.0 - 0.15, 1.2))
+    sees_right = np.abs(angles - rel) <= half
+    differs = False
+    for a, b in zip(one, two):
+        assert np.array_equal(a.scan.ranges[~sees_right], b.scan.ranges[~sees_right])
+        differs |= not np.array_equal(a.scan.ranges[sees_right], b.scan.ranges[sees_right])
+    assert differs
 
 
 # ------------------------------------------------------------------- people
@@ -291,6 +449,45 @@ def test_simulated_log_runs_through_objectmap_run(tmp_path, capsys):
     assert np.array_equal(stamps, read_truth(tmp_path / "sim").stamps)
 
 
+def test_a_robot_without_odometry_logs_the_laser_alone(tmp_path):
+    with_odo = scenario_from_dict(_busy_room())
+    without = scenario_from_dict(_busy_room(odometry={"enabled": False}))
+    simulate(with_odo, tmp_path / "odo")
+    simulate(without, tmp_path / "raw")
+    text = (tmp_path / "raw" / "log.clf").read_text()
+    kinds = {line.split()[0] for line in text.splitlines() if line and not line.startswith("#")}
+    assert kinds == {"PARAM", "RAWLASER1"}
+    with open_log(tmp_path / "raw" / "log.clf") as log:
+        back = list(log)
+    frames = list(Simulator(without))
+    assert len(back) == len(frames) == 31
+    assert all(b.odometry is None and b.logged_pose is None for b in back)
+    assert back[0].sensor_offset == Pose(0.15, 0.0, 0.0)  # the mounting is still stated (PARAM lines)
+    with open_log(tmp_path / "odo" / "log.clf") as log:
+        odo_back = list(log)
+    for f, b, o in zip(frames, back, odo_back):
+        assert f.scan.odometry is None
+        assert np.array_equal(f.scan.ranges, b.ranges)
+        assert np.array_equal(b.ranges, o.ranges) and b.stamp == o.stamp  # the laser does not care
+    for name in ("truth.tum", "truth.npz", "truth.json"):
+        assert (tmp_path / "raw" / name).read_bytes() == (tmp_path / "odo" / name).read_bytes()
+
+
+def test_scenarios_without_vegetation_give_the_bytes_they_gave_before_it(tmp_path):
+    # Digests of the first second of two built-in scenarios, taken with the simulator
+    # before vegetation and its random stream existed: the new stream is spawned after
+    # the others, so their draws, and these logs, are what they were.
+    digests = {
+        "lab": ("c45afc4007c857dfc2aa89e79fda2f718e7905499ea1f9b79d3ca698ca0a46ef", "7c006f22dfc96ac8"),
+        "follow": ("6b904125de436ca2f1cd8695bbe558ba212998b0537c043e02c081447cb3cfad", "7a11ce516affd865"),
+    }
+    assert STREAMS[:4] == ("odometry", "noise", "dropout", "mixed")
+    for name, (log_digest, beams_digest) in digests.items():
+        out = simulate(name, tmp_path / name, duration_s=1.0).out_dir
+        assert hashlib.sha256((out / "log.clf").read_bytes()).hexdigest() == log_digest, name
+        assert hashlib.sha256(read_truth(out).beam_entity.tobytes()).hexdigest()[:16] == beams_digest, name
+
+
 # ---------------------------------------------------------- scenario errors
 def _write(tmp_path, text: str, name: str = "lab.yaml"):
     path = tmp_path / name
@@ -336,6 +533,34 @@ def test_scenario_errors_name_the_file_and_the_dotted_key(tmp_path):
         }])))
 
 
+def test_vegetation_and_odometry_errors_name_the_key(tmp_path):
+    head = "name: park\nduration_s: 5\n"
+    ok = head + "world:\n  vegetation:\n    - {name: box, centre_m: [1, 1], radius_m: 0.5, mean_free_path_m: 2}\n"
+    assert load_scenario(_write(tmp_path, ok, "park.yaml")).world.vegetation[0].mean_free_path_m == 2
+    cases = {
+        "    - {centre_m: [1, 1], radius_m: 0.5}\n":
+            "park.yaml: world.vegetation[1].mean_free_path_m: required, missing",
+        "    - {centre_m: [1, 1], radius_m: 0.5, mean_free_path_m: 0}\n":
+            "park.yaml: world.vegetation[1].mean_free_path_m: expected a number > 0.0, got 0",
+        "    - {centre_m: [1, 1], mean_free_path_m: 1}\n":
+            "park.yaml: world.vegetation[1]: expected polygon_m, or both centre_m and radius_m",
+        "    - {polygon_m: [[0, 0], [2, 2], [2, 0], [0, 2]], mean_free_path_m: 1}\n":
+            "park.yaml: world.vegetation[1].polygon_m: expected a simple polygon, but side 0 crosses side 2",
+        "    - {polygon_m: [[0, 0], [1, 1], [2, 2]], mean_free_path_m: 1}\n":
+            "park.yaml: world.vegetation[1].polygon_m: expected a polygon that encloses an area",
+        "    - {polygon_m: [[0, 0], [1, 0], [1, 1]], mean_free_path_m: 1, density: 3}\n":
+            "park.yaml: world.vegetation[1].density: unknown key",
+    }
+    for line, message in cases.items():
+        with pytest.raises(ScenarioError) as err:
+            load_scenario(_write(tmp_path, ok + line, "park.yaml"))
+        assert message in str(err.value)
+    with pytest.raises(ScenarioError, match=r"park\.yaml: odometry\.enabled: Input should be a valid boolean.*got 'maybe'"):
+        load_scenario(_write(tmp_path, ok + "odometry: {enabled: maybe}\n", "park.yaml"))
+    with pytest.raises(ScenarioError, match=r"park\.yaml: odometry\.enable: unknown key"):
+        load_scenario(_write(tmp_path, ok + "odometry: {enable: false}\n", "park.yaml"))
+
+
 def test_a_scenario_extends_another_and_refines_its_mappings(tmp_path):
     lab = load_scenario("lab")
     fast = load_scenario("lab_utm30")
@@ -378,10 +603,32 @@ def test_every_shipped_scenario_loads_and_simulates_a_few_seconds(tmp_path):
         assert summary.scans == truth.scans == int(s.laser.rate_hz) + 1
         assert len(truth.entities) == len(s.objects) + len(s.people)
         static = truth.beam_entity == STATIC_WORLD
-        if name == "outdoor":  # open space: most beams see nothing, every scan sees some trees
-            assert (static.sum(axis=1) >= 5).all()
+        if name == "outdoor":  # open space: most beams see nothing, every scan some leaves, posts and the guide
+            assert (static.sum(axis=1) >= 5).all() and (truth.beam_entity == 1).sum(axis=1).min() >= 10
         else:
             assert static.mean() > 0.5  # the robot starts inside its walls
+
+
+def test_the_outdoor_scenario_follows_a_guide_who_stops_with_a_narrow_laser_and_no_odometry(tmp_path):
+    s = load_scenario("outdoor")
+    assert (s.laser.fov_deg, s.laser.max_range_m, s.laser.rate_hz, s.odometry.enabled) == (86, 5.6, 10, False)
+    assert 120 <= s.duration_s <= 140 and s.world.vegetation and s.people[0].name == "guide"
+    guide = SimWorld(s).entities[0]
+    robot = SimWorld(s).robot
+    gaps = []
+    for t in np.arange(0.0, s.duration_s, 0.5):
+        g, r = guide.state(t), robot.at(t)[0]
+        gaps.append(math.hypot(g.pose.x - r.x, g.pose.y - r.y))
+    # The guide walks about 1.5-2 m ahead (closer across a corner, further just after one)
+    # and stops 3-10 s at a time, several times.
+    assert 0.9 <= min(gaps) and max(gaps) <= 2.5 and 1.5 <= float(np.median(gaps)) <= 2.0
+    stays = [leg.t1 - leg.t0 for leg in guide.timeline.legs if leg.kind == "stay" and math.isfinite(leg.t1)]
+    stops = [d for d in stays if d >= 1.0]
+    assert len(stops) >= 3 and all(3.0 <= d <= 10.0 for d in stops)
+    summary = simulate("outdoor", tmp_path, duration_s=3.0)
+    with open_log(tmp_path / "log.clf") as log:
+        scans = list(log)
+    assert len(scans) == summary.scans == 31 and all(x.odometry is None for x in scans)
 
 
 # ----------------------------------------------------------------------- CLI

@@ -1,8 +1,9 @@
 """Scenario files: the YAML description of a simulated world and run.
 
-A scenario says what the world is made of (walls, furniture), what the robot
-carries (a laser, drifting odometry), where it drives, and what else lives
-there over time (objects of the built-in classes, pedestrians)::
+A scenario says what the world is made of (walls, furniture, vegetation),
+what the robot carries (a laser, drifting odometry or none), where it drives,
+and what else lives there over time (objects of the built-in classes,
+pedestrians)::
 
     name: lab
     seed: 1
@@ -10,6 +11,7 @@ there over time (objects of the built-in classes, pedestrians)::
     world:
       walls: [{points_m: [[-8, -6], [8, -6], [8, 6], [-8, 6]], closed: true}]
       furniture: [{name: pillar, centre_m: [0, 0], radius_m: 0.25}]
+      vegetation: [{name: shrub, centre_m: [3, 4], radius_m: 0.4, mean_free_path_m: 2}]
     laser: {fov_deg: 270, beams: 541, rate_hz: 15}
     robot:
       start: {x_m: -6, y_m: -4, theta_deg: 0}
@@ -48,6 +50,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -55,6 +58,7 @@ from pydantic import (
     Field,
     Tag,
     ValidationError,
+    field_validator,
     model_validator,
 )
 
@@ -87,9 +91,8 @@ class Wall(_Model):
     closed: bool = False
 
 
-class Furniture(_Model):
-    """Static furniture: a closed polygon, or a circle (a pillar, a round table
-    leg) given by ``centre_m`` and ``radius_m``."""
+class _Outline(_Model):
+    """A closed polygon, or a circle given by ``centre_m`` and ``radius_m``."""
 
     name: str = ""
     polygon_m: list[Point] | None = Field(None, min_length=3)
@@ -97,7 +100,7 @@ class Furniture(_Model):
     radius_m: float | None = Field(None, gt=0.0)
 
     @model_validator(mode="after")
-    def _one_shape(self) -> Furniture:
+    def _one_shape(self) -> _Outline:
         circle = self.centre_m is not None or self.radius_m is not None
         if self.polygon_m is not None and circle:
             raise ValueError("give either polygon_m or centre_m + radius_m, not both")
@@ -106,9 +109,60 @@ class Furniture(_Model):
         return self
 
 
+class Furniture(_Outline):
+    """Static furniture: a closed polygon, or a circle (a pillar, a round table
+    leg)."""
+
+
+class Vegetation(_Outline):
+    """Foliage the laser partly sees through: a circle (a shrub) or a simple
+    polygon (a hedge). A beam that enters it is returned by a leaf at a depth
+    into it drawn from an exponential law of mean ``mean_free_path_m``, or
+    passes through when that depth exceeds the way through, and then hits
+    whatever lies behind: a shrub's few returns differ from scan to scan."""
+
+    mean_free_path_m: float = Field(gt=0.0, le=1000.0)
+
+    @field_validator("polygon_m")
+    @classmethod
+    def _simple(cls, points: list[Point] | None) -> list[Point] | None:
+        # Where a beam is inside the foliage is told by which way it crosses each side:
+        # that needs an inside, which a flat or self-crossing outline does not have.
+        if points is None:
+            return points
+        v = np.asarray(points, dtype=np.float64)
+        w = np.roll(v, -1, axis=0)
+        n = len(v)
+        for i in range(n):
+            for j in range(i + 2, n):
+                if i == 0 and j == n - 1:
+                    continue  # the first and the last side share a corner
+                if _sides_cross(v[i], w[i], v[j], w[j]):
+                    raise ValueError(f"expected a simple polygon, but side {i} crosses side {j}")
+        if abs(float(np.sum(v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]))) < 1e-9:
+            raise ValueError("expected a polygon that encloses an area, got one of zero area")
+        return points
+
+
+def _sides_cross(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> bool:
+    """Whether segments ab and cd share a point (touching counts)."""
+
+    def side(p, q, r) -> float:
+        return float((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+
+    def within(p, q, r) -> bool:  # r, collinear with pq, lies on it
+        return min(p[0], q[0]) <= r[0] <= max(p[0], q[0]) and min(p[1], q[1]) <= r[1] <= max(p[1], q[1])
+
+    d1, d2, d3, d4 = side(c, d, a), side(c, d, b), side(a, b, c), side(a, b, d)
+    if ((d1 > 0 > d2) or (d1 < 0 < d2)) and ((d3 > 0 > d4) or (d3 < 0 < d4)):
+        return True
+    return any(s == 0.0 and within(p, q, r) for s, p, q, r in ((d1, c, d, a), (d2, c, d, b), (d3, a, b, c), (d4, a, b, d)))
+
+
 class World(_Model):
     walls: list[Wall] = Field(default_factory=list)
     furniture: list[Furniture] = Field(default_factory=list)
+    vegetation: list[Vegetation] = Field(default_factory=list)
 
 
 # ---------------------------------------------------------------------- laser
@@ -151,8 +205,12 @@ class Odometry(_Model):
     from noise has σ ≈ ``sigma_xy_m_per_m``·√d, so the drift does not depend
     on the laser rate. The biases are systematic and accumulate linearly
     (a wrong wheel diameter, uneven wheels): they make the drift SLAM fixes.
+
+    ``enabled: false`` is a robot without odometry: the log holds the laser
+    alone (RAWLASER1 lines, no pose), as some real robots' logs do.
     """
 
+    enabled: bool = True
     sigma_xy_m_per_m: float = Field(0.01, ge=0.0)
     sigma_theta_deg_per_rad: float = Field(1.0, ge=0.0)
     sigma_theta_deg_per_m: float = Field(0.3, ge=0.0)

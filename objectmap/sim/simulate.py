@@ -7,7 +7,8 @@ stamps to 10⁻⁶ s), plus that scan's ground truth — without keeping the log
 memory. :func:`simulate` writes a folder::
 
     log.clf      what the robot sensed: ROBOTLASER1 lines (odometry with drift,
-                 laser pose = odometry ∘ mounting) and PARAM lines for the laser
+                 laser pose = odometry ∘ mounting), or RAWLASER1 lines (the laser
+                 alone) for a robot without odometry, and PARAM lines for the laser
     truth.tum    the true sensor pose of every scan, world frame, same stamps
     truth.npz    per-beam hit ids, entity poses and motion (objectmap.sim.truth)
     truth.json   the entities (id, name, kind, class), scenario, seed, laser
@@ -15,8 +16,11 @@ memory. :func:`simulate` writes a folder::
 Scan k is taken at ``t = k / rate_hz`` for ``t ≤ duration_s``. The same
 scenario and seed give the same bytes in every file: all randomness comes
 from one :class:`numpy.random.SeedSequence`, split into independent streams
-(odometry, range noise, dropouts, mixed pixels), each drawing a fixed number
-of values per scan.
+(odometry, range noise, dropouts, mixed pixels, foliage), each drawing a
+fixed number of values per scan. Streams are only ever appended to
+:data:`STREAMS`: the seed sequence's children go by index, so a new stream
+leaves the draws of the older ones, and every older scenario's bytes, as
+they were.
 
 Odometry starts at (0, 0, 0), as a robot's wheel odometry does, not at the
 true start pose: the world frame is known only to the truth files.
@@ -44,7 +48,7 @@ from objectmap.types import Pose, Scan, wrap_angle
 #: The CARMEN reader's default minimum range (``objectmap run`` uses the same
 #: through ``sensor.min_range_m``).
 MIN_RANGE_M = 0.05
-STREAMS = ("odometry", "noise", "dropout", "mixed")
+STREAMS = ("odometry", "noise", "dropout", "mixed", "foliage")
 FILES = ("log.clf", "truth.tum", "truth.npz", "truth.json")
 
 
@@ -188,20 +192,20 @@ class Simulator:
         for k in range(self.scans):
             stamp = self.stamp(k)
             robot, _, _ = self.world.robot.at(stamp)
-            z = rngs["odometry"].standard_normal(4)
+            z = rngs["odometry"].standard_normal(4)  # drawn without odometry too: a fixed count per scan, whatever the robot has
             if previous is not None:
                 odom = odom.compose(odometry_step(previous.between(robot), cfg, z))
             previous = robot
             sensor = robot.compose(self.mounting)
             shape, seg_ids, circ_ids, states = self.world.at(stamp)
-            ranges, hit = self.laser.measure(shape, seg_ids, circ_ids, sensor, rngs)
+            ranges, hit = self.laser.measure(shape, seg_ids, circ_ids, sensor, rngs, self.world.foliage)
             poses = np.full((n_entities, 3), np.nan)
             moving = np.zeros(n_entities, dtype=bool)
             for i, st in enumerate(states):
                 if st.pose is not None:
                     poses[i] = st.pose.as_array()
                     moving[i] = st.speed > MOVING_SPEED_MPS
-            odometry = _log_pose(odom)
+            odometry = _log_pose(odom) if cfg.enabled else None
             scan = Scan.from_ranges(
                 stamp,
                 ranges,
@@ -211,7 +215,7 @@ class Simulator:
                 MIN_RANGE_M,
                 odometry=odometry,
                 sensor_offset=self.sensor_offset,
-                logged_pose=_log_pose(odometry.compose(self.sensor_offset)),
+                logged_pose=None if odometry is None else _log_pose(odometry.compose(self.sensor_offset)),
                 index=k,
             )
             yield Frame(scan, robot, sensor, hit, poses, moving)

@@ -11,7 +11,8 @@ scan) and this module's two files:
         true sensor pose ``x, y, θ`` in the world frame (m, rad);
     ``beam_entity`` (N, B) int32
         what each beam hit: ``NO_RETURN`` (−1: max range or a dropout),
-        ``STATIC_WORLD`` (0: walls and furniture that never move) or the id
+        ``STATIC_WORLD`` (0: walls, furniture and vegetation, which never
+        move) or the id
         ``k ≥ 1`` of an entity;
     ``entity_poses`` (N, E, 3)
         pose of entity ``id = e + 1`` at each scan (a person: the midpoint of

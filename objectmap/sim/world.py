@@ -4,7 +4,11 @@ Everything the laser can hit is a **primitive**: a line segment
 ``[x1, y1, x2, y2]`` or a circle ``[cx, cy, r]``. Walls and furniture are
 fixed primitives (hit id 0, :data:`~objectmap.sim.truth.STATIC_WORLD`); each
 object or person is an **entity** (hit id k ≥ 1) whose primitives are its
-class shape placed at its pose of the moment.
+class shape placed at its pose of the moment. Vegetation is :class:`Foliage`,
+a region rather than a surface: the sides of its polygons (turned
+counter-clockwise, so a beam crossing a side knows whether it enters or
+leaves) and its circles, each with the rate 1/mean free path at which a beam
+inside meets a leaf. It never moves; what it returns is the static world too.
 
 Motion is planned once, not simulated: the robot's waypoints, each object's
 schedule and each person's walk are compiled into a :class:`Timeline`, a
@@ -134,6 +138,59 @@ def object_shape(cls: str, shape: str | None = None, scale: float = 1.0) -> Shap
     else:
         raise ValueError(f"unknown object class {cls!r}")
     return Shape.union(parts).scaled(scale)
+
+
+@dataclass(frozen=True, eq=False)
+class Foliage:
+    """Vegetation: polygon sides ``segments`` (S, 4), each polygon
+    counter-clockwise, and ``circles`` (C, 3), with the leaf rate (1/m, the
+    inverse of the mean free path) of the foliage each belongs to."""
+
+    segments: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    segment_rate: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    circle_rate: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        arrays = {
+            "segments": np.asarray(self.segments, dtype=np.float64).reshape(-1, 4),
+            "segment_rate": np.asarray(self.segment_rate, dtype=np.float64).reshape(-1),
+            "circles": np.asarray(self.circles, dtype=np.float64).reshape(-1, 3),
+            "circle_rate": np.asarray(self.circle_rate, dtype=np.float64).reshape(-1),
+        }
+        if len(arrays["segments"]) != len(arrays["segment_rate"]) or len(arrays["circles"]) != len(arrays["circle_rate"]):
+            raise ValueError("foliage: one rate per segment and per circle")
+        for name, a in arrays.items():
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+
+    @property
+    def size(self) -> int:
+        return len(self.segments) + len(self.circles)
+
+
+def foliage(scenario: Scenario) -> Foliage:
+    """The scenario's vegetation (see :class:`~objectmap.sim.scenario.Vegetation`)."""
+    segs, seg_rate, circles, circle_rate = [], [], [], []
+    for v in scenario.world.vegetation:
+        rate = 1.0 / v.mean_free_path_m
+        if v.polygon_m is not None:
+            pts = np.asarray(v.polygon_m, dtype=np.float64)
+            nxt = np.roll(pts, -1, axis=0)
+            if np.sum(pts[:, 0] * nxt[:, 1] - nxt[:, 0] * pts[:, 1]) < 0.0:
+                pts = pts[::-1]
+            sides = polyline_segments(pts, closed=True)
+            segs.append(sides)
+            seg_rate.append(np.full(len(sides), rate))
+        else:
+            circles.append([v.centre_m[0], v.centre_m[1], v.radius_m])
+            circle_rate.append(rate)
+    return Foliage(
+        np.vstack(segs) if segs else np.zeros((0, 4)),
+        np.concatenate(seg_rate) if seg_rate else np.zeros(0),
+        np.array(circles).reshape(-1, 3),
+        np.array(circle_rate),
+    )
 
 
 def static_shape(scenario: Scenario) -> Shape:
@@ -437,10 +494,12 @@ def build_entities(scenario: Scenario, source: str = "scenario") -> tuple[SimEnt
 
 
 class SimWorld:
-    """The static primitives plus the entities, assembled per instant."""
+    """The static primitives plus the entities, assembled per instant, and
+    the vegetation."""
 
     def __init__(self, scenario: Scenario, source: str = "scenario") -> None:
         self.static = static_shape(scenario)
+        self.foliage = foliage(scenario)
         self.entities = build_entities(scenario, source)
         self.robot = robot_timeline(scenario)
 
