@@ -98,6 +98,7 @@ from objectmap.eval.trajectory import (
 from objectmap.io.atomic import write_json, write_text
 from objectmap.io.tum import read_tum
 from objectmap.sim.truth import Truth, TruthError, read_truth
+from objectmap.types import Pose
 
 MIN_MOVER_BEAMS = 3
 RPE_DELTA_M = 1.0
@@ -209,29 +210,68 @@ def true_movers(truth: Truth, *, min_beams: int = MIN_MOVER_BEAMS) -> np.ndarray
     return mover & (truth.beams_on() >= min_beams)
 
 
-def tracking_frames(pair: RunVsTruth, *, min_beams: int = MIN_MOVER_BEAMS, seen_only: bool = False) -> list[MOTFrame]:
-    """One :class:`MOTFrame` per truth scan (world frame): the true movers and
-    the run's movers of the same scan (none when the run lacks it); with
-    ``seen_only`` only the movers with a snapshot in that scan."""
+def tracking_frames(pair: RunVsTruth, *, min_beams: int = MIN_MOVER_BEAMS, seen_only: bool = False,
+                    annotations: str = "all", frames: str = "all", gate_m: float = GATE_M,
+                    frame: str = "world") -> list[MOTFrame]:
+    """One :class:`MOTFrame` per truth scan: the true movers and the run's
+    movers of the same scan (none when the run lacks it); with ``seen_only``
+    only the movers with a snapshot in that scan.
+
+    ``frame="world"`` compares them in the world frame, the run's map frame
+    aligned to it through the whole trajectory; ``frame="sensor"`` in the
+    sensor frame of each scan, the truth through the true sensor pose and
+    the tracks through the pose the run computed them with (tracks.jsonl),
+    as an annotated bag is scored: SLAM error cancels out, so a run whose
+    map drifted is scored for its tracking, not its map.
+
+    ``annotations="walkers"`` scores only the true movers whose positions
+    while scored spread more than ``gate_m`` from their first one; the others
+    are don't-care. ``frames="span"`` keeps the scans from the first scan with a
+    true mover (scored or not) to the last (as :func:`objectmap.eval.bag.evaluate_bag_mot`)."""
     truth, tracks = pair.truth, pair.tracks
     movers = true_movers(truth, min_beams=min_beams)
+    scored = movers.copy()
+    if annotations == "walkers":
+        for e in range(movers.shape[1]):
+            seen = np.flatnonzero(movers[:, e])
+            xy = truth.entity_poses[seen, e, :2]
+            if len(seen) < 2 or np.hypot(*(xy - xy[0]).T).max() <= gate_m:
+                scored[:, e] = False
+    elif annotations != "all":
+        raise ValueError(f"annotations must be 'all' or 'walkers', got {annotations!r}")
+    if frames not in ("all", "span"):
+        raise ValueError(f"frames must be 'all' or 'span', got {frames!r}")
     moving_rows = tracks.people("mover" if tracks.kind is not None else "moving", pair.tracks_path, seen_only=seen_only)
     row_scan = tracks.scan[moving_rows]  # sorted: tracks.jsonl is in scan order
     lo = np.searchsorted(row_scan, pair.truth_to_run, side="left")
     hi = np.searchsorted(row_scan, pair.truth_to_run, side="right")
-    frames = []
-    for n in range(truth.scans):
-        e = np.flatnonzero(movers[n])
+    if frame not in ("world", "sensor"):
+        raise ValueError(f"frame must be 'world' or 'sensor', got {frame!r}")
+    span = np.flatnonzero(movers.any(axis=1))
+    first, last = (int(span[0]), int(span[-1])) if frames == "span" and len(span) else (0, truth.scans - 1)
+    to_map = pair.ate.alignment.inverse()
+    out = []
+    for n in range(first, last + 1):
+        e = np.flatnonzero(scored[n])
+        dc = np.flatnonzero(movers[n] & ~scored[n])
         rows = moving_rows[lo[n]:hi[n]] if pair.truth_to_run[n] >= 0 else moving_rows[:0]
-        frames.append(MOTFrame(e + 1, truth.entity_poses[n, e, :2], tracks.track_id[rows], tracks.xy[rows],
-                               float(truth.stamps[n])))
-    return frames
+        gt, dc_xy, hyp = truth.entity_poses[n, e, :2], truth.entity_poses[n, dc, :2], tracks.xy[rows]
+        if frame == "sensor":
+            sensor = Pose.from_array(truth.sensor_poses[n]).inverse()
+            gt, dc_xy = sensor.transform(gt), sensor.transform(dc_xy)
+            if len(rows):
+                hyp = Pose.from_array(tracks.poses[pair.truth_to_run[n]]).inverse().transform(to_map.transform(hyp))
+        out.append(MOTFrame(e + 1, gt, tracks.track_id[rows], hyp, float(truth.stamps[n]), dc_xy=dc_xy))
+    return out
 
 
-def evaluate_tracking(pair: RunVsTruth, *, gate_m: float = GATE_M, seen_only: bool = False) -> MOTResult:
+def evaluate_tracking(pair: RunVsTruth, *, gate_m: float = GATE_M, seen_only: bool = False,
+                      annotations: str = "all", frames: str = "all", frame: str = "world") -> MOTResult:
+    """CLEAR MOT of the run's movers against the true movers (options as :func:`tracking_frames`)."""
     missing = int((pair.truth_to_run < 0).sum())
-    return clear_mot(tracking_frames(pair, seen_only=seen_only), gate_m=gate_m,
-                     extra={"truth scans missing from the run": missing})
+    return clear_mot(tracking_frames(pair, seen_only=seen_only, annotations=annotations, frames=frames, gate_m=gate_m,
+                                     frame=frame),
+                     gate_m=gate_m, extra={"truth scans missing from the run": missing})
 
 
 # ------------------------------------------------------------------- all

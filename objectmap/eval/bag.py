@@ -40,6 +40,20 @@ Which of the run's tracks are the tracker's people (``people=``): ``"mover"``
 default, as leg_tracker reports a person once confirmed), ``"moving"`` — the
 tracks moving at that scan, ``"all"`` — every track.
 
+Which annotated people are scored (``annotations=``): ``"all"`` (the
+benchmark's rule: every annotated person, standing or walking) or
+``"walkers"``: the people whose annotated positions, taken into the map frame
+with the run's pose of each scan, spread more than the gate (0.75 m) from
+their first one. The others stand; they are *don't-care*: an estimate within
+the gate of one of them is neither a match nor a false positive. The spread
+is measured over all of a person's annotations, inside the sector or not.
+
+Which scans are frames (``frames=``): ``"all"`` (the benchmark's rule) or
+``"span"``: from the first annotated scan to the last (in the sector, any
+person, scored or don't-care; moving_1 is annotated only on scans 133–404 of
+873, and a false positive outside that stretch says nothing of what the
+annotators saw).
+
 A scan the run has no pose or tracks for (dropped, say, for lack of
 odometry) still counts: its annotations are misses.
 
@@ -71,6 +85,8 @@ ANNOTATION_TOPIC = "/ground_truth_people_tracks"
 POSE_SOURCES = ("trajectory", "online")
 PROTOCOLS = ("benchmark", "objectmap")
 PEOPLE = ("mover", "moving", "all")
+ANNOTATIONS = ("all", "walkers")
+FRAMES = ("all", "span")
 # The benchmark's launch files for general_tracking_* (constrain_to_specific_angle).
 GENERAL_TRACKING_SECTOR_DEG = (-80.0, 12.0)
 
@@ -190,6 +206,8 @@ def evaluate_bag_mot(
     pose_source: str = "trajectory",
     gate_m: float = GATE_M,
     tolerance_s: float = 1e-3,
+    annotations: str = "all",
+    frames: str = "all",
 ) -> MOTResult:
     """CLEAR MOT of the run's people (``people``) against the bag's annotated
     people, in the laser frame of each scan, with the benchmark's or the
@@ -202,6 +220,10 @@ def evaluate_bag_mot(
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
     if people not in PEOPLE:
         raise ValueError(f"people must be one of {PEOPLE}, got {people!r}")
+    if annotations not in ANNOTATIONS:
+        raise ValueError(f"annotations must be one of {ANNOTATIONS}, got {annotations!r}")
+    if frames not in FRAMES:
+        raise ValueError(f"frames must be one of {FRAMES}, got {frames!r}")
     sector = _check_sector(sector_deg)
     tracks = read_tracks(run_file(run_dir, "tracks.jsonl"))
     if pose_source == "trajectory":
@@ -227,10 +249,6 @@ def evaluate_bag_mot(
     a_scan, a_id, a_xy = a_scan[keep], a_id[keep], a_xy[keep]
     if protocol == "objectmap":
         framed = np.unique(a_scan)  # in time order: scan stamps of a bag increase
-    if sector is not None:
-        inside = _in_sector(a_xy, sector)
-        extra["annotations outside the sector"] = int((~inside).sum())
-        a_scan, a_id, a_xy = a_scan[inside], a_id[inside], a_xy[inside]
 
     # Bag scan -> tracks.jsonl record and pose row, by stamp.
     ib, it = associate(scan_stamps, tracks.stamps, tolerance_s)
@@ -243,11 +261,28 @@ def evaluate_bag_mot(
         raise RunFileError(f"{run_dir}: no scan of the run lies within {tolerance_s} s of a scan of "
                            f"{bag_path} (is it a run of this bag?)")
 
+    scored = np.ones(len(a_id), dtype=bool)
+    if annotations == "walkers":
+        walkers = _walkers(a_scan, a_id, a_xy, scan_to_pose, poses, flipped, gate_m)
+        scored = np.isin(a_id, walkers)
+        extra["walkers"] = len(walkers)
+        extra["people who stand (don't-care)"] = len(np.setdiff1d(np.unique(a_id), walkers))
+    if sector is not None:
+        inside = _in_sector(a_xy, sector)
+        extra["annotations outside the sector"] = int((~inside).sum())
+        a_scan, a_id, a_xy, scored = a_scan[inside], a_id[inside], a_xy[inside], scored[inside]
+    if frames == "span":
+        if not len(a_scan):
+            raise BagEvalError(f"{bag_path}: no annotation{' inside the sector' if sector else ''}, so no annotated span")
+        first, last = int(a_scan.min()), int(a_scan.max())
+        framed = framed[(framed >= first) & (framed <= last)]
+        extra["span first scan"], extra["span last scan"] = first, last
+
     candidates = tracks.people(people, f"{run_dir}/tracks.jsonl", seen_only=seen_only)
     row_scan = tracks.scan[candidates]
     order = np.argsort(a_scan, kind="stable")
-    a_scan, a_id, a_xy = a_scan[order], a_id[order], a_xy[order]
-    frames = []
+    a_scan, a_id, a_xy, scored = a_scan[order], a_id[order], a_xy[order], scored[order]
+    mot_frames = []
     not_in_run = 0
     for s in framed:
         lo, hi = np.searchsorted(a_scan, s, "left"), np.searchsorted(a_scan, s, "right")
@@ -263,7 +298,28 @@ def evaluate_bag_mot(
                 hyp_xy[:, 1] *= -1.0
             inside = _in_sector(hyp_xy, sector)
             hyp_ids, hyp_xy = hyp_ids[inside], hyp_xy[inside]
-        frames.append(MOTFrame(a_id[lo:hi], a_xy[lo:hi], hyp_ids, hyp_xy, float(scan_stamps[s])))
+        here = scored[lo:hi]
+        mot_frames.append(MOTFrame(a_id[lo:hi][here], a_xy[lo:hi][here], hyp_ids, hyp_xy, float(scan_stamps[s]),
+                                   dc_xy=a_xy[lo:hi][~here]))
     extra["scans missing from the run" if protocol == "benchmark" else "annotated scans missing from the run"] = not_in_run
-    return clear_mot(frames, gate_m=gate_m, extra=extra, rules=protocol)
+    return clear_mot(mot_frames, gate_m=gate_m, extra=extra, rules=protocol)
 
+
+def _walkers(a_scan, a_id, a_xy, scan_to_pose, poses, flipped: bool, spread_m: float) -> np.ndarray:
+    """Ids of the people whose annotations, in the map frame through the run's pose of their scan,
+    lie more than ``spread_m`` from their first one somewhere (annotations of scans without a pose are
+    left out of the spread)."""
+    walkers = []
+    for pid in np.unique(a_id):
+        rows = np.flatnonzero((a_id == pid) & (scan_to_pose[a_scan] >= 0))
+        if len(rows) < 2:
+            continue
+        rows = rows[np.argsort(a_scan[rows], kind="stable")]
+        xy = a_xy[rows].copy()
+        if flipped:
+            xy[:, 1] *= -1.0  # laser frame -> the run's (mirrored) sensor frame
+        world = np.array([Pose.from_array(poses[scan_to_pose[a_scan[r]]]).transform(p[None])[0]
+                          for r, p in zip(rows, xy)])
+        if np.hypot(*(world - world[0]).T).max() > spread_m:
+            walkers.append(int(pid))
+    return np.array(walkers, dtype=np.int64)

@@ -75,6 +75,18 @@ def register(command) -> dict:
                         "while it coasts through scans without a snapshot of it; the benchmark's annotators marked "
                         "only people with returns in the scan, as a simulation's truth counts a mover only while "
                         "3 beams hit it")
+    q.add_argument("--annotations", choices=["all", "walkers"], default="all",
+                   help="which annotated people are scored: all (default, the benchmark's rule) or walkers, the "
+                        "people whose positions in the map frame spread more than 0.75 m from their first one; the "
+                        "others stand and are don't-care (an estimate within 0.75 m of one is neither a match nor a "
+                        "false positive)")
+    q.add_argument("--frame", choices=["world", "sensor"], default="world",
+                   help="--truth: compare in the world frame (default: the run's map aligned to the world through "
+                        "its whole trajectory) or in each scan's sensor frame (truth through the true pose, tracks "
+                        "through the run's own pose of that scan, as a bag is scored: a drifting map does not count)")
+    q.add_argument("--frames", choices=["all", "span"], default="all",
+                   help="which scans are frames: all (default, the benchmark's rule) or span, from the first "
+                        "annotated scan to the last (with --sector, annotations inside it)")
     _add_outputs(q)
     return {"eval": run}
 
@@ -121,8 +133,13 @@ def _check_outputs(args) -> None:
             check_output_file(getattr(args, flag), f"--{flag} file")
 
 
-def _protocol_note(protocol: str, sector, people: str) -> str:
+def _protocol_note(protocol: str, sector, people: str, annotations: str = "all", frames: str = "all") -> str:
     sector_text = "no sector" if sector is None else f"sector {sector[0]:g}…{sector[1]:g}°"
+    if annotations != "all" or frames != "all":
+        scored = "walkers only, people who stand don't-care" if annotations == "walkers" else "every annotated person"
+        span = "scans of the annotated span" if frames == "span" else "every scan"
+        return (f"protocol: {protocol} rules ({sector_text}, people = {people}) on {span}, {scored}; "
+                f"the published numbers use --annotations all --frames all")
     if protocol == "objectmap":
         return (f"protocol: objectmap (annotated scans only, annotations on the nearest scan stamp, {sector_text}, "
                 f"people = {people}); this does NOT match the paper's numbers: --protocol benchmark does")
@@ -153,13 +170,17 @@ def run(args) -> int:
         result = evaluate_labels(args.run_dir, read_truth(check_truth_dir(args.truth_dir)))
         text, metrics, details = result.to_markdown(), result.metrics(), {"individuation": result.to_dict()}
     else:
+        if args.bag and args.frame != "world":
+            print("objectmap: error: --frame: only with --truth (a bag is always scored in the laser frame)",
+                  file=sys.stderr)
+            return EXIT_BAD_INPUT
         if args.bag:
             from objectmap.eval.bag import evaluate_bag_mot
 
             people = args.people or ("mover" if args.protocol == "benchmark" else "moving")
             result = evaluate_bag_mot(args.run_dir, args.bag, scan_topic=args.scan_topic, pose_source=args.pose,
                                       protocol=args.protocol, sector_deg=args.sector, people=people,
-                                      seen_only=args.seen_only)
+                                      seen_only=args.seen_only, annotations=args.annotations, frames=args.frames)
         else:
             from objectmap.eval.all import evaluate_tracking, pair_run_with_truth
 
@@ -169,12 +190,17 @@ def run(args) -> int:
                 print(f"objectmap: error: {', '.join(bag_only)}: only for an annotated bag (--bag BAG), not with "
                       "--truth", file=sys.stderr)
                 return EXIT_BAD_INPUT
-            result = evaluate_tracking(pair_run_with_truth(args.run_dir, args.truth), seen_only=args.seen_only)
+            result = evaluate_tracking(pair_run_with_truth(args.run_dir, args.truth), seen_only=args.seen_only,
+                                       annotations=args.annotations, frames=args.frames, frame=args.frame)
         text, metrics, details = result.to_markdown(), result.metrics(), {"tracking": result.to_dict()}
     print(text, end="" if text.endswith("\n") else "\n")
     if args.metric == "mot" and args.bag:
-        print(_protocol_note(args.protocol, args.sector, people + (" seen in the scan" if args.seen_only else "")))
+        print(_protocol_note(args.protocol, args.sector, people + (" seen in the scan" if args.seen_only else ""),
+                             args.annotations, args.frames))
         details["tracking"].update(protocol=args.protocol, people=people, seen_only=args.seen_only,
                                    sector_deg=None if args.sector is None else list(args.sector))
+    if args.metric == "mot":
+        details["tracking"].update(scored_annotations=args.annotations, scored_frames=args.frames,
+                                   **({} if args.bag else {"compared_in": f"{args.frame} frame"}))
     write_metrics(metrics, csv_path=args.csv, json_path=args.json, details=details)
     return 0

@@ -48,6 +48,18 @@ the published numbers (Leigh et al. 2015, Table III):
 skipped; continuity only from the previous evaluated frame; the assignment
 maximises the number of in-gate matches before their summed distance; an id
 switch is a person matched to another hypothesis than at its last match.
+
+Under either rules a frame may name **don't-care** positions
+(``MOTFrame.dc_xy``): people who are there but not scored (the standing
+people when only walkers are scored). A hypothesis left unmatched within the
+gate of one of them is neither a match nor a false positive.
+
+**First sight.** For every scored person the result also gives the delay from
+its first annotated frame to its first match, in frames and seconds
+(``first_sight``); people never matched count as never found. Annotations
+mark people the sensor sees (a simulation's truth counts a mover only while
+3 beams hit it), so this is the delay from first sight to the tracker
+reporting it.
 """
 
 from __future__ import annotations
@@ -77,6 +89,7 @@ class MOTFrame:
     hyp_ids: np.ndarray
     hyp_xy: np.ndarray
     stamp: float = math.nan
+    dc_xy: np.ndarray | None = None  # don't-care people: near them an unmatched hypothesis is no false positive
 
     def __post_init__(self) -> None:
         for ids, xy, side in (("gt_ids", "gt_xy", "ground truth"), ("hyp_ids", "hyp_xy", "hypotheses")):
@@ -90,6 +103,76 @@ class MOTFrame:
                 raise ValueError(f"MOT frame at {self.stamp}: {side} has a non-finite position")
             object.__setattr__(self, ids, i)
             object.__setattr__(self, xy, p)
+        dc = np.zeros((0, 2)) if self.dc_xy is None else np.asarray(self.dc_xy, dtype=np.float64).reshape(-1, 2)
+        if not np.all(np.isfinite(dc)):
+            raise ValueError(f"MOT frame at {self.stamp}: a don't-care position is not finite")
+        object.__setattr__(self, "dc_xy", readonly(dc, np.float64))
+
+    def false_positives(self, matched: np.ndarray, gate_m: float) -> tuple[int, int]:
+        """(false positives, don't-cares) among the hypotheses not in ``matched`` (a boolean mask)."""
+        free = self.hyp_xy[~matched]
+        if len(self.dc_xy) == 0 or len(free) == 0:
+            return len(free), 0
+        d = np.hypot(free[:, None, 0] - self.dc_xy[None, :, 0], free[:, None, 1] - self.dc_xy[None, :, 1])
+        near = (d < gate_m).any(axis=1)
+        return int((~near).sum()), int(near.sum())
+
+
+@dataclass(frozen=True)
+class FirstSight:
+    """How long the tracker took to report each scored person, from its first annotation.
+
+    ``delays_frames``/``delays_s`` hold one entry per person matched at least
+    once (frames from the first annotated frame to the first match); ``never``
+    counts the people never matched. The quantiles rank the never-found
+    people last, so a median is "never" (None) when half were never found.
+    """
+
+    people: int
+    never: int
+    delays_frames: tuple[int, ...]
+    delays_s: tuple[float, ...]
+
+    def quantile(self, q: float, seconds: bool = False) -> float | None:
+        """The q-quantile of the delay (nearest rank), never-found people ranked last; None if it falls on one."""
+        if self.people == 0:
+            return None
+        values = sorted(self.delays_s if seconds else self.delays_frames)
+        rank = max(math.ceil(q * self.people), 1) - 1
+        if rank >= len(values):
+            return None
+        v = values[rank]
+        return float(v) if math.isfinite(v) else None
+
+    def to_dict(self) -> dict:
+        return {
+            "people": self.people, "never_found": self.never,
+            "median_frames": self.quantile(0.5), "p90_frames": self.quantile(0.9),
+            "median_s": self.quantile(0.5, True), "p90_s": self.quantile(0.9, True),
+        }
+
+
+class _FirstSightLog:
+    """Per person: the first annotated frame and the first match (frame number and stamp)."""
+
+    def __init__(self) -> None:
+        self.first: dict[int, tuple[int, float]] = {}
+        self.found: dict[int, tuple[int, float]] = {}
+
+    def frame(self, n: int, f: MOTFrame, matched_gt: Iterable[int]) -> None:
+        for g in f.gt_ids:
+            self.first.setdefault(int(g), (n, f.stamp))
+        for g in matched_gt:
+            self.found.setdefault(int(g), (n, f.stamp))
+
+    def result(self) -> FirstSight:
+        frames, seconds = [], []
+        for g, (n0, t0) in self.first.items():
+            if g in self.found:
+                n1, t1 = self.found[g]
+                frames.append(n1 - n0)
+                seconds.append(t1 - t0 if math.isfinite(t1 - t0) else math.inf)
+        return FirstSight(len(self.first), len(self.first) - len(frames), tuple(frames), tuple(seconds))
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,6 +199,8 @@ class MOTResult:
     distances_m: np.ndarray
     extra: Mapping[str, float] = field(default_factory=dict)
     rules: str = "objectmap"
+    dont_care: int = 0  # unmatched hypotheses near a don't-care person (neither matches nor false positives)
+    first_sight: FirstSight = FirstSight(0, 0, (), ())
 
     def metrics(self, prefix: str = "tracking") -> dict[str, float]:
         """Flat ``{prefix.name: float}`` (the names listed in :mod:`objectmap.eval.all`)."""
@@ -129,6 +214,8 @@ class MOTResult:
                       "false_positives", "id_switches", "gate_m")
         }
         out["rules"] = self.rules
+        out["hypotheses_on_dont_care"] = self.dont_care
+        out["first_sight"] = self.first_sight.to_dict()
         out["mota"] = None if math.isnan(self.mota) else self.mota
         out["motp_m"] = None if math.isnan(self.motp_m) else self.motp_m
         out.update({k: float(v) for k, v in self.extra.items()})
@@ -144,6 +231,16 @@ class MOTResult:
             ("hypotheses in them", self.hypotheses), ("gate", f"{self.gate_m:g} m"),
             ("counting rules", self.rules),
         ]
+        if self.dont_care:
+            rows.append(("hypotheses on don't-care people", self.dont_care))
+        fs = self.first_sight
+        if fs.people:
+            def show(v, unit):
+                return "never" if v is None else f"{v:.3g}{unit}"
+            rows.append(("first sight → first match, median / p90",
+                         f"{show(fs.quantile(0.5), ' frames')} / {show(fs.quantile(0.9), ' frames')} "
+                         f"({show(fs.quantile(0.5, True), ' s')} / {show(fs.quantile(0.9, True), ' s')}; "
+                         f"{fs.never} of {fs.people} never)"))
         rows += [(k.replace("_", " "), f"{v:g}") for k, v in self.extra.items()]
         return "| CLEAR MOT | value |\n| --- | --- |\n" + "".join(f"| {k} | {v} |\n" for k, v in rows)
 
@@ -166,9 +263,10 @@ def clear_mot(
         return _clear_mot_benchmark(frames, gate_m, dict(extra or {}))
     previous: dict[int, int] = {}  # gt id -> hyp id, correspondences of the last evaluated frame
     last_match: dict[int, int] = {}  # gt id -> hyp id at its most recent match
-    n_frames = skipped = annotations = hypotheses = misses = fps = switches = 0
+    n_frames = skipped = annotations = hypotheses = misses = fps = switches = dont_care = 0
     distances: list[np.ndarray] = []
-    for f in frames:
+    sight = _FirstSightLog()
+    for n, f in enumerate(frames):
         if not isinstance(f, MOTFrame):
             f = MOTFrame(*f)
         n_gt, n_hyp = len(f.gt_ids), len(f.hyp_ids)
@@ -199,8 +297,12 @@ def clear_mot(
             match[free_gt[r[ok]]] = free_hyp[c[ok]]
         matched = np.flatnonzero(match >= 0)
         misses += n_gt - len(matched)
-        fps += n_hyp - len(matched)
+        hyp_matched = np.zeros(n_hyp, dtype=bool)
+        hyp_matched[match[matched]] = True
+        fp, dc = f.false_positives(hyp_matched, gate_m)
+        fps, dont_care = fps + fp, dont_care + dc
         distances.append(d[matched, match[matched]])
+        sight.frame(n, f, f.gt_ids[matched])
         previous = {}
         for i in matched:
             g, h = int(f.gt_ids[i]), int(f.hyp_ids[match[i]])
@@ -209,14 +311,15 @@ def clear_mot(
             last_match[g] = h
             previous[g] = h
     return _result(n_frames, skipped, annotations, hypotheses, misses, fps, switches, distances, gate_m,
-                   dict(extra or {}), "objectmap")
+                   dict(extra or {}), "objectmap", dont_care, sight.result())
 
 
 def _clear_mot_benchmark(frames: Iterable[MOTFrame | Sequence], gate_m: float, extra: dict) -> MOTResult:
     remembered: dict[int, int] = {}  # hyp id -> gt id of its last match, until either side re-matches
-    n_frames = annotations = hypotheses = misses = fps = switches = 0
+    n_frames = annotations = hypotheses = misses = fps = switches = dont_care = 0
     distances: list[np.ndarray] = []
-    for f in frames:
+    sight = _FirstSightLog()
+    for n, f in enumerate(frames):
         if not isinstance(f, MOTFrame):
             f = MOTFrame(*f)
         n_gt, n_hyp = len(f.gt_ids), len(f.hyp_ids)
@@ -239,8 +342,10 @@ def _clear_mot_benchmark(frames: Iterable[MOTFrame | Sequence], gate_m: float, e
             match[c[ok]] = r[ok]
         matched = np.flatnonzero(match >= 0)
         misses += n_gt - len(matched)
-        fps += n_hyp - len(matched)
+        fp, dc = f.false_positives(match >= 0, gate_m)
+        fps, dont_care = fps + fp, dont_care + dc
         distances.append(d[match[matched], matched])
+        sight.frame(n, f, f.gt_ids[match[matched]])
         pairs = [(int(f.hyp_ids[j]), int(f.gt_ids[match[j]])) for j in matched]
         remembered_gt = set(remembered.values())
         for h, g in pairs:
@@ -252,10 +357,12 @@ def _clear_mot_benchmark(frames: Iterable[MOTFrame | Sequence], gate_m: float, e
         remembered = {h: g for h, g in remembered.items() if h not in hyp_now and g not in gt_now}
         remembered.update(pairs)
     extra.setdefault("correct assignments (matches - id switches)", sum(map(len, distances)) - switches)
-    return _result(n_frames, 0, annotations, hypotheses, misses, fps, switches, distances, gate_m, extra, "benchmark")
+    return _result(n_frames, 0, annotations, hypotheses, misses, fps, switches, distances, gate_m, extra, "benchmark",
+                   dont_care, sight.result())
 
 
-def _result(n_frames, skipped, annotations, hypotheses, misses, fps, switches, distances, gate_m, extra, rules) -> MOTResult:
+def _result(n_frames, skipped, annotations, hypotheses, misses, fps, switches, distances, gate_m, extra, rules,
+            dont_care=0, first_sight=None) -> MOTResult:
     """The counts of either protocol's loop as a :class:`MOTResult` (MOTA, MOTP from the matched distances)."""
     dist = np.concatenate(distances) if distances else np.zeros(0)
     n_match = len(dist)
@@ -274,4 +381,6 @@ def _result(n_frames, skipped, annotations, hypotheses, misses, fps, switches, d
         distances_m=readonly(dist, np.float64),
         extra=extra,
         rules=rules,
+        dont_care=dont_care,
+        first_sight=first_sight or FirstSight(0, 0, (), ()),
     )
