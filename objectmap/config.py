@@ -214,6 +214,29 @@ class LoopClosureConfig(_Section):
     )
 
 
+class LocalGridConfig(_Section):
+    """The robot-centred local grid that labels the readings where the map is blind (objectmap/slam/local_grid.py)."""
+
+    mode: Literal["auto", "map", "local"] = Field(
+        "auto", description="Which grid labels the readings: 'map' (the paper's: transient if ever seen free in the "
+        "map), 'local' (a robot-centred grid with a short memory: static if it holds occupied now, dynamic if seen "
+        "free lately), or 'auto': the local grid while more than blind_fraction of the scans of the last "
+        "blind_window_s were not pinned (the match failed, or was degenerate without odometry to fill in what it "
+        "could not see), the map again once fewer than half that were.",
+    )
+    size_m: float = Field(20.0, gt=1.0, le=200.0, description="Side of the local grid's square window, centred on the robot.")
+    resolution_m: float = Field(0.05, ge=0.01, le=1.0, description="Cell size of the local grid.")
+    shift_m: float = Field(0.5, gt=0.0, le=100.0, description="The window moves (by whole cells) once the robot is this far from its centre.")
+    memory_s: float = Field(
+        2.0, gt=0.0, le=3600.0, description="Time constant of the local grid's memory: every cell's evidence decays by "
+        "e in this time, so what held still a few seconds is static and a smear fades."
+    )
+    blind_window_s: float = Field(5.0, gt=0.0, le=3600.0, description="mode auto: the recent stretch of scan matches judged.")
+    blind_fraction: float = Field(
+        0.5, gt=0.0, le=1.0, description="mode auto: the share of scans not pinned above which the map is blind."
+    )
+
+
 class GridConfig(_Section):
     """Occupancy grid and the paper's transient/permanent cell labels (section Individuation)."""
 
@@ -297,6 +320,7 @@ class GridConfig(_Section):
     recompose_every_keyframes: int = Field(
         10, ge=1, le=1_000_000, description="After loop closures, re-compose the grid at most once per this many keyframes (and at the end)."
     )
+    local: LocalGridConfig = LocalGridConfig()
 
 
 class SlamConfig(_Section):
@@ -311,6 +335,37 @@ class SlamConfig(_Section):
 # ------------------------------------------------------------------- objects
 class IndividuationConfig(_Section):
     delta_I_m: float = Field(0.5, gt=0.0, le=100.0, description="δ_I: two dynamic endpoints are close below this (paper §Individuation).")
+    claims: bool = Field(
+        True, description="Tracking feeds individuation: each confirmed mover claims the readings of its next "
+        "snapshot within its gate around its predicted position, whatever the grid calls them, and those readings "
+        "are kept out of the grid's occupied evidence, so a mover that stops stays one and its cells do not fill in. "
+        "Readings on cells the grid holds occupied are never claimed unless they are dynamic, and a reading nearer "
+        "another tracker's last snapshot than the mover's extent is left to it.",
+    )
+    claim_margin_m: float = Field(
+        0.3, gt=0.0, le=10.0, description="With claims: a mover's gate reaches this far beyond its last snapshot's "
+        "radius around its predicted centre, once more for every scan it has missed.",
+    )
+    first_sight: bool = Field(
+        True, description="A cluster of readings on cells the grid does not hold occupied (never seen, or seen free "
+        "without turning transient yet), with none of its readings dynamic, is a snapshot too when it stands in "
+        "front of what lies behind it (both flanking beams reach first_sight_flank_jump_m farther, or return "
+        "nothing) and is no wider than first_sight_max_radius_m: a person walking onto floor that lay in their "
+        "own shadow, or that the robot has only just seen. Readings next to a dynamic cluster that the grid does "
+        "not hold occupied join that cluster.",
+    )
+    first_sight_max_radius_m: float = Field(
+        0.35, gt=0.0, le=10.0, description="With first_sight: the largest radius of a first-sight snapshot."
+    )
+    min_points: int = Field(
+        3, ge=1, le=10_000, description="A claimed or first-sight snapshot must hold a surface of at least this many "
+        "readings on neighbouring beams at nearly one range, as a leg does: a mover seen by fewer misses the scan (a "
+        "person the laser barely grazes, leaves scattered through a hedge), and fewer readings are no first sight."
+    )
+    first_sight_flank_jump_m: float = Field(
+        0.3, ge=0.0, le=100.0, description="With first_sight: how much farther than the cluster the beams on either "
+        "side of it must reach (or return nothing)."
+    )
     pose_aware: bool = Field(
         False,
         description="A scan whose SLAM pose is not CONSTRAINED (LocalizedScan.pose_quality: a degenerate or failed "

@@ -14,6 +14,8 @@ import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
+import numpy as np
+
 from objectmap.config import Config
 from objectmap.slam.mapping import Slam
 from objectmap.types import LocalizedScan, Scan, TrackStatus
@@ -30,6 +32,13 @@ class StepResult:
     @property
     def stamp(self) -> float:
         return self.localized.scan.stamp
+
+    @property
+    def labels(self) -> np.ndarray:
+        """Each reading's :class:`~objectmap.types.ReadingLabel` as the object
+        stages individuated it (readings a tracker claimed or found at first
+        sight are dynamic), or the grid's labels without them."""
+        return self.localized.labels if self.objects is None else self.objects.labels
 
 
 class Pipeline:
@@ -56,15 +65,19 @@ class Pipeline:
         self.scans = 0
 
     def step(self, scan: Scan) -> StepResult:
+        """SLAM localizes and labels the scan, the object stages individuate
+        and track, then SLAM maps the scan without the movers' readings."""
         t0 = time.perf_counter()
-        localized = self.slam.step(scan)
+        localized = self.slam.localize(scan)
         t1 = time.perf_counter()
-        self.stage_seconds["slam"] += t1 - t0
         self.scans += 1
-        if self.objects is None:
+        found = self.objects.step(localized) if self.objects is not None else None
+        t2 = time.perf_counter()
+        self.slam.integrate(localized, None if found is None else found.keep_out)
+        self.stage_seconds["slam"] += (t1 - t0) + (time.perf_counter() - t2)
+        if found is None:
             return StepResult(localized)
-        found = self.objects.step(localized)
-        self.stage_seconds["objects"] += time.perf_counter() - t1
+        self.stage_seconds["objects"] += t2 - t1
         return StepResult(localized, found.tracks, found)
 
     def run(self, scans: Iterable[Scan]) -> Iterator[StepResult]:

@@ -126,7 +126,7 @@ class LabelsWriter:
     def write(self, result: StepResult) -> None:
         loc = result.localized
         row = np.full(len(loc.scan.ranges), -1, dtype=np.int8)
-        row[loc.beams] = loc.labels
+        row[loc.beams] = result.labels
         self._fh.write(row.tobytes())
         self._counts.append(len(row))
         self._stamps.append(loc.scan.stamp)

@@ -80,6 +80,12 @@ class Pose:
         return math.hypot(self.x, self.y)
 
 
+#: Two readings lie on one surface when their beams are neighbours (one beam between them may have dropped
+#: out) and their ranges differ by less than this.
+SURFACE_STEP_M = 0.1
+SURFACE_BEAM_GAP = 2
+
+
 @dataclass(frozen=True, eq=False)
 class Scan:
     """One sweep of a 2D laser rangefinder.
@@ -203,6 +209,22 @@ class Scan:
         a, reach = self.angles[beam[keep]], reach[keep]
         return np.column_stack((reach * np.cos(a), reach * np.sin(a)))
 
+    def on_surface(self) -> np.ndarray:
+        """Per valid reading (in beam order, as :meth:`points`), whether a
+        neighbouring beam's reading lies on one surface with it
+        (:data:`SURFACE_STEP_M`, :data:`SURFACE_BEAM_GAP`). A lone return
+        among beams that went elsewhere is a leaf, a mixed pixel or dust more
+        often than a body: a leg or a wall gives runs of them."""
+        beams = np.flatnonzero(self.valid)
+        near = np.zeros(len(beams), dtype=bool)
+        if len(beams) < 2:
+            return near
+        r = self.ranges[beams]
+        joined = (np.diff(beams) <= SURFACE_BEAM_GAP) & (np.abs(np.diff(r)) < SURFACE_STEP_M)
+        near[:-1] |= joined
+        near[1:] |= joined
+        return near
+
     def sensor_odometry(self) -> Pose | None:
         """Odometry of the sensor itself (robot odometry ∘ sensor offset)."""
         return None if self.odometry is None else self.odometry.compose(self.sensor_offset)
@@ -245,7 +267,10 @@ class LocalizedScan:
     pose of ``key`` re-projects this scan after loop closures.
     ``endpoints`` are the world-frame endpoints of the valid beams
     (``beams`` indexes them into the scan's arrays) and ``labels`` their
-    :class:`ReadingLabel`.
+    :class:`ReadingLabel`; ``occupied`` says, per reading, whether the grid
+    holds its cell occupied (more evidence of a hit than of free space)
+    before this scan, whatever its label, and ``seen_free`` whether the cell
+    was ever seen free or leans free now (None: not known).
     """
 
     scan: Scan
@@ -259,11 +284,15 @@ class LocalizedScan:
     match_score: float = float("nan")
     loop_closed: bool = False
     pose_quality: PoseQuality = PoseQuality.CONSTRAINED
+    occupied: np.ndarray | None = None
+    seen_free: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "endpoints", _frozen(self.endpoints))
         object.__setattr__(self, "beams", _frozen(self.beams, dtype=np.int64))
         object.__setattr__(self, "labels", _frozen(self.labels, dtype=np.int8))
+        object.__setattr__(self, "occupied", _frozen(self.occupied, dtype=bool))
+        object.__setattr__(self, "seen_free", _frozen(self.seen_free, dtype=bool))
 
     def points_sensor(self) -> np.ndarray:
         """Endpoints in the sensor frame (for re-projection with newer poses)."""
@@ -281,6 +310,15 @@ class Snapshot:
     sensor frame of scan ``scan_index``, whose pose is ``key ∘ relative`` in
     SLAM terms, so the snapshot can be re-projected with optimized poses.
     ``viewpoint`` is the sensor position (map frame) it was seen from.
+    ``readings`` indexes its readings among the scan's (``LocalizedScan``
+    rows; None when not made from one). ``claimant`` is the mover whose
+    prediction claimed these readings (None: clustered as the paper does);
+    ``first_sight`` marks a cluster of readings on floor the grid does not
+    hold occupied, none of them dynamic yet; ``seen_free`` is the share of
+    its readings on cells the grid saw free before (dynamic ones included;
+    None: not known); ``surface`` the longest run of its readings on
+    neighbouring beams that lie on one surface (None: not known), which a
+    solid body gives and scattered returns (leaves, grass) do not.
     """
 
     stamp: float
@@ -292,14 +330,36 @@ class Snapshot:
     viewpoint: np.ndarray
     key: int = -1
     relative: Pose = field(default_factory=Pose)
+    readings: np.ndarray | None = None
+    claimant: int | None = None
+    first_sight: bool = False
+    seen_free: float | None = None
+    surface: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("points", "points_sensor", "centre", "viewpoint"):
             object.__setattr__(self, name, _frozen(getattr(self, name)))
+        object.__setattr__(self, "readings", _frozen(self.readings, dtype=np.int64))
 
     @property
     def size(self) -> int:
         return len(self.points)
+
+
+@dataclass(frozen=True, eq=False)
+class Claim:
+    """What a confirmed mover expects of the next scan: its readings lie
+    within ``radius`` of ``centre`` (map frame), its position predicted to
+    that scan's stamp. Individuation gives it those readings, whatever the
+    grid calls them (paper §Conclusions: "using tracking to aid in
+    individuation")."""
+
+    track_id: int
+    centre: np.ndarray
+    radius: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "centre", _frozen(self.centre))
 
 
 class TrackerState(str, enum.Enum):
@@ -386,6 +446,7 @@ class TrackObservation:
     age: int = 0
     mover: bool = False  # seen to move (a confirmed mover); stays true while it stands, until the track ends
     young: bool = True  # younger than the moving window: too young to say whether it moves
+    proven: bool = True  # False for a tracker born at first sight until it shows motion against free space
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", _frozen(self.position))

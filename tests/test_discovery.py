@@ -186,9 +186,16 @@ def test_slam_follows_the_true_trajectory(room_run):
 
 def test_new_objects_read_dynamic_and_walls_static(room_run):
     run = room_run
-    # The empty room: no reading is dynamic, so nothing is individuated.
+    # The empty room: no reading is dynamic. What stands alone in front of open space when first seen (the
+    # pillar) is a first-sight snapshot, but it never shows motion against free space, so no tracker of the
+    # survey is proven, reported as anything but unknown, or described.
     survey = run.legs["survey"]
-    assert not any(run.results[k].objects.snapshots for k in survey)
+    snaps = [s for k in survey for s in run.results[k].objects.snapshots]
+    assert all(s.first_sight for s in snaps)
+    assert not any(o.proven for k in survey for o in run.results[k].objects.tracking.observations)
+    assert all(t.kind == "unknown" for k in survey for t in run.results[k].tracks)
+    survey_ids = {o.track_id for k in survey for o in run.results[k].objects.tracking.observations}
+    assert not survey_ids & {r.track_id for r in run.pipe.objects.history.records()}
     # Walls, cabinets and the pillar, over the whole run (measured: 93 % static,
     # 0 % dynamic, the rest on the footnote-1 rim or not yet observed).
     n, (static, dynamic, _) = run.label_fractions("room", range(len(run.frames)))
@@ -368,7 +375,9 @@ ROBOT_WATCHES_FROM = (-4.5, -2.45)
 
 
 # The paper's tracker: a merge ends the trackers it fuses, movers or not.
-PAPER_MERGES = ("objects.tracking.movers_survive_merges=false", "objects.tracking.mover_missing_frames_tolerated=null")
+# The paper's tracker: no claims (tracking does not feed individuation), merges end trackers.
+PAPER_MERGES = ("objects.tracking.movers_survive_merges=false", "objects.tracking.mover_missing_frames_tolerated=null",
+                "objects.individuation.claims=false")
 
 
 def merge_scenario(overrides: tuple[str, ...] = PAPER_MERGES) -> Run:
@@ -426,9 +435,9 @@ def test_walkers_that_merge_end_their_trackers_and_new_ones_start(merge_run):
 
 
 def test_by_default_walkers_keep_their_trackers_through_a_merge():
-    # movers_survive_merges and mover_missing_frames_tolerated (the defaults): one mover
-    # continues on the fused snapshot, the other misses those frames; once apart, each
-    # walker is followed by the tracker it had before, and no tracker ends.
+    # Claims (the default): each mover claims the readings deepest in its predicted extent, so the
+    # fused cluster is split between them, every frame; once apart, each walker is followed by the
+    # tracker it had before, and no tracker ends.
     run = merge_scenario(())
     watch = run.legs["watch"]
     before = range(watch.start, watch.start + 14)
@@ -438,6 +447,23 @@ def test_by_default_walkers_keep_their_trackers_through_a_merge():
     assert _only_tracker(run, "walker_a", after) == a and _only_tracker(run, "walker_b", after) == b
     assert not any(run.results[k].objects.tracking.ended for k in watch)
     assert all(t.kind == "mover" for k in after for t in run.results[k].tracks)
+    # While their readings fuse, both are seen in every frame, each on its own claim.
+    fused = range(watch.start + 14, len(run.frames) - 5)
+    for k in fused:
+        seen = {o.track_id: o.snapshot for o in run.results[k].objects.tracking.observations}
+        assert seen[a] is not None and seen[b] is not None
+        assert seen[a].claimant == a and seen[b].claimant == b
+
+
+def test_without_claims_movers_survive_a_merge_on_the_fused_snapshot():
+    # movers_survive_merges and mover_missing_frames_tolerated without claims: one mover
+    # continues on the fused snapshot, the other misses those frames, and neither ends.
+    run = merge_scenario(("objects.individuation.claims=false",))
+    watch = run.legs["watch"]
+    before = range(watch.start, watch.start + 14)
+    a, b = _only_tracker(run, "walker_a", before), _only_tracker(run, "walker_b", before)
+    assert a != b
+    assert not any(run.results[k].objects.tracking.ended for k in watch)
 
 
 # ------------------------------------------------- a library from a past run

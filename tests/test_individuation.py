@@ -120,10 +120,11 @@ def test_cluster_extents_match_snapshot_extent():
 # --------------------------------------------------------------- Individuation
 def test_only_dynamic_readings_make_snapshots():
     # Beams 0-2 dynamic around (2, 0); beam 3 static and beam 4 unlabelled lie
-    # right next to them (0.1 m) but must neither join nor form snapshots.
+    # right next to them (0.1 m) but must neither join nor form snapshots
+    # (the paper's rule: first sight off).
     pts = [[2.0, 0.0], [2.0, 0.2], [2.2, 0.1], [2.1, -0.1], [2.0, 0.3]]
     scan = make_scan(pts, [D, D, D, S, U])
-    snaps = Individuation(IndividuationConfig(delta_I_m=0.5)).step(scan)
+    snaps = Individuation(IndividuationConfig(delta_I_m=0.5, first_sight=False)).step(scan)
     assert len(snaps) == 1
     assert snaps[0].size == 3
     assert np.allclose(snaps[0].points, pts[:3])

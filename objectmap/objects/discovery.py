@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
+from functools import partial
 from dataclasses import dataclass, replace
+
+import numpy as np
 
 from objectmap.config import ObjectsConfig
 from objectmap.objects.categorization import CategoryLibrary
-from objectmap.objects.individuation import Individuation
+from objectmap.objects.individuation import Individuation, seen_through
 from objectmap.objects.scene import (
     TrackHistory,
     build_scene,
@@ -21,8 +24,8 @@ from objectmap.objects.scene import (
     objects_json,
 )
 from objectmap.objects.shape import ImageDescription, ModelStatus, PoseLookup
-from objectmap.objects.tracking import make_tracking
-from objectmap.types import LocalizedScan, Pose, Snapshot, TrackingStep, TrackStatus
+from objectmap.objects.tracking import SEE_THROUGH_M, make_tracking
+from objectmap.types import LocalizedScan, Pose, ReadingLabel, Snapshot, TrackingStep, TrackStatus
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,6 +36,8 @@ class ObjectsStep:
     tracking: TrackingStep
     models: dict[int, ModelStatus]
     tracks: tuple[TrackStatus, ...]
+    labels: np.ndarray  # each reading's label as individuation left it (in a snapshot: dynamic)
+    keep_out: np.ndarray  # readings the map must not learn as structure: the movers' (with claims)
 
 
 class ObjectDiscovery:
@@ -57,21 +62,40 @@ class ObjectDiscovery:
         self.times: dict[str, float] = defaultdict(float)
         self._classifications: dict[str, int] = defaultdict(int)
         self._snapshots = 0
+        self._first_sight = 0  # snapshots found at first sight
+        self._claimed = 0  # snapshots a mover claimed
+        self._readings_dynamic = 0  # readings individuated (in a snapshot) or labelled dynamic
+        self._readings_kept_out = 0  # movers' readings kept out of the grid's occupied evidence
         self._last: LocalizedScan | None = None
         self._radius: dict[int, float] = {}  # last snapshot radius per live tracker, reported through misses
 
     def step(self, scan: LocalizedScan) -> ObjectsStep:
         t0 = time.perf_counter()
-        snapshots = self.individuation.step(scan)
+        ind_cfg = self.cfg.individuation
+        claims = self.tracking.claims(scan.scan.stamp, ind_cfg.claim_margin_m) if ind_cfg.claims else ()
+        found = self.individuation.individuate(scan, claims, self.tracking.others() if claims else None)
+        snapshots = found.snapshots
         t1 = time.perf_counter()
         tracking = self.tracking.step(snapshots, scan.scan.stamp, scan.scan.index,
-                                      hold=not self.individuation.trusts(scan))
+                                      hold=not self.individuation.trusts(scan),
+                                      sees_through=partial(seen_through, scan, margin_m=SEE_THROUGH_M))
+        keep_out = np.zeros(len(scan.labels), dtype=bool)
+        if ind_cfg.claims:
+            for obs in tracking.observations:
+                # The map learns nothing from a tracker still undecided (young) or seen to move.
+                if (obs.mover or obs.young) and obs.snapshot is not None and obs.snapshot.readings is not None:
+                    keep_out[obs.snapshot.readings] = True
+        # A tracker born at first sight that has not shown motion against free space yet is most likely a wall
+        # or a pillar coming into view: it is tracked (tracks.jsonl, kind "unknown") but not described.
+        described = tracking
+        if not all(o.proven for o in tracking.observations):
+            described = replace(tracking, observations=tuple(o for o in tracking.observations if o.proven))
         t2 = time.perf_counter()
-        models = self.description.step(tracking, scan)
+        models = self.description.step(described, scan)
         t3 = time.perf_counter()
         self._categorize(models)
         t4 = time.perf_counter()
-        self.history.update(tracking, self._current(models))
+        self.history.update(described, self._current(models))
         tracks = self._statuses(tracking, models)
         t5 = time.perf_counter()
         for name, a, b in (
@@ -83,8 +107,12 @@ class ObjectDiscovery:
         ):
             self.times[name] += b - a
         self._snapshots += len(snapshots)
+        self._readings_dynamic += int(np.count_nonzero(found.labels == ReadingLabel.DYNAMIC))
+        self._readings_kept_out += int(np.count_nonzero(keep_out))
+        self._first_sight += sum(s.first_sight for s in snapshots)
+        self._claimed += sum(s.claimant is not None for s in snapshots)
         self._last = scan
-        return ObjectsStep(snapshots, tracking, models, tracks)
+        return ObjectsStep(snapshots, tracking, models, tracks, found.labels, keep_out)
 
     def _categorize(self, models: dict[int, ModelStatus]) -> None:
         """A complete model founds or joins a category; an incomplete one that
@@ -164,6 +192,10 @@ class ObjectDiscovery:
         finished = self.tracking.finished()
         return {
             "snapshots": self._snapshots,
+            "snapshots_first_sight": self._first_sight,
+            "snapshots_claimed": self._claimed,
+            "readings_dynamic_individuated": self._readings_dynamic,
+            "readings_kept_out_of_map": self._readings_kept_out,
             "trackers": len(self.history.records()),
             "trackers_finished": len(finished),
             "categories": len(self.library.categories),

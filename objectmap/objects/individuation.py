@@ -16,17 +16,49 @@ farthest reading.
 
 Endpoints are in the fixed frame of the occupancy grid (the map), so
 snapshots of successive scans are directly comparable while the robot moves.
+
+Tracking feeds individuation
+----------------------------
+The paper's future work names "using tracking to aid in individuation"; on
+a real robot it decides whether people are seen at all. Two extensions, each
+a switch of :class:`~objectmap.config.IndividuationConfig`:
+
+*Claims.* A confirmed mover hands in a :class:`~objectmap.types.Claim`
+before the scan: its centre predicted to the scan's stamp and a gate (its
+extent plus a margin). It gets the readings within the gate, whatever their
+label: a person who stops, or walks on floor the grid never saw free, stays
+individuated. The claim is bounded three ways, so a mover cannot swallow a
+wall or a neighbour: readings on cells the grid holds occupied (more hit
+than free evidence) are never claimed unless they are dynamic; a reading
+lying nearer another tracker's last snapshot than the mover's predicted
+extent is left to that tracker; and of the readings in the gate only the
+δ_I-connected part reaching deepest into the predicted extent is kept. Where
+two movers' gates overlap, each reading goes to the mover whose extent it
+lies deepest in, which separates people walking side by side.
+
+*First sight.* A person walking away from the robot walks on floor that lay
+in their own shadow; one coming towards it walks on floor seen free only a
+few times, not enough to turn transient. Their readings land on cells the
+grid does not hold occupied, and none is dynamic. Such readings are
+clustered with the dynamic ones; a cluster without a dynamic reading is a
+snapshot only when it stands in front of what lies behind it (the beams on
+either side reach farther by a jump, or return nothing) and is no wider
+than a person-sized radius, so a wall coming into view is not one.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from dataclasses import dataclass
+
 from objectmap.config import IndividuationConfig
-from objectmap.types import LocalizedScan, PoseQuality, ReadingLabel, Snapshot
+from objectmap.types import SURFACE_BEAM_GAP, SURFACE_STEP_M, Claim, LocalizedScan, PoseQuality, ReadingLabel, Snapshot
 
 # cKDTree compares squared distances, which can round a pair lying a hair
 # under δ away from ``query_pairs``; query slightly wider, then apply the
@@ -104,6 +136,22 @@ def cluster_extents(points, labels) -> tuple[np.ndarray, np.ndarray]:
     return centres, np.sqrt(r2)
 
 
+@dataclass(frozen=True, eq=False)
+class Individuated:
+    """One scan's snapshots, and each reading's label as individuation left
+    it: a reading in a snapshot is dynamic (it belongs to an object)."""
+
+    snapshots: tuple[Snapshot, ...]
+    labels: np.ndarray
+
+
+#: A body shows on at least this many neighbouring beams at nearly one range (Scan.on_surface); scattered returns
+#: (leaves, grass, dust) do not.
+MIN_SURFACE = 2
+#: Beams looked at on either side of a first-sight cluster: one may be a mixed pixel between it and the background.
+_FLANK_BEAMS = 2
+
+
 class Individuation:
     """Turns each localized scan into its object snapshots (paper §Individuation)."""
 
@@ -118,42 +166,191 @@ class Individuation:
     def step(self, scan: LocalizedScan) -> tuple[Snapshot, ...]:
         """Snapshots of the scan's dynamic readings, ordered by their first
         beam; none for a scan it does not :meth:`trust <trusts>`."""
+        return self.individuate(scan).snapshots
+
+    def individuate(self, scan: LocalizedScan, claims: Sequence[Claim] = (),
+                    others: np.ndarray | None = None) -> Individuated:
+        """The claimed snapshots (one per claim that got readings, in claim
+        order), then the clusters of the rest, ordered by their first beam.
+        ``others`` (M, 2) are the last snapshot points of the live trackers
+        that hand in no claim (module doc)."""
         n = len(scan.labels)
         if scan.endpoints.shape != (n, 2) or scan.beams.shape != (n,):
             raise ValueError(
                 f"LocalizedScan of scan {scan.scan.index}: endpoints {scan.endpoints.shape}, "
                 f"beams {scan.beams.shape} and labels {scan.labels.shape} must describe the same readings"
             )
-        dynamic = np.flatnonzero(scan.labels == ReadingLabel.DYNAMIC)
-        if len(dynamic) == 0 or not self.trusts(scan):
-            return ()
-        # Order the readings by beam so that cluster numbering — and hence the
-        # snapshot order — is by the smallest beam index in each cluster.
-        dynamic = dynamic[np.argsort(scan.beams[dynamic], kind="stable")]
-        world = scan.endpoints[dynamic]
-        sensor = scan.points_sensor()[dynamic]
-        labels = cluster(world, self.cfg.delta_I_m)
+        labels = np.array(scan.labels, dtype=np.int8)
+        if n == 0 or not self.trusts(scan):
+            return Individuated((), labels)
+        cfg = self.cfg
+        dynamic = labels == ReadingLabel.DYNAMIC
+        # "Held" readings are known structure: on a cell the grid holds occupied (without a grid's word, any
+        # static reading is).
+        held = scan.occupied if scan.occupied is not None else labels == ReadingLabel.STATIC
+        unheld = ~held & ~dynamic
+        # Readings the grid does not hold occupied may make a first sight, if they lie on a surface: a lone
+        # return (a leaf, a mixed pixel) on unknown floor is no body.
+        free_floor = unheld & scan.scan.on_surface() if cfg.first_sight else np.zeros(n, dtype=bool)
+        snapshots: list[Snapshot] = []
+        taken = np.zeros(n, dtype=bool)
+        # The δ_I-clusters of every reading, whatever its label: a first sight must be one, alone.
+        whole = cluster(scan.endpoints, cfg.delta_I_m) if cfg.first_sight else None
+        if cfg.claims and len(claims) > 0:
+            for claim, rows in self._claims(scan, claims, others, dynamic | unheld):
+                taken[rows] = True
+                snapshots.append(self._snapshot(scan, rows, claimant=claim.track_id))
+        pool = ~taken & (dynamic | free_floor)
+        rows = np.flatnonzero(pool)
+        if len(rows):
+            # Ordered by beam, so that cluster numbering — and hence the
+            # snapshot order — is by the smallest beam index in each cluster.
+            rows = rows[np.argsort(scan.beams[rows], kind="stable")]
+            sizes = np.bincount(whole) if whole is not None else None
+            for members in _groups(cluster(scan.endpoints[rows], cfg.delta_I_m)):
+                part = rows[members]
+                if dynamic[part].any():
+                    snapshots.append(self._snapshot(scan, part))
+                elif sizes is not None and len(part) == sizes[whole[part[0]]] and self._first_sight(scan, part):
+                    # Alone: no other reading, and none the grid holds occupied, within δ_I of it.
+                    snapshots.append(self._snapshot(scan, part, first_sight=True))
+        for snap in snapshots:
+            labels[snap.readings] = ReadingLabel.DYNAMIC
+        return Individuated(tuple(snapshots), labels)
 
-        centres, radii = cluster_extents(world, labels)
+    # ------------------------------------------------------------ internals
+    def _claims(self, scan: LocalizedScan, claims: Sequence[Claim], others, claimable: np.ndarray):
+        """(claim, reading rows) for every claim that gets readings (module doc)."""
+        rows = np.flatnonzero(claimable)
+        if len(rows) == 0:
+            return []
+        pts = scan.endpoints[rows]
+        centres = np.array([c.centre for c in claims], dtype=np.float64).reshape(-1, 2)
+        gates = np.array([c.radius for c in claims], dtype=np.float64)
+        margin = self.cfg.claim_margin_m
+        # How far outside its claimant's predicted extent (gate less the margin) each reading lies, for the
+        # claimant it lies deepest in; inf outside every gate.
+        d = np.hypot(pts[:, None, 0] - centres[None, :, 0], pts[:, None, 1] - centres[None, :, 1])
+        excess = np.where(d <= gates[None, :], d - (gates[None, :] - margin), np.inf)
+        owner = np.argmin(excess, axis=1)
+        depth = excess[np.arange(len(pts)), owner]
+        nearest = np.full(len(pts), np.inf)  # to another tracker's last snapshot
+        if others is not None and len(others):
+            nearest, _ = cKDTree(np.asarray(others, dtype=np.float64).reshape(-1, 2)).query(pts)
+        # A claim takes whole δ_I-clusters of the claimable readings, but for the readings another tracker
+        # explains (within the margin of its last snapshot): a cluster that reaches farther, outside every gate,
+        # is a wall turned dynamic, and none of it is the mover's. (Readings the grid holds occupied are no part
+        # of any claim, so a wall beside a person does not stop it.)
+        whole = cluster(pts, self.cfg.delta_I_m)
+        inside = np.isfinite(depth)
+        stray = ~inside & (nearest > margin)
+        ok = inside & (np.bincount(whole, weights=stray, minlength=int(whole.max()) + 1)[whole] == 0)
+        ok &= depth < nearest
+        out = []
+        for k, claim in enumerate(claims):
+            mine = np.flatnonzero(ok & (owner == k))
+            if len(mine) == 0:
+                continue
+            if len(mine) > 1:
+                # Only the connected part that reaches deepest into the extent: a stray reading at the gate's
+                # edge (another object's, clutter) does not pull the snapshot's centre.
+                comp = cluster(pts[mine], self.cfg.delta_I_m)
+                mine = mine[comp == comp[np.argmin(depth[mine])]]
+            mine = rows[mine]
+            if len(mine) >= self.cfg.min_points and surface_run(scan.scan, scan.beams[mine]) >= MIN_SURFACE:
+                out.append((claim, mine))
+        return out
 
-        # Group rows by label with one sort instead of a mask per cluster.
-        order = np.argsort(labels, kind="stable")
-        bounds = np.flatnonzero(np.diff(labels[order])) + 1
-        viewpoint = np.array([scan.pose.x, scan.pose.y])
-        stamp = float(scan.scan.stamp)
-        snapshots = []
-        for i, rows in enumerate(np.split(order, bounds)):
-            snapshots.append(
-                Snapshot(
-                    stamp=stamp,
-                    scan_index=scan.scan.index,
-                    points=world[rows],
-                    points_sensor=sensor[rows],
-                    centre=centres[i],
-                    radius=float(radii[i]),
-                    viewpoint=viewpoint,
-                    key=scan.key,
-                    relative=scan.relative,
-                )
-            )
-        return tuple(snapshots)
+    def _first_sight(self, scan: LocalizedScan, rows: np.ndarray) -> bool:
+        """Whether a cluster without dynamic readings is an object seen for the first time (module doc)."""
+        cfg = self.cfg
+        if len(rows) < cfg.min_points or surface_run(scan.scan, scan.beams[rows]) < MIN_SURFACE:
+            return False
+        _, radius = snapshot_extent(scan.endpoints[rows])
+        if radius > cfg.first_sight_max_radius_m:
+            return False
+        raw = scan.scan
+        beams = scan.beams[rows]
+        ranges = raw.ranges
+        n = len(ranges)
+        for end, step in ((int(beams.min()), -1), (int(beams.max()), 1)):
+            flank = end + step * np.arange(1, _FLANK_BEAMS + 1)
+            flank = flank[(flank >= 0) & (flank < n)]
+            if len(flank) == 0:
+                continue  # the edge of the field of view
+            open_ = ~raw.valid[flank] | (ranges[flank] > ranges[end] + cfg.first_sight_flank_jump_m)
+            if not open_.any():
+                return False
+        return True
+
+    def _snapshot(self, scan: LocalizedScan, rows: np.ndarray, claimant: int | None = None,
+                  first_sight: bool = False) -> Snapshot:
+        world = scan.endpoints[rows]
+        centre, radius = snapshot_extent(world)
+        free = scan.labels[rows] == ReadingLabel.DYNAMIC
+        if scan.seen_free is not None:
+            free |= scan.seen_free[rows]
+        return Snapshot(
+            stamp=float(scan.scan.stamp),
+            scan_index=scan.scan.index,
+            points=world,
+            points_sensor=_sensor_points(scan, rows),
+            centre=centre,
+            radius=radius,
+            viewpoint=np.array([scan.pose.x, scan.pose.y]),
+            key=scan.key,
+            relative=scan.relative,
+            readings=rows,
+            claimant=claimant,
+            first_sight=first_sight,
+            seen_free=float(free.mean()),
+            surface=surface_run(scan.scan, scan.beams[rows]),
+        )
+
+
+def surface_run(scan, beams: np.ndarray) -> int:
+    """The longest run of the readings on ``beams`` of ``scan`` that lie on
+    one surface (:data:`objectmap.types.SURFACE_STEP_M`, :data:`~objectmap.types.SURFACE_BEAM_GAP`)."""
+    if len(beams) < 2:
+        return len(beams)
+    b = np.sort(np.asarray(beams, dtype=np.int64))
+    r = scan.ranges[b]
+    joined = (np.diff(b) <= SURFACE_BEAM_GAP) & (np.abs(np.diff(r)) < SURFACE_STEP_M)
+    # Lengths of the runs of True in `joined`, plus one reading each.
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], joined.astype(np.int8), [0]))))
+    return int((edges[1::2] - edges[::2]).max() + 1) if len(edges) else 1
+
+
+def seen_through(scan: LocalizedScan, points, margin_m: float) -> np.ndarray:
+    """Per map point, whether the scan's beam at its bearing returns from at
+    least ``margin_m`` beyond it: whatever stood there has left the line of
+    sight. A beam that returned nothing says nothing (a dropout looks the
+    same as open space), nor does a point outside the field of view."""
+    pts = scan.pose.inverse().transform(np.asarray(points, dtype=np.float64).reshape(-1, 2))
+    raw = scan.scan
+    out = np.zeros(len(pts), dtype=bool)
+    n = raw.num_beams
+    if n < 2 or len(pts) == 0:
+        return out
+    step = (raw.angles[-1] - raw.angles[0]) / (n - 1)
+    if step == 0:
+        return out
+    beam = np.rint((np.arctan2(pts[:, 1], pts[:, 0]) - raw.angles[0]) / step).astype(np.int64)
+    inside = (beam >= 0) & (beam < n)
+    b = beam[inside]
+    out[inside] = raw.valid[b] & (raw.ranges[b] > np.hypot(pts[inside, 0], pts[inside, 1]) + margin_m)
+    return out
+
+
+def _groups(labels: np.ndarray) -> list[np.ndarray]:
+    """Member indices of each cluster 0..K-1, in cluster order, by one sort."""
+    order = np.argsort(labels, kind="stable")
+    bounds = np.flatnonzero(np.diff(labels[order])) + 1
+    return np.split(order, bounds)
+
+
+def _sensor_points(scan: LocalizedScan, rows: np.ndarray) -> np.ndarray:
+    beams = scan.beams[rows]
+    r = scan.scan.ranges[beams]
+    a = scan.scan.angles[beams]
+    return np.column_stack((r * np.cos(a), r * np.sin(a)))

@@ -117,9 +117,10 @@ from typing import Protocol
 import numpy as np
 
 from objectmap.config import ShapeConfig, TrackingConfig
+from objectmap.objects.individuation import MIN_SURFACE
 from objectmap.objects.shape import d_D as shape_d_D
 from objectmap.objects.smoothing import ConstantVelocityFilter, rts_smooth
-from objectmap.types import Snapshot, TrackingStep, TrackObservation
+from objectmap.types import Claim, Snapshot, TrackingStep, TrackObservation
 
 
 # ------------------------------------------------------------------ formulas
@@ -237,9 +238,14 @@ class Tracking(Protocol):
 
     name: str
 
-    def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int, hold: bool = False) -> TrackingStep: ...
+    def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int, hold: bool = False,
+             sees_through=None) -> TrackingStep: ...
 
     def active(self) -> tuple[TrackObservation, ...]: ...
+
+    def claims(self, stamp: float, margin_m: float) -> tuple[Claim, ...]: ...
+
+    def others(self) -> np.ndarray: ...
 
     def finished(self) -> list[FinishedTrack]: ...
 
@@ -264,12 +270,15 @@ class _Tracker:
         "last",
         "missed",
         "mover",
+        "proven",
         "moving",
         "moving_run",
         "speed",
         "start_pos",
         "start_stamp",
+        "extent",
         "travel",
+        "velocity",
         "window",
     )
 
@@ -284,10 +293,15 @@ class _Tracker:
         self.moving = False
         self.moving_run = 0  # consecutive frames moving, up to now
         self.mover = False  # confirmed mover: stays one until the track ends
+        # Born at first sight, a tracker has no evidence of free space around it yet: it may not be
+        # confirmed a mover until it has shown some (MOTION_EVIDENCE).
+        self.proven = not snapshot.first_sight
+        self.extent = 0.0  # a mover's radius when confirmed (median of recent snapshots): what its claims may span
         self.start_stamp = stamp
         self.start_pos: np.ndarray | None = None
         self.travel = 0.0  # farthest distance from start_pos so far
         self.speed = 0.0  # displacement over the moving window / its duration
+        self.velocity = np.zeros(2)  # the same as a vector (m/s), what a claim predicts with
         self.features: deque[tuple[float, float]] = deque(maxlen=_FEATURE_HISTORY)
         self.h_stamps: list[float] = []
         self.h_indices: list[int] = []
@@ -317,6 +331,7 @@ class _Tracker:
         ref_stamp, ref, ref_points = w[0]
         shift = math.hypot(position[0] - ref[0], position[1] - ref[1])
         self.speed = shift / (stamp - ref_stamp) if stamp > ref_stamp else 0.0
+        self.velocity = (np.asarray(position) - ref) / (stamp - ref_stamp) if stamp > ref_stamp else np.zeros(2)
         self.moving = shift > threshold_m
         if self.moving and min_straightness > 0.0:
             xy = np.array([s[1] for s in w])
@@ -338,6 +353,13 @@ class _Tracker:
 
 
 _FEATURE_HISTORY = 8  # recent snapshots whose median features the mover filter judges
+
+#: A first-sight tracker has shown motion against free space once this share of its snapshot lies on cells the
+#: grid saw free (it walked onto floor seen empty), or of the readings it had one moving window ago the scan now
+#: sees through (the floor it stood on is empty now).
+MOTION_EVIDENCE = 0.5
+#: How far beyond a point a beam must return for the point to be seen through (the grid's free margin).
+SEE_THROUGH_M = 0.1
 
 
 def _features(snapshot: Snapshot) -> tuple[float, float]:
@@ -428,16 +450,22 @@ class _SuccessorTracking:
         self._finished: list[FinishedTrack] = []
         self._observations: tuple[TrackObservation, ...] = ()
         self._last_stamp = -math.inf
+        self._sees_through = None
         self.mover_model = (MoverModel(cfg.mover_filter_min_samples, cfg.mover_filter_sigma, cfg.mover_filter_min_trackers)
                             if cfg.mover_filter else None)
 
     # ------------------------------------------------------------ interface
-    def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int, hold: bool = False) -> TrackingStep:
+    def step(self, snapshots: tuple[Snapshot, ...], stamp: float, scan_index: int, hold: bool = False,
+             sees_through=None) -> TrackingStep:
         """Extend every live tracker into this frame and start new ones.
 
         ``hold``: the frame carries no evidence (its pose is not trusted):
         ``snapshots`` must be empty, every tracker keeps its state without
-        counting a miss, and none starts."""
+        counting a miss, and none starts. ``sees_through(points)`` says per
+        map point whether this frame's scan sees past it (what a tracker born
+        at first sight needs to show it moved; without it, such a tracker
+        proves itself only by walking onto floor seen free)."""
+        self._sees_through = sees_through
         stamp = float(stamp)
         if not math.isfinite(stamp):
             raise ValueError(f"tracking step for scan {scan_index}: stamp must be finite, got {stamp!r}")
@@ -469,7 +497,7 @@ class _SuccessorTracking:
                 self._advance(t, stamp, scan_index, None)
             self._observations = tuple(self._observe(t, None, False) for t in live)
             return TrackingStep(stamp, scan_index, self._observations, ())
-        best, status, D = self._successors(live, centres, radii)
+        best, status, D = self._successors(live, centres, radii, snaps)
 
         survive = self.cfg.movers_survive_merges
         mover = np.array([t.mover for t in live], dtype=bool)
@@ -479,9 +507,11 @@ class _SuccessorTracking:
         clear = status == Succession.CLEAR
         merged = np.zeros(len(live), dtype=bool)
         held = np.zeros(len(live), dtype=bool)  # movers that lost a merge: a missed frame, not an end
+        shared: set[int] = set()
         if N:
             claims = np.bincount(best[clear], minlength=N)
             merged = clear & (claims[best] >= 2)
+            shared = set(best[merged].tolist())  # snapshots of merged objects: no one's shape
             if survive and merged.any():
                 for j in np.unique(best[merged]):
                     rows = np.flatnonzero(merged & (best == j))
@@ -524,7 +554,7 @@ class _SuccessorTracking:
                     ended.append(t.id)
                     continue
             t.age += 1
-            self._advance(t, stamp, scan_index, assigned.get(t.id))
+            self._advance(t, stamp, scan_index, assigned.get(t.id), teaches=not (continuing[k] and best[k] in shared))
             survivors.append(t)
 
         started: set[int] = set()
@@ -550,6 +580,31 @@ class _SuccessorTracking:
         """The live trackers after the latest frame."""
         return self._observations
 
+    def claims(self, stamp: float, margin_m: float) -> tuple[Claim, ...]:
+        """What each live mover expects of the frame at ``stamp``: its
+        position carried there at its velocity, within its extent (its last
+        snapshot's radius, at most the radius it had when confirmed) plus
+        ``margin_m`` once, and once more per frame it missed."""
+        out = []
+        for t in self._live:
+            if not t.mover:
+                continue
+            if t.filter is not None:
+                v = t.filter.velocity
+            else:
+                v = t.velocity
+            dt = max(float(stamp) - t.h_stamps[-1], 0.0)
+            centre = self._position(t) + v * dt
+            # The extent it was confirmed with, not its last radius: a claim that grew onto a wall would
+            # otherwise grow the next gate by the margin, scan after scan, along the wall.
+            out.append(Claim(t.id, centre, min(t.last.radius, t.extent) + margin_m * (1 + t.missed)))
+        return tuple(out)
+
+    def others(self) -> np.ndarray:
+        """(M, 2) points of the last snapshots of the live trackers that are not movers."""
+        pts = [t.last.points for t in self._live if not t.mover]
+        return np.concatenate(pts) if pts else np.zeros((0, 2))
+
     def finished(self) -> list[FinishedTrack]:
         """Every tracker ended so far, in the order they ended."""
         return list(self._finished)
@@ -564,8 +619,10 @@ class _SuccessorTracking:
         return ids
 
     # ------------------------------------------------------------ internals
-    def _successors(self, live: list[_Tracker], centres: np.ndarray, radii: np.ndarray):
-        """u.c.s. of every live tracker's last snapshot among this frame's snapshots."""
+    def _successors(self, live: list[_Tracker], centres: np.ndarray, radii: np.ndarray, snaps=()):
+        """u.c.s. of every live tracker's last snapshot among this frame's
+        snapshots. A snapshot a mover claimed (``Snapshot.claimant``) is that
+        mover's successor, and neither successor nor rival for anyone else."""
         K, N = len(live), len(centres)
         if K == 0 or N == 0:
             return np.zeros(K, dtype=np.int64), np.full(K, Succession.NONE, dtype=np.int8), np.zeros((K, N))
@@ -581,12 +638,25 @@ class _SuccessorTracking:
             y = centres[None, :, :] - ref[:, None, :]
             m2 = np.einsum("kni,kij,knj->kn", y, S_inv, y)
             D[m2 > self.cfg.gate_sigma**2] = np.inf
-        return (*unique_clear_successors(D, self.cfg.delta_T_m, self.cfg.delta_R_m), D)
+        row = {t.id: k for k, t in enumerate(live)}
+        claimed = [(row[s.claimant], j) for j, s in enumerate(snaps) if s.claimant is not None and s.claimant in row]
+        if not claimed:
+            return (*unique_clear_successors(D, self.cfg.delta_T_m, self.cfg.delta_R_m), D)
+        rows, cols = np.array(claimed).T
+        D = D.copy()
+        D[:, cols] = np.inf
+        best, status = unique_clear_successors(D, self.cfg.delta_T_m, self.cfg.delta_R_m)
+        best[rows], status[rows] = cols, Succession.CLEAR
+        D[rows, cols] = 0.0
+        return best, status, D
 
     def _position(self, t: _Tracker) -> np.ndarray:
         return t.filter.position if self._report_filtered else np.asarray(t.last.centre)
 
-    def _advance(self, t: _Tracker, stamp: float, scan_index: int, snapshot: Snapshot | None) -> None:
+    def _advance(self, t: _Tracker, stamp: float, scan_index: int, snapshot: Snapshot | None,
+                 teaches: bool = True) -> None:
+        """One frame of a tracker: its moving verdict, whether it is a mover, and what it teaches the mover
+        model (``teaches``: False when its snapshot is a merge it won, which shows two objects' readings)."""
         cfg = self.cfg
         position = self._position(t)
         if t.start_pos is None:
@@ -602,15 +672,36 @@ class _SuccessorTracking:
         # moving verdict; without it (or before it has learned) the verdict must be repeated.
         learned = model is not None and model.ready
         need = 1 if learned else cfg.mover_min_moving_frames
-        if t.moving_run >= need and not t.mover and t.travel >= cfg.mover_min_travel_m:
+        # A verdict is confirmed on a snapshot with a surface as large as a snapshot that may start a tracker:
+        # one or two readings that hop between surfaces, or leaves scattered through a hedge, "move" without
+        # anything moving.
+        seen = (snapshot is not None and snapshot.size >= cfg.new_track_min_points
+                and (snapshot.surface is None or snapshot.surface >= MIN_SURFACE))
+        if not t.proven and t.moving and seen:
+            t.proven = self._shows_motion(t, snapshot)
+        seen &= t.proven
+        if t.moving_run >= need and not t.mover and seen and t.travel >= cfg.mover_min_travel_m:
             t.mover = model is None or model.accepts(t.features, t.speed)
+            if t.mover:
+                t.extent = float(np.exp(np.median([f[0] for f in t.features]))) if t.features else t.last.radius
         elif t.mover and model is not None and snapshot is not None and not model.accepts(t.features, None):
             # Confirmed before the model knew what movers look like (a still object circled early in the log):
             # the verdict is revised by shape alone, so a person who stands keeps it.
             t.mover = False
-        if model is not None and t.moving and snapshot is not None and t.travel >= cfg.mover_filter_confident_travel_m:
+        if (model is not None and teaches and t.moving and snapshot is not None
+                and t.travel >= cfg.mover_filter_confident_travel_m):
             model.learn(*_features(snapshot), t.speed, t.id)
         t.record(stamp, scan_index, snapshot)
+
+    def _shows_motion(self, t: _Tracker, snapshot: Snapshot) -> bool:
+        """MOTION_EVIDENCE for a tracker born at first sight: it stands on floor seen free, or has left
+        the floor it stood on one window ago (a wall coming into view does neither)."""
+        if snapshot.seen_free is None or snapshot.seen_free >= MOTION_EVIDENCE:
+            return True
+        if self._sees_through is None:
+            return False
+        before = t.window[0][2]
+        return bool(np.mean(self._sees_through(before)) >= MOTION_EVIDENCE)
 
     def _observe(self, t: _Tracker, snapshot: Snapshot | None, started: bool) -> TrackObservation:
         return TrackObservation(
@@ -624,6 +715,7 @@ class _SuccessorTracking:
             age=t.age,
             mover=t.mover,
             young=t.h_stamps[-1] - t.start_stamp < self.cfg.moving_window_s,
+            proven=t.proven,
         )
 
     def _end(self, t: _Tracker, reason: EndReason, stamp: float) -> None:

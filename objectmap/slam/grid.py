@@ -554,23 +554,24 @@ class OccupancyGrid:
             self._logodds, self._flags = _regrown(self._logodds, self._flags, self._offset, *grown)
             self._offset = grown[0]
 
-    def _within_extent(self, pts: np.ndarray, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _within_extent(self, pts: np.ndarray, free: np.ndarray, hits: np.ndarray | None = None):
         """Keep the map within ``max_extent_m`` of the trajectory: returns
-        farther from the sensor are dropped, free points pulled in to it. The
-        array only grows to hold what is inserted, so this bounds its size
-        whatever a corrupt reading claims."""
+        farther from the sensor are dropped (with their ``hits`` entry), free
+        points pulled in to it. The array only grows to hold what is inserted,
+        so this bounds its size whatever a corrupt reading claims."""
         limit = self.cfg.max_extent_m
         if len(pts):
             near = np.hypot(pts[:, 0], pts[:, 1]) <= limit
             if not near.all():
                 pts = pts[near]
+                hits = hits[near] if hits is not None else None
         if len(free):
             reach = np.hypot(free[:, 0], free[:, 1])
             far = reach > limit
             if far.any():
                 free = free.copy()
                 free[far] *= (limit / reach[far])[:, None]
-        return pts, free
+        return pts, free, hits
 
     def _bind(self, rec: _Record) -> None:
         """Make ``rec`` the record that new scans merge into: a scan then merges
@@ -589,8 +590,19 @@ class OccupancyGrid:
         """int8 :class:`ReadingLabel` of world endpoints (N, 2): STATIC in a
         permanent cell, DYNAMIC in a transient one, UNLABELLED in an unknown
         or rim cell or outside the grid."""
+        return self.read_readings(endpoints)[0]
+
+    def read_readings(self, endpoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`label_readings` and, per endpoint, whether its cell *holds
+        occupied* now (more evidence of a hit than of free space: log-odds
+        above 0) and whether it was *seen free* (below the unoccupied
+        threshold once, or leaning free now). A permanent cell that beams
+        only crossed a few times leans free without having turned transient;
+        something standing there was not there before."""
         rows, cols = self.world_to_cell(endpoints)
         out = np.full(len(rows), ReadingLabel.UNLABELLED, dtype=np.int8)
+        held = np.zeros(len(rows), dtype=bool)
+        seen_free = np.zeros(len(rows), dtype=bool)
         h, w = self.shape
         inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
         f = self._flags[rows[inside], cols[inside]]
@@ -598,7 +610,10 @@ class OccupancyGrid:
         lab[(f & _OBSERVED).astype(bool) & ~(f & _WAS_FREE).astype(bool)] = ReadingLabel.STATIC
         lab[(f & _TRANSIENT).astype(bool)] = ReadingLabel.DYNAMIC
         out[inside] = lab
-        return out
+        lo = self._logodds[rows[inside], cols[inside]]
+        held[inside] = lo > 0
+        seen_free[inside] = (lo < 0) | ((f & _WAS_FREE) != 0)
+        return out, held, seen_free
 
     def cell_labels(self) -> np.ndarray:
         """(H, W) uint8 :class:`CellLabel` of every cell."""
@@ -663,6 +678,7 @@ class OccupancyGrid:
         points_sensor,
         free_points_sensor,
         bounded_free_sensor=None,
+        hits=None,
     ) -> None:
         """Integrate one scan into the grid and into submap ``submap``'s record.
 
@@ -675,7 +691,11 @@ class OccupancyGrid:
         distance is already bounded by the neighbouring returns
         (:meth:`Scan.flanked_free_points`): free like the others, but never
         shortened, since their bound does not depend on trusting the beam.
-        Cost is proportional to the cells the beams cross.
+        ``hits`` (N,) bool, optional, says which returns are evidence of an
+        obstacle; the others are free along their beam like every return, but
+        their endpoint adds nothing (the readings of a mover, which the map
+        must not learn as structure). Cost is proportional to the cells the
+        beams cross.
         """
         if isinstance(submap, bool) or not isinstance(submap, (int, np.integer)):
             raise TypeError(f"insert: submap must be an int, got {submap!r}")
@@ -683,6 +703,10 @@ class OccupancyGrid:
             if not isinstance(pose, Pose):
                 raise TypeError(f"insert: {name} must be a Pose, got {type(pose).__name__}")
         pts = _points("points_sensor", points_sensor)
+        if hits is not None:
+            hits = np.asarray(hits, dtype=bool).reshape(-1)
+            if len(hits) != len(pts):
+                raise ValueError(f"insert: hits has {len(hits)} entries for {len(pts)} points")
         free = _points("free_points_sensor", free_points_sensor)
         reach = np.hypot(free[:, 0], free[:, 1])
         too_far = reach > self.cfg.max_range_clear_m
@@ -691,7 +715,7 @@ class OccupancyGrid:
             free[too_far] *= (self.cfg.max_range_clear_m / reach[too_far])[:, None]
         if bounded_free_sensor is not None:
             free = np.concatenate((free, _points("bounded_free_sensor", bounded_free_sensor)))
-        pts, free = self._within_extent(pts, free)
+        pts, free, hits = self._within_extent(pts, free, hits)
         if len(pts) + len(free) == 0:
             return  # no beam, no evidence (not even for the sensor's own cell)
         sensor = anchor.compose(sensor_in_anchor)
@@ -737,7 +761,7 @@ class OccupancyGrid:
         # world_to_cell) and only then shifted by the integer offset: floor(a - o)
         # can differ from floor(a) - o when a is within rounding of a cell edge.
         rows, cols = traverse(su, sv, ends[:, 0], ends[:, 1])
-        hit = np.floor(pts_w).astype(np.int64)
+        hit = np.floor(pts_w if hits is None else pts_w[hits]).astype(np.int64)
         occupied = self._distinct((hit[:, 1] - oy) * w + (hit[:, 0] - ox))
         crossed = self._distinct((rows - oy) * w + (cols - ox))
         # The hit wins over the crossing: drop crossed cells that are also hit.

@@ -24,9 +24,10 @@ from objectmap.geometry import covariance_in_frame
 from objectmap.slam import kernels
 from objectmap.slam.graph import PoseGraph
 from objectmap.slam.grid import OccupancyGrid
+from objectmap.slam.local_grid import LocalGrid
 from objectmap.slam.loop_closure import LoopCloser
 from objectmap.slam.matching import make_matcher, voxel_downsample
-from objectmap.types import LocalizedScan, Pose, PoseQuality, Scan
+from objectmap.types import LocalizedScan, Pose, PoseQuality, ReadingLabel, Scan
 
 
 
@@ -35,6 +36,8 @@ VELOCITY_BASELINE_S = 0.1
 #: A scan with fewer points is never searched wide: a few returns (a person's legs on a narrow
 #: laser) fit somewhere in a 2.5 m window, and a wrong fit there moves the robot by metres.
 _WIDE_SEARCH_MIN_POINTS = 20
+#: grid.local.mode auto judges the map blind only over at least this many recent scans.
+_BLIND_MIN_SCANS = 10
 #: Stamps closer than this say nothing about time (zero, repeated or clamped stamps).
 _MIN_STAMP_STEP_S = 1e-6
 
@@ -69,6 +72,8 @@ class SlamCounts:
     readings_static: int = 0
     readings_dynamic: int = 0
     readings_unlabelled: int = 0
+    scans_labelled_by_map: int = 0
+    scans_labelled_by_local_grid: int = 0  # grid.local: the map was blind (or local mode was forced)
 
 
 @dataclass
@@ -156,6 +161,10 @@ class Slam:
         self.graph = PoseGraph(self.cfg.graph, self.cfg.loop_closure)
         self.loops = LoopCloser(self.cfg.loop_closure, self._closure_matcher()) if self.cfg.loop_closure.enabled else None
         self.grid = OccupancyGrid(self.grid_cfg)
+        local = self.grid_cfg.local
+        self.local_grid = LocalGrid(self.grid_cfg) if local.mode != "map" else None
+        self._recent_quality: deque[tuple[float, bool]] = deque()  # (stamp, pose pinned) over blind_window_s
+        self._blind = local.mode == "local"
         self.times = StageTimes()
         self.counts = SlamCounts()
         self.trajectory = _Trajectory()
@@ -176,6 +185,8 @@ class Slam:
         self._recomposed_at = 0
         # loop_closure.on_next_scan: the last keyframe's key, points and scan, until its closure search has run
         self._pending_loops: tuple[int, np.ndarray, Scan] | None = None
+        # localize -> integrate: the scan localized last, its sensor-frame points and keyframe
+        self._pending_insert: tuple[LocalizedScan, np.ndarray, _Keyframe] | None = None
         kernels.warm_up()  # here, not in the first scan's step (about 0.5 s when loaded from numba's cache)
 
     def _closure_matcher(self):
@@ -188,6 +199,19 @@ class Slam:
 
     # ------------------------------------------------------------ one scan
     def step(self, scan: Scan) -> LocalizedScan:
+        """Localize the scan, label its readings, then map it (every reading an obstacle)."""
+        localized = self.localize(scan)
+        self.integrate(localized)
+        return localized
+
+    def localize(self, scan: Scan) -> LocalizedScan:
+        """Register the scan and label its readings against the grid as it
+        stands; :meth:`integrate` must follow before the next scan. In
+        between, the object stages decide which readings are movers, whose
+        endpoints the map must not learn."""
+        if self._pending_insert is not None:
+            raise RuntimeError(f"Slam.localize: scan {self._pending_insert[0].scan.index} was localized but never "
+                               "integrated (call Slam.integrate after each localize)")
         points = scan.points()
         near = points[np.einsum("ij,ij->i", points, points) <= self.cfg.matcher.max_point_range_m**2]
         thinned = voxel_downsample(near, self.cfg.matcher.voxel_m) if len(near) else near
@@ -288,7 +312,10 @@ class Slam:
                     search_xy_m=max(xy_m, m.wide_search_xy_m), search_theta_deg=max(theta_deg, m.wide_search_theta_deg),
                     max_search_points=m.wide_search_points,
                 )  # fmt: skip
-                if _better(trial, match):
+                # Only a match that pins every axis: a degenerate one, metres and tens of degrees from every
+                # prior, is as often part of the scan laid on part of the map (a narrow laser in a room turned
+                # by 37° at once), and a wrong heading bends the map for good.
+                if trial.success and _better(trial, match):
                     match = trial
         self.times.matching += time.perf_counter() - t0
         self._last_match = match
@@ -472,29 +499,28 @@ class Slam:
         if self.grid.recomposing:
             self.grid.advance(self.grid_cfg.recompose_cells_per_scan)
         t_adv = time.perf_counter()
-        labels = self.grid.label_readings(endpoints)
+        # Odometry fills in the axis a degenerate match cannot see (_register fuses them): only a match that
+        # failed, or was degenerate with nothing but the motion model behind it, leaves the map unpinned.
+        odometry = self.cfg.use_odometry and scan.odometry is not None
+        self._judge_blindness(scan.stamp, quality is PoseQuality.CONSTRAINED
+                              or (quality is PoseQuality.DEGENERATE and odometry))
+        if self._blind:
+            labels, occupied, seen_free = self.local_grid.read_readings(endpoints)
+            # A short memory cannot learn porous clutter: a leaf lands on cells seen free a moment ago. A lone
+            # return, on no surface with its neighbours, is no evidence of a body there.
+            labels[(labels == ReadingLabel.DYNAMIC) & ~scan.on_surface()] = ReadingLabel.UNLABELLED
+            self.counts.scans_labelled_by_local_grid += 1
+        else:
+            labels, occupied, seen_free = self.grid.read_readings(endpoints)
+            self.counts.scans_labelled_by_map += 1
         static, dynamic, unlabelled = np.bincount(labels, minlength=3)[:3]
         self.counts.readings_static += int(static)
         self.counts.readings_dynamic += int(dynamic)
         self.counts.readings_unlabelled += int(unlabelled)
         t1 = time.perf_counter()
-        if quality is PoseQuality.FAILED:
-            # A scan cast from a pose nobody matched would carve free space
-            # through walls and turn them transient for good.
-            self.counts.grid_updates_skipped += 1
-        else:
-            anchor_key = self._anchors[kf.submap]
-            anchor = self.graph.pose(anchor_key)
-            limit = self.grid_cfg.max_range_clear_m
-            free = scan.free_points(limit) if limit > 0 else np.empty((0, 2))
-            # No-return beams between two returns are free up to a bound their
-            # neighbours give (Scan.flanked_free_points), whatever max_range_clear_m.
-            bounded = scan.flanked_free_points(self.grid_cfg.free_margin_m) if self.grid_cfg.clear_flanked_no_returns else None
-            self.grid.insert(kf.submap, anchor, anchor.between(pose), points, free, bounded)
-        t2 = time.perf_counter()
         self.times.labelling += t1 - t_adv
-        self.times.grid += (t2 - t1) + (t_adv - t0)
-        return LocalizedScan(
+        self.times.grid += t_adv - t0
+        localized = LocalizedScan(
             scan=scan,
             pose=pose,
             key=kf.key,
@@ -506,7 +532,81 @@ class Slam:
             match_score=score,
             loop_closed=loop_closed,
             pose_quality=quality,
+            occupied=occupied,
+            seen_free=seen_free,
         )
+        self._pending_insert = (localized, points, kf)
+        return localized
+
+    def _judge_blindness(self, stamp: float, pinned: bool) -> None:
+        """grid.local.mode auto: the map is blind while most recent scans were not pinned (a smeared map labels
+        everything transient), and sees again once fewer than half that share are."""
+        local = self.grid_cfg.local
+        if local.mode != "auto":
+            return
+        recent = self._recent_quality
+        recent.append((stamp, pinned))
+        while len(recent) > 1 and (stamp - recent[0][0] > local.blind_window_s or stamp < recent[0][0]):
+            recent.popleft()
+        # Judged once the window holds enough scans to say (a log's first scans, frozen stamps).
+        if len(recent) < _BLIND_MIN_SCANS:
+            return
+        bad = 1.0 - sum(ok for _, ok in recent) / len(recent)
+        if self._blind:
+            self._blind = bad >= 0.5 * local.blind_fraction
+        else:
+            self._blind = bad > local.blind_fraction
+
+    @property
+    def labels_from_local_grid(self) -> bool:
+        """Whether the last scan's readings were labelled by the local grid (the map was blind)."""
+        return self._blind
+
+    def integrate(self, localized: LocalizedScan, keep_out: np.ndarray | None = None) -> None:
+        """Map the scan :meth:`localize` returned last. ``keep_out`` (one bool
+        per reading) marks readings whose endpoints are no evidence of
+        structure (a mover's): their beams still clear the space before them."""
+        pending = self._pending_insert
+        if pending is None or pending[0] is not localized:
+            raise RuntimeError("Slam.integrate: expected the scan returned by the last Slam.localize")
+        self._pending_insert = None
+        _, points, kf = pending
+        if keep_out is not None:
+            keep_out = np.asarray(keep_out, dtype=bool).reshape(-1)
+            if len(keep_out) != len(points):
+                raise ValueError(f"Slam.integrate: keep_out has {len(keep_out)} entries for {len(points)} readings "
+                                 f"of scan {localized.scan.index}")
+        t0 = time.perf_counter()
+        scan = localized.scan
+        limit = self.grid_cfg.max_range_clear_m
+        free = scan.free_points(limit) if limit > 0 else np.empty((0, 2))
+        # No-return beams between two returns are free up to a bound their
+        # neighbours give (Scan.flanked_free_points), whatever max_range_clear_m.
+        bounded = scan.flanked_free_points(self.grid_cfg.free_margin_m) if self.grid_cfg.clear_flanked_no_returns else None
+        hits = None if keep_out is None or not keep_out.any() else ~keep_out
+        if self.local_grid is not None and self._local_grid_wanted():
+            # A failed match's pose goes in too: the local grid forgets a smear in seconds.
+            self.local_grid.insert(scan.stamp, localized.pose, points,
+                                   free if bounded is None else np.concatenate((free, bounded)), hits)
+        if localized.pose_quality is PoseQuality.FAILED:
+            # A scan cast from a pose nobody matched would carve free space
+            # through walls and turn them transient for good.
+            self.counts.grid_updates_skipped += 1
+        else:
+            anchor = self.graph.pose(self._anchors[kf.submap])
+            self.grid.insert(kf.submap, anchor, anchor.between(localized.pose), points, free, bounded, hits)
+        self.times.grid += time.perf_counter() - t0
+
+    def _local_grid_wanted(self) -> bool:
+        """Keep the local grid up to date while it labels, or could soon: from half the blind share on, so it
+        holds a few seconds of evidence when the map goes blind; never while matches pin every scan."""
+        if self._blind or self.grid_cfg.local.mode == "local":
+            return True
+        recent = self._recent_quality
+        if len(recent) < _BLIND_MIN_SCANS:
+            return False
+        bad = 1.0 - sum(ok for _, ok in recent) / len(recent)
+        return bad >= 0.5 * self.grid_cfg.local.blind_fraction
 
     # -------------------------------------------------- the objects' view
     def keyframe_pose(self, key: int) -> Pose:
