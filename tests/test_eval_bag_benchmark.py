@@ -51,7 +51,7 @@ TRACKS = {
 }
 
 
-def _make_bag(path: Path) -> None:
+def _make_bag(path: Path, annotations=ANNOTATIONS, scans_received=SCAN_RECEIVED) -> None:
     store = get_typestore(Stores.ROS1_NOETIC)
     store.register(get_types_from_msg(PERSON_DEF, "leg_tracker/msg/Person"))
     Scan = store.types["sensor_msgs/msg/LaserScan"]
@@ -62,14 +62,14 @@ def _make_bag(path: Path) -> None:
     Point = store.types["geometry_msgs/msg/Point"]
     Quat = store.types["geometry_msgs/msg/Quaternion"]
     events = []
-    for k, t in enumerate(SCAN_RECEIVED):
+    for k, t in enumerate(scans_received):
         stamp = t - HEADER_LAG
         msg = Scan(Header(k, Time(int(stamp), int(round((stamp % 1) * NS))), "laser"),
                    angle_min=-math.pi / 2, angle_max=math.pi / 2, angle_increment=math.pi / 8, time_increment=0.0,
                    scan_time=0.1, range_min=0.05, range_max=5.6,
                    ranges=np.full(9, 3.0, dtype=np.float32), intensities=np.zeros(0, dtype=np.float32))
         events.append((t, "/scan", msg))
-    for t, pid, x, y in ANNOTATIONS:
+    for t, pid, x, y in annotations:
         events.append((t, "/ground_truth_people_tracks", Person(Pose(Point(x, y, 0.0), Quat(0.0, 0.0, 0.0, 1.0)), pid)))
     events.sort(key=lambda e: e[0])
     with Writer(path) as w:
@@ -225,3 +225,109 @@ def test_tracks_reader_checks_missed(tmp_path):
         path.write_text(line(0) + "\n" + line(bad) + "\n")
         with pytest.raises(RunFileError, match=r"bad\.jsonl:2: .*missed must be a count"):
             read_tracks(path)
+
+
+# ------------------------------------------------- walkers, standers, the annotated span
+# A second hand-made bag: 8 scans; scans 1-6 annotate a walker (id 1) and a stander (id 2), scans 0 and
+# 7 nothing. The robot drives 0.2 m forward per scan and the walker keeps pace with it, so in the laser
+# frame the walker stays put at (2, -1) while the stander, still at (3, 1) in the map, drifts 1 m back:
+# only the map frame (through the run's poses) tells who walks.
+WALK_RECEIVED = 20.0 + 0.1 * np.arange(8)
+WALK_ANNOTATED = range(1, 7)
+WALK_ANNOTATIONS = [a for k in WALK_ANNOTATED for a in (
+    (WALK_RECEIVED[k] + 0.05, 1, 2.0, -1.0),  # between scan k and k+1: scan k's
+    (WALK_RECEIVED[k] + 0.05, 2, 3.0 - 0.2 * k, 1.0),
+)]
+WALK_POSES = np.column_stack((0.2 * np.arange(8), np.zeros(8), np.zeros(8)))
+
+
+def _walk_tracks(k: int) -> list[tuple[int, float, float]]:
+    """Laser-frame movers of scan k: 10 a tenth of a metre off the walker, 11 on the stander, and 12 a
+    false positive far from both on the two scans outside the annotated span."""
+    if k in WALK_ANNOTATED:
+        return [(10, 2.1, -1.0), (11, 3.0 - 0.2 * k, 1.0)]
+    return [(12, 1.0, -3.0)]
+
+
+def _make_walk_run(folder: Path, poses: np.ndarray) -> Path:
+    """The movers of _walk_tracks in the map frame of ``poses`` (one per scan), as a run writes them."""
+    from objectmap.types import Pose as SE2
+
+    folder.mkdir()
+    stamps = WALK_RECEIVED - HEADER_LAG
+    write_tum(folder / "trajectory.tum", stamps, poses)
+    lines = []
+    for k, s in enumerate(stamps):
+        pose = SE2.from_array(poses[k])
+        tracks = []
+        for i, x, y in _walk_tracks(k):
+            mx, my = pose.transform(np.array([[x, y]]))[0]
+            tracks.append({"id": i, "x": float(mx), "y": float(my), "radius": 0.2, "moving": True,
+                           "state": "moving", "category": None, "kind": "mover", "missed": 0})
+        lines.append(json.dumps({"stamp": float(s), "pose": [float(v) for v in poses[k]], "tracks": tracks}))
+    (folder / "tracks.jsonl").write_text("\n".join(lines) + "\n")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def walk_bag(tmp_path_factory):
+    root = tmp_path_factory.mktemp("walk")
+    _make_bag(root / "walk.bag", WALK_ANNOTATIONS, WALK_RECEIVED)
+    return root / "walk.bag", _make_walk_run(root / "run", WALK_POSES)
+
+
+def test_every_annotated_person_and_every_scan_by_default(walk_bag):
+    bag, run = walk_bag
+    r = evaluate_bag_mot(run, bag)
+    assert (r.frames, r.annotations, r.matches, r.misses) == (8, 12, 12, 0)
+    assert (r.false_positives, r.dont_care) == (2, 0)  # track 12 on scans 0 and 7
+    assert r.motp_m == pytest.approx((6 * 0.1 + 6 * 0.0) / 12)
+    assert "walkers" not in r.extra and "span first scan" not in r.extra
+
+
+def test_walkers_only_the_stander_is_dont_care(walk_bag):
+    bag, run = walk_bag
+    r = evaluate_bag_mot(run, bag, annotations="walkers")
+    assert r.extra["walkers"] == 1 and r.extra["people who stand (don't-care)"] == 1
+    # The walker's 6 annotations are scored (track 10, 0.1 m off); the stander's are not, and track 11
+    # on it is neither a match nor a false positive.
+    assert (r.annotations, r.matches, r.misses) == (6, 6, 0)
+    assert (r.false_positives, r.dont_care) == (2, 6)
+    assert r.motp_m == pytest.approx(0.1)
+    assert r.first_sight.people == 1 and r.first_sight.delays_frames == (0,)
+
+
+def test_who_walks_is_judged_in_the_map_frame(walk_bag, tmp_path):
+    # The same laser-frame tracks from a run whose poses say the robot stood still: now the walker's
+    # annotations stay put and the stander's spread 1 m, so the roles swap. Track 11 matches the
+    # scored person exactly, and track 10 sits on the don't-care one.
+    bag, _ = walk_bag
+    still = _make_walk_run(tmp_path / "still", np.zeros((8, 3)))
+    r = evaluate_bag_mot(still, bag, annotations="walkers")
+    assert r.extra["walkers"] == 1
+    assert (r.annotations, r.matches, r.false_positives, r.dont_care) == (6, 6, 2, 6)
+    assert r.motp_m == pytest.approx(0.0, abs=1e-9)
+
+
+def test_span_drops_the_scans_before_the_first_and_after_the_last_annotation(walk_bag):
+    bag, run = walk_bag
+    span = evaluate_bag_mot(run, bag, frames="span")
+    assert (span.frames, span.annotations, span.matches) == (6, 12, 12)
+    assert span.false_positives == 0  # track 12 lies outside the span
+    assert (span.extra["span first scan"], span.extra["span last scan"]) == (1, 6)
+    both = evaluate_bag_mot(run, bag, annotations="walkers", frames="span")
+    assert (both.frames, both.annotations, both.matches, both.false_positives, both.dont_care) == (6, 6, 6, 0, 6)
+    assert both.mota == 1.0
+
+
+def test_walkers_and_span_options_are_checked(walk_bag):
+    from objectmap.eval.bag import BagEvalError
+
+    bag, run = walk_bag
+    with pytest.raises(ValueError, match="annotations must be one of"):
+        evaluate_bag_mot(run, bag, annotations="standing")
+    with pytest.raises(ValueError, match="frames must be one of"):
+        evaluate_bag_mot(run, bag, frames="annotated")
+    # Both people lie at bearings -27..30 degrees: none inside 100..170, so there is no span.
+    with pytest.raises(BagEvalError, match="no annotation inside the sector"):
+        evaluate_bag_mot(run, bag, frames="span", sector_deg=(100, 170))

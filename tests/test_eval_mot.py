@@ -256,3 +256,104 @@ def test_bag_mot_errors(tmp_path, capsys):
     (run / "tracks.jsonl").write_text('{"stamp": 1, "pose": [0, 0], "tracks": []}\n')
     assert main(["eval", "mot", str(run), "--bag", str(BAG)]) == 2
     assert "tracks.jsonl:1" in capsys.readouterr().err
+
+
+# -------------------------------------------------------------- don't-care
+@pytest.mark.parametrize("rules", ["benchmark", "objectmap"])
+def test_a_hypothesis_on_a_dont_care_person_is_neither_a_match_nor_a_false_positive(rules):
+    # Person 1 is scored; someone stands at (3, 0) unscored (dc_xy). Hypothesis 6 sits on the stander
+    # (0.2 m), 7 just outside the gate of it (0.76 m), 8 far from everyone.
+    f = MOTFrame([1], [(0.0, 0.0)], [5, 6, 7, 8], [(0.1, 0.0), (3.0, 0.2), (3.76, 0.0), (8.0, 8.0)],
+                 stamp=1.0, dc_xy=[(3.0, 0.0)])
+    r = clear_mot([f], rules=rules)
+    assert (r.matches, r.misses, r.false_positives, r.dont_care) == (1, 0, 2, 1)
+    assert r.hypotheses == 4 and r.mota == pytest.approx(1 - 2 / 1)
+    # Without the don't-care position the stander's hypothesis is one more false positive.
+    plain = clear_mot([MOTFrame(f.gt_ids, f.gt_xy, f.hyp_ids, f.hyp_xy, 1.0)], rules=rules)
+    assert (plain.false_positives, plain.dont_care) == (3, 0)
+    assert r.to_dict()["hypotheses_on_dont_care"] == 1
+    assert "| hypotheses on don't-care people | 1 |" in r.to_markdown()
+
+
+@pytest.mark.parametrize("rules", ["benchmark", "objectmap"])
+def test_a_dont_care_person_never_takes_a_hypothesis_a_scored_person_can_match(rules):
+    # One hypothesis between a scored person (0.2 m) and a stander (0.1 m): it is the scored
+    # person's match, and counts only once. Two hypotheses on one stander are both don't-care.
+    frames = [MOTFrame([1], [(0.0, 0.0)], [5], [(0.2, 0.0)], 0.0, dc_xy=[(0.3, 0.0)]),
+              MOTFrame([1], [(0.0, 0.0)], [5, 6, 7], [(0.2, 0.0), (4.0, 0.1), (4.1, -0.1)], 0.1, dc_xy=[(4.0, 0.0)])]
+    r = clear_mot(frames, rules=rules)
+    assert (r.matches, r.false_positives, r.dont_care) == (2, 0, 2)
+    assert r.distances_m.tolist() == pytest.approx([0.2, 0.2])
+
+
+def test_a_frame_with_only_dont_care_people_counts_under_the_benchmark_rules_only():
+    # The benchmark scores every frame: there a hypothesis on a stander is don't-care, one elsewhere a
+    # false positive. The earlier rules skip a frame without scored annotation altogether.
+    frames = [MOTFrame([], [], [5, 6], [(1.0, 1.1), (5.0, 5.0)], 0.0, dc_xy=[(1.0, 1.0)])]
+    bench = clear_mot(frames, rules="benchmark")
+    assert (bench.frames, bench.false_positives, bench.dont_care, bench.hypotheses) == (1, 1, 1, 2)
+    ours = clear_mot(frames, rules="objectmap")
+    assert (ours.frames, ours.skipped_frames, ours.false_positives, ours.dont_care) == (0, 1, 0, 0)
+
+
+def test_dont_care_positions_must_be_finite():
+    with pytest.raises(ValueError, match="don't-care position is not finite"):
+        MOTFrame([1], [(0.0, 0.0)], [], [], 2.0, dc_xy=[(np.nan, 0.0)])
+    assert MOTFrame([1], [(0.0, 0.0)], [], []).dc_xy.shape == (0, 2)  # none by default
+
+
+# -------------------------------------------------------------- first sight
+def _sight_frames() -> list[MOTFrame]:
+    """Person 1 annotated from frame 0, first matched at frame 2; person 2 from frame 1, matched at once;
+    person 3 annotated in frames 1-3, never matched. Frames 0.1 s apart."""
+    far = (50.0, 50.0)
+    rows = [
+        ([1], [(0, 0)], [], []),
+        ([1, 2, 3], [(0, 0), (2, 0), (-3, 0)], [20], [(2.1, 0)]),
+        ([1, 2, 3], [(0, 0), (2, 0), (-3, 0)], [10, 20, 30], [(0.1, 0), (2.1, 0), far]),
+        ([1, 3], [(0, 0), (-3, 0)], [10], [(0.1, 0)]),
+    ]
+    return [MOTFrame(*row, stamp=100.0 + 0.1 * k) for k, row in enumerate(rows)]
+
+
+@pytest.mark.parametrize("rules", ["benchmark", "objectmap"])
+def test_first_sight_delay_per_person_in_frames_and_seconds(rules):
+    fs = clear_mot(_sight_frames(), rules=rules).first_sight
+    assert (fs.people, fs.never) == (3, 1)
+    assert sorted(fs.delays_frames) == [0, 2]
+    assert sorted(fs.delays_s) == pytest.approx([0.0, 0.2])
+    # Nearest rank over 3 people, the never-found one last: [0, 2, never].
+    assert fs.quantile(0.5) == 2.0 and fs.quantile(0.5, seconds=True) == pytest.approx(0.2)
+    assert fs.quantile(0.3) == 0.0
+    assert fs.quantile(0.9) is None  # falls on the person never found
+
+
+def test_first_sight_quantiles_rank_never_found_people_last():
+    from objectmap.eval.mot import FirstSight
+
+    half = FirstSight(people=4, never=2, delays_frames=(3, 1), delays_s=(0.3, 0.1))
+    assert half.quantile(0.5) == 3.0  # nearest rank 2 of [1, 3, never, never]
+    assert half.quantile(0.75) is None
+    most = FirstSight(people=3, never=2, delays_frames=(1,), delays_s=(0.1,))
+    assert most.quantile(0.5) is None and most.quantile(0.1) == 1.0
+    assert FirstSight(0, 0, (), ()).quantile(0.5) is None
+    assert FirstSight(0, 0, (), ()).to_dict() == {"people": 0, "never_found": 0, "median_frames": None,
+                                                   "p90_frames": None, "median_s": None, "p90_s": None}
+
+
+def test_first_sight_without_stamps_is_strict_json():
+    # Tuples carry no stamp (NaN): the delay in seconds is unknown, never NaN or inf in the JSON.
+    a = _walk(4, (0, 0), (0.2, 0))
+    h = a.copy()
+    h[:2] = np.nan  # found at its third frame
+    r = clear_mot(_frames({1: a, 2: a + (0, 5)}, {7: h}))
+    fs = r.first_sight
+    assert (fs.people, fs.never, fs.delays_frames) == (2, 1, (2,))
+    assert fs.quantile(0.5) == 2.0 and fs.quantile(0.5, seconds=True) is None
+    d = r.to_dict()
+    assert d["first_sight"] == {"people": 2, "never_found": 1, "median_frames": 2.0, "p90_frames": None,
+                                "median_s": None, "p90_s": None}
+    assert json.loads(json.dumps(d, allow_nan=False)) == json.loads(json.dumps(d))
+    empty = clear_mot([])
+    assert json.dumps(empty.to_dict(), allow_nan=False)  # MOTA and MOTP undefined: null, not NaN
+    assert "first sight → first match, median / p90 | 2 frames / never" in r.to_markdown()

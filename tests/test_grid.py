@@ -728,3 +728,72 @@ def test_a_wall_seen_down_a_corridor_stays_permanent_with_the_grazing_margin(gra
         cells = g.cell_labels()[rows, cols]
         assert not np.any((cells == CellLabel.RIM) | (cells == CellLabel.TRANSIENT))
         assert static > 0.85
+
+
+# ------------------------------------------------ hits: returns that are no obstacle
+def test_a_return_marked_no_hit_adds_no_occupied_evidence_but_still_clears_its_beam():
+    # Two beams from the centre of a cell: along +x to 0.55 m (a mover's reading, hits False) and along
+    # +y to 0.55 m (a wall's). The plain 0.1 m margin: each beam frees the cells up to 0.45 m.
+    g = make(free_margin_m=0.1, grazing_margin_max_m=0.0)
+    sensor = Pose(0.05, 0.05, 0.0)
+    g.insert(0, Pose(), sensor, np.array([[0.5, 0.0], [0.0, 0.5]]), NONE, hits=[False, True])
+    (r,), (c,) = g.world_to_cell(np.array([[0.05, 0.05]]))
+    p = g.probability()
+    assert np.allclose(p[r, c + 1 : c + 5], sigmoid(-0.4))  # the mover's beam cleared the floor before it
+    assert np.isnan(p[r, c + 5])  # and its endpoint learned nothing
+    assert np.allclose(p[r + 1 : r + 5, c], sigmoid(-0.4))
+    assert p[r + 5, c] == pytest.approx(sigmoid(0.85))  # the wall's endpoint is occupied as always
+    # Without the mask both endpoints are occupied.
+    every = make(free_margin_m=0.1, grazing_margin_max_m=0.0)
+    every.insert(0, Pose(), sensor, np.array([[0.5, 0.0], [0.0, 0.5]]), NONE)
+    assert every.probability()[r, c + 5] == pytest.approx(sigmoid(0.85))
+    # All hits False: a scan that is all mover is free space and nothing else.
+    movers = make(free_margin_m=0.1, grazing_margin_max_m=0.0)
+    movers.insert(0, Pose(), sensor, np.array([[0.5, 0.0], [0.0, 0.5]]), NONE, hits=np.zeros(2, bool))
+    assert np.nanmax(movers.probability()) < 0.5 and movers.stats().cells_observed == 9
+
+
+def test_hits_stay_with_their_returns_when_far_returns_are_dropped():
+    # max_extent_m drops the middle return (3 m away): the mask must be dropped with it, or the wall's
+    # True would land on the mover's reading.
+    g = make(max_extent_m=1.0)
+    g.insert(0, Pose(), Pose(0.05, 0.05, 0.0), np.array([[0.5, 0.0], [3.0, 0.3], [0.0, 0.5]]), NONE,
+             hits=[False, True, True])
+    (r,), (c,) = g.world_to_cell(np.array([[0.05, 0.05]]))
+    p = g.probability()
+    assert p[r + 5, c] == pytest.approx(sigmoid(0.85))
+    assert not p[r, c + 5] > 0.5  # crossed by its own beam (no margin here), never hit
+
+
+def test_a_hits_mask_of_the_wrong_length_is_refused():
+    g = make()
+    with pytest.raises(ValueError, match="hits has 1 entries for 2 points"):
+        g.insert(0, Pose(), Pose(), np.array([[0.5, 0.0], [0.0, 0.5]]), NONE, hits=[True])
+    assert g.stats().cells_observed == 0
+
+
+def test_read_readings_says_what_each_cell_holds_and_whether_it_was_seen_free():
+    g = make(neighbour_rule=False)
+    sensor = Pose(0.05, 0.05, 0.0)
+    for _ in range(5):
+        g.insert(0, Pose(), sensor, np.array([[1.0, 0.0], [0.0, 1.0]]), NONE)  # two walls, l = 4
+    for _ in range(15):  # beams through the first wall's cell until it fell below p = 0.2 ...
+        g.insert(0, Pose(), sensor, np.array([[2.0, 0.0]]), NONE)
+    for _ in range(20):  # ... then something stands there for long: held again, but it was free once
+        g.insert(0, Pose(), sensor, np.array([[1.0, 0.0]]), NONE)
+    g.insert(0, Pose(), sensor, np.array([[0.0, -1.0]]), NONE)  # one beam over floor never seen before
+    points = np.array([
+        [1.05, 0.05],  # was free, held again: dynamic
+        [0.05, 1.05],  # a wall never crossed: static, held
+        [0.05, -0.45],  # crossed once: still permanent (static), but leaning free
+        [1.55, 0.05],  # crossed 15 times: transient floor
+        [0.55, 0.55],  # inside the grid, never observed
+        [40.0, 40.0],  # outside the grid
+    ])
+    labels, held, seen_free = g.read_readings(points)
+    assert labels.tolist() == [ReadingLabel.DYNAMIC, ReadingLabel.STATIC, ReadingLabel.STATIC,
+                               ReadingLabel.DYNAMIC, ReadingLabel.UNLABELLED, ReadingLabel.UNLABELLED]
+    assert held.tolist() == [True, True, False, False, False, False]
+    assert seen_free.tolist() == [True, False, True, True, False, False]
+    assert labels.tolist() == g.label_readings(points).tolist()
+    assert held.dtype == seen_free.dtype == bool
