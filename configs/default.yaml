@@ -91,11 +91,25 @@ grid:
   submap_keyframes: 20         # the grid is re-composed from per-submap records after loop closures
   recompose_every_keyframes: 10  # ... at most once per this many keyframes, and at the end
   recompose_cells_per_scan: 1000000  # ... into a shadow grid, this many cells per scan, then swapped in (0: at once)
+  local:                       # a robot-centred grid with a short memory, for where the map is blind
+    mode: auto                 # auto | map (the paper's labels) | local
+    size_m: 20.0               # side of its window, centred on the robot
+    resolution_m: 0.05
+    shift_m: 0.5               # the window moves once the robot is this far from its centre
+    memory_s: 2.0              # evidence decays by e in this time
+    blind_window_s: 5.0        # auto: the local grid labels while more than blind_fraction of these scans
+    blind_fraction: 0.5        # ... were not pinned (failed, or degenerate without odometry)
 
 objects:
   enabled: true
   individuation:
     delta_I_m: 0.5           # δ_I (§Individuation)
+    claims: true             # a confirmed mover claims its readings in its gate, whatever the grid calls them
+    claim_margin_m: 0.3      # ... the gate: its extent plus this, once more per missed scan
+    first_sight: true        # an isolated blob on floor the grid does not hold occupied is a snapshot too
+    first_sight_max_radius_m: 0.35
+    first_sight_flank_jump_m: 0.3  # ... it must stand this far in front of what lies behind it
+    min_points: 3            # the fewest readings of a claimed or first-sight snapshot
   tracking:
     tracker: unique_clear_successor  # unique_clear_successor (the paper's) | kalman_gated
     delta_T_m: 1.0           # δ_T (§Tracking)

@@ -348,19 +348,22 @@ class IndividuationConfig(_Section):
     )
     first_sight: bool = Field(
         True, description="A cluster of readings on cells the grid does not hold occupied (never seen, or seen free "
-        "without turning transient yet), with none of its readings dynamic, is a snapshot too when it stands in "
-        "front of what lies behind it (both flanking beams reach first_sight_flank_jump_m farther, or return "
-        "nothing) and is no wider than first_sight_max_radius_m: a person walking onto floor that lay in their "
-        "own shadow, or that the robot has only just seen. Readings next to a dynamic cluster that the grid does "
-        "not hold occupied join that cluster.",
+        "without turning transient yet), none of them dynamic, is a snapshot too when no other reading lies within "
+        "δ_I of it, it stands in front of what lies behind it (the beams on either side reach "
+        "first_sight_flank_jump_m farther, or return nothing), it lies on a surface (neighbouring beams at nearly "
+        "one range) and is no wider than first_sight_max_radius_m: a person walking onto floor that lay in their "
+        "own shadow, or that the robot has only just seen. Its tracker may become a mover only once it shows "
+        "motion against free space (it stands on floor seen free, or the scan sees through where it stood a "
+        "moving window ago), and until then is not part of the world description. Such readings next to a "
+        "dynamic cluster join it.",
     )
     first_sight_max_radius_m: float = Field(
         0.35, gt=0.0, le=10.0, description="With first_sight: the largest radius of a first-sight snapshot."
     )
     min_points: int = Field(
-        3, ge=1, le=10_000, description="A claimed or first-sight snapshot must hold a surface of at least this many "
-        "readings on neighbouring beams at nearly one range, as a leg does: a mover seen by fewer misses the scan (a "
-        "person the laser barely grazes, leaves scattered through a hedge), and fewer readings are no first sight."
+        3, ge=1, le=10_000, description="The fewest readings of a claimed or a first-sight snapshot (which must also "
+        "lie partly on one surface: two neighbouring beams at nearly one range, as a leg gives and leaves scattered "
+        "through a hedge do not): a mover seen by fewer misses the scan."
     )
     first_sight_flank_jump_m: float = Field(
         0.3, ge=0.0, le=100.0, description="With first_sight: how much farther than the cluster the beams on either "

@@ -46,21 +46,17 @@ def test_a_cell_hit_once_reads_static_and_its_evidence_decays_with_the_memory():
     lab, held, seen_free = g.read_readings(np.array([[1.05, 0.05]]))
     assert (lab.tolist(), held.tolist(), seen_free.tolist()) == ([S], [True], [False])
     # One beam through it a memory later: the hit (0.85) has decayed by e to 0.31, less than the beam's
-    # free evidence (0.4), so the cell no longer holds occupied. Without the decay it would (0.45).
+    # free evidence (0.4), so the cell no longer holds occupied (-0.09: neither held nor seen free, both
+    # needing a hit or a crossing within about a memory). Without the decay it would (0.45).
     g.insert(1.0, SENSOR, np.array([[2.0, 0.0]]), NONE)
     lab, held, seen_free = g.read_readings(np.array([[1.05, 0.05]]))
-    assert held.tolist() == [False] and seen_free.tolist() == [True] and lab.tolist() != [S]
+    assert held.tolist() == [False] and seen_free.tolist() == [False] and lab.tolist() == [U]
     forever = make(memory_s=1000.0)
     forever.insert(0.0, SENSOR, np.array([[1.0, 0.0]]), NONE)
     forever.insert(1.0, SENSOR, np.array([[2.0, 0.0]]), NONE)
     assert labels(forever, [1.05, 0.05]) == [S]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "suspected bug: LocalGrid decays log-odds multiplicatively and reads static at log-odds > 0 with no "
-    "threshold, so a cell hit once still reads static after 5 memory_s (0.85 e^-5 = 0.006 > 0; it stays "
-    "static until float32 underflow, ~100 memory_s) although the module doc says a cell not seen lately "
-    "is unlabelled and a smear fades"))
 def test_a_cell_hit_once_and_not_seen_since_is_unlabelled_a_few_memories_later():
     g = make(memory_s=1.0)
     g.insert(0.0, SENSOR, np.array([[1.0, 0.0]]), NONE)

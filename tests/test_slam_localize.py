@@ -82,9 +82,6 @@ def test_a_keep_out_of_the_wrong_length_is_refused(room_scans):
         slam.integrate(localized, np.zeros(3, dtype=bool))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "suspected bug: Slam.integrate clears the pending scan before it checks keep_out, so after the "
-    "ValueError the scan can be neither integrated (RuntimeError) nor mapped: it is silently lost"))
 def test_a_refused_keep_out_leaves_the_scan_to_integrate(room_scans):
     slam = _slam()
     localized = slam.localize(room_scans[0])

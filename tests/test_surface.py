@@ -107,10 +107,6 @@ def test_a_no_return_beam_or_a_point_outside_the_field_of_view_says_nothing():
     assert seen_through(s, np.empty((0, 2)), 0.3).tolist() == []
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "suspected bug: seen_through maps a bearing to a beam by (atan2 - angles[0]) / step without wrapping, so "
-    "on a full-circle scan (angles -pi .. pi - step) a point within half a beam of straight behind (bearing "
-    "near +pi, beam index rounding to n) is taken for outside the field of view, though beam 0 at -pi sees it"))
 def test_on_a_full_circle_scan_a_point_straight_behind_is_seen_through():
     s = localized(scan_of(np.full(360, 5.0), fov_deg=360.0))
     behind = np.array([[-2.0, 0.0], [-2.0, 0.001], [-2.0, -0.001]])  # bearings 180, 179.97, -179.97 degrees

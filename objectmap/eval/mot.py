@@ -124,8 +124,9 @@ class FirstSight:
 
     ``delays_frames``/``delays_s`` hold one entry per person matched at least
     once (frames from the first annotated frame to the first match); ``never``
-    counts the people never matched. The quantiles rank the never-found
-    people last, so a median is "never" (None) when half were never found.
+    counts the people never matched. The quantiles (nearest rank) rank the
+    never-found people last, so a median is "never" (None) when more than
+    half were never found.
     """
 
     people: int

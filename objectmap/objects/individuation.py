@@ -336,6 +336,8 @@ def seen_through(scan: LocalizedScan, points, margin_m: float) -> np.ndarray:
     if step == 0:
         return out
     beam = np.rint((np.arctan2(pts[:, 1], pts[:, 0]) - raw.angles[0]) / step).astype(np.int64)
+    if n * abs(step) >= 2 * np.pi - 1e-9:
+        beam %= n  # a full circle: straight behind is beam 0 as well as beam n
     inside = (beam >= 0) & (beam < n)
     b = beam[inside]
     out[inside] = raw.valid[b] & (raw.ranges[b] > np.hypot(pts[inside, 0], pts[inside, 1]) + margin_m)

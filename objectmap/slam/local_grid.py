@@ -19,11 +19,16 @@ occupied*, whatever the drift a minute ago, and what was smeared fades.
 
 A reading is then
 
-* **static** when its cell holds occupied (log-odds above 0);
+* **static** when its cell holds occupied: evidence of a hit within about
+  one memory (log-odds above ``log_odds_occupied / e``);
 * **dynamic** when its cell and its 8 neighbours are below the unoccupied
   threshold now: seen free recently, and by more than a stray beam
   (footnote 1's rim, read over the memory instead of for ever);
 * **unlabelled** otherwise: not seen lately, or seen both ways.
+
+A cell *holds occupied* and was *seen free* (what individuation asks of a
+reading's cell) by the same rule: a hit, or a free crossing, within about
+one memory.
 
 Cost: per scan, the cells its beams cross (as for the map) plus one pass
 over the window to decay it (a 20 m window at 5 cm is 160 000 cells).
@@ -43,6 +48,7 @@ __all__ = ["LocalGrid"]
 
 #: The time a scan is taken to last where the stamps do not say (zero, repeated or backwards): a typical laser's.
 _UNSTAMPED_PERIOD_S = 0.1
+_FORGET_MEMORIES = 10.0
 
 
 class LocalGrid:
@@ -59,6 +65,9 @@ class LocalGrid:
         self._l_occ = float(cfg.log_odds_occupied)
         self._l_min, self._l_max = float(cfg.log_odds_min), float(cfg.log_odds_max)
         self._l_unoccupied = _logit(cfg.unoccupied_probability)
+        # One hit, or one free crossing, a memory ago: below these the evidence has faded to unknown.
+        self._l_held = self._l_occ / math.e
+        self._l_seen_free = self._l_free / math.e
         self._shift_cells = max(1, round(local.shift_m / self.resolution))
         self._last_stamp: float | None = None
 
@@ -101,11 +110,11 @@ class LocalGrid:
             for dx in (-1, 0, 1):
                 free_around &= self._l[r + dy, c + dx] < self._l_unoccupied
         lab = np.full(len(r), ReadingLabel.UNLABELLED, dtype=np.int8)
-        lab[lo > 0] = ReadingLabel.STATIC
+        lab[lo > self._l_held] = ReadingLabel.STATIC
         lab[free_around] = ReadingLabel.DYNAMIC
         labels[inside] = lab
-        held[inside] = lo > 0
-        seen_free[inside] = lo < 0
+        held[inside] = lo > self._l_held
+        seen_free[inside] = lo < self._l_seen_free
         return labels, held, seen_free
 
     # ------------------------------------------------------------- evidence
@@ -149,7 +158,8 @@ class LocalGrid:
         local = self.cfg.local
         dt = _UNSTAMPED_PERIOD_S
         if self._last_stamp is not None and stamp - self._last_stamp > 1e-6:
-            dt = min(stamp - self._last_stamp, local.memory_s)
+            # Ten memories forget everything (e^-10 of a clamped cell is far below every threshold).
+            dt = min(stamp - self._last_stamp, _FORGET_MEMORIES * local.memory_s)
         self._last_stamp = stamp if self._last_stamp is None else max(stamp, self._last_stamp)
         self._l *= np.float32(math.exp(-dt / local.memory_s))
 

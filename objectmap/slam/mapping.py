@@ -569,13 +569,13 @@ class Slam:
         pending = self._pending_insert
         if pending is None or pending[0] is not localized:
             raise RuntimeError("Slam.integrate: expected the scan returned by the last Slam.localize")
-        self._pending_insert = None
         _, points, kf = pending
         if keep_out is not None:
             keep_out = np.asarray(keep_out, dtype=bool).reshape(-1)
             if len(keep_out) != len(points):
                 raise ValueError(f"Slam.integrate: keep_out has {len(keep_out)} entries for {len(points)} readings "
                                  f"of scan {localized.scan.index}")
+        self._pending_insert = None
         t0 = time.perf_counter()
         scan = localized.scan
         limit = self.grid_cfg.max_range_clear_m
