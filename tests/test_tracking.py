@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -530,3 +531,128 @@ def test_mover_filter_rejects_a_person_sized_cluster_that_crawls():
     assert steps[-1].observations[0].mover
     plain = run(paper(**{**kw, "mover_filter": False}), frames)
     assert any(o.mover for s in plain[25:] for o in s.observations if o.track_id != 1)
+
+
+# ------------------------------------------------ tracking feeds individuation (issue 24)
+def claimed(s, track_id):
+    """``s`` as individuation hands it in when the claim of tracker ``track_id`` took its readings."""
+    return replace(s, claimant=track_id)
+
+
+def test_a_claimed_snapshot_is_its_claimants_successor_and_no_one_elses():
+    # Tracker 1 at (0, 0), tracker 2 at (1.5, 0). Tracker 1's claim took a snapshot at (1.45, 0): beyond δ_T
+    # from tracker 1 and 0.05 from tracker 2 in d_S, still tracker 1's successor.
+    tr = paper()
+    run(tr, [[snap(0, 0), snap(1.5, 0)]])
+    mine = claimed(snap(1.45, 0), 1)
+    step = tr.step((mine,), DT, 1)
+    obs = obs_by_id(step)
+    assert sorted(obs) == [1, 2] and step.ended == ()
+    assert obs[1].snapshot is mine and obs[1].missed == 0
+    assert obs[2].snapshot is None and obs[2].missed == 1  # not tracker 2's, nor a merge of both
+    # Nor is it a rival: tracker 2's own snapshot 0.05 away on the other side is its clear successor, where
+    # the two at equal d_S would otherwise split it.
+    tr = paper()
+    run(tr, [[snap(0, 0), snap(1.5, 0)]])
+    theirs = snap(1.55, 0)
+    obs = obs_by_id(tr.step((mine, theirs), DT, 1))
+    assert obs[1].snapshot is mine and obs[2].snapshot is theirs
+    tr = paper()
+    run(tr, [[snap(0, 0), snap(1.5, 0)]])
+    plain = tr.step((snap(1.45, 0), theirs), DT, 1)
+    assert plain.ended == (2,) and obs_by_id(plain)[1].snapshot is None  # unclaimed: tracker 2 splits
+
+
+def test_claims_come_from_confirmed_movers_at_their_predicted_position():
+    # A walker at 0.12 m per frame (0.96 m/s over the 1 s window), r 0.2, beside a still object at (5, 5).
+    tr = paper(moving_window_s=1.0, moving_displacement_m=0.3)
+    still = snap(5, 5, 0.3)
+    frames = [[snap(0.12 * k, 0.0), still] for k in range(11)]
+    run(tr, frames[:2])
+    assert tr.claims(DT, 0.3) == ()  # nobody is a mover yet
+    steps = [tr.step(tuple(f), k * DT, k) for k, f in enumerate(frames) if k >= 2]
+    assert obs_by_id(steps[-1])[1].mover and not obs_by_id(steps[-1])[2].mover
+    # Frame 11: the walker's snapshot grows to r 0.5 (it came near a wall). The claim is carried at the
+    # velocity (1.32 − 0.36 m over the 1 s since frame 3) to the stamp asked, and spans the extent the mover
+    # was confirmed with (0.2), not its last radius.
+    tr.step((snap(1.32, 0.0, 0.5), still), 11 * DT, 11)
+    (c,) = tr.claims(11 * DT + 0.25, 0.3)
+    assert c.track_id == 1
+    assert np.allclose(c.centre, [1.32 + 0.96 * 0.25, 0.0])
+    assert c.radius == pytest.approx(0.2 + 0.3)
+    # Frame 12: missed. Velocity 1.32 − 0.48 m over 1 s (frame 4); the gate grows by the margin once more.
+    tr.step((still,), 12 * DT, 12)
+    (c,) = tr.claims(13 * DT, 0.3)
+    assert np.allclose(c.centre, [1.32 + 0.84 * DT, 0.0])
+    assert c.radius == pytest.approx(0.2 + 0.3 * 2)
+    # A snapshot smaller than the extent: its own radius bounds the claim.
+    tr.step((snap(1.44, 0.0, 0.1), still), 13 * DT, 13)
+    (c,) = tr.claims(13 * DT, 0.3)
+    assert c.radius == pytest.approx(0.1 + 0.3)
+    assert np.allclose(c.centre, [1.44, 0.0])  # asked at its own stamp: no prediction
+    # others(): the last snapshots of the trackers that hand in no claim.
+    assert np.array_equal(tr.others(), still.points)
+
+
+def first_sight_walker(n_frames=14, seen_free=lambda k: 0.0, surface=None, n=8):
+    """A walker at 0.12 m per frame whose tracker is born at first sight; ``seen_free(k)`` is frame k's share
+    of readings on floor seen free."""
+    return [replace(snap(0.12 * k, 0.0, n=n), first_sight=True, seen_free=seen_free(k), surface=surface)
+            for k in range(n_frames)]
+
+
+def walk(tr, snaps, sees_through=None):
+    return [tr.step((s,), k * DT, k, sees_through=sees_through) for k, s in enumerate(snaps)]
+
+
+def test_a_tracker_born_at_first_sight_is_no_mover_until_it_shows_motion_against_free_space():
+    cfg = {"moving_window_s": 1.0, "moving_displacement_m": 0.3}
+    # No evidence: it moves (a wall sliding into view does that too), but never becomes a mover.
+    obs = [s.observations[0] for s in walk(paper(**cfg), first_sight_walker())]
+    assert any(o.moving for o in obs)
+    assert not any(o.mover for o in obs) and not any(o.proven for o in obs)
+    # From frame 6 it walks on floor seen free (MOTION_EVIDENCE of its readings): proven, then a mover.
+    obs = [s.observations[0] for s in walk(paper(**cfg), first_sight_walker(seen_free=lambda k: 0.5 * (k >= 6)))]
+    assert [o.proven for o in obs] == [False] * 6 + [True] * 8
+    assert [o.mover for o in obs].index(True) == 6
+    # Born on dynamic readings, the same walker is proven from the start and a mover at frame 4.
+    plain = [replace(s, first_sight=False) for s in first_sight_walker()]
+    obs = [s.observations[0] for s in walk(paper(**cfg), plain)]
+    assert all(o.proven for o in obs) and [o.mover for o in obs].index(True) == 4
+
+
+@pytest.mark.parametrize("share, proven", [(4, True), (3, False)])
+def test_a_first_sight_tracker_proves_itself_when_the_scan_sees_through_where_it_stood(share, proven):
+    # sees_through(points) says, per map point, whether the scan sees past it. It is asked about the
+    # snapshot the tracker had one moving window (8 frames) ago, and at least half its points must be seen
+    # through (4 of 8 is enough, 3 of 8 is not).
+    snaps = first_sight_walker()
+    asked = []
+
+    def sees_through(points):
+        asked.append(np.asarray(points))
+        return np.arange(len(points)) < share
+
+    obs = [s.observations[0] for s in walk(paper(moving_window_s=1.0, moving_displacement_m=0.3), snaps,
+                                           sees_through)]
+    assert [o.proven for o in obs] == [False] * 3 + [proven] * 11  # moving (hence asked) from frame 3
+    assert any(o.mover for o in obs) == proven
+    assert asked and any(a is snaps[0].points for a in asked)  # while younger than a window: its first snapshot
+    if not proven:  # asked every moving frame; at frame 13 about frame 5's snapshot
+        assert asked[-1] is snaps[5].points
+
+
+@pytest.mark.parametrize("kw, mover", [
+    ({"n": 2}, False),  # two readings: fewer than new_track_min_points (3)
+    ({"n": 3}, True),
+    ({"surface": 1}, False),  # no two readings on one surface: scattered returns
+    ({"surface": 2}, True),
+])
+def test_a_moving_verdict_on_a_small_or_scattered_snapshot_confirms_no_mover(kw, mover):
+    # The tracker is born on a full snapshot (8 readings, a surface), then only sees ``kw`` snapshots.
+    snaps = [replace(s, first_sight=False, seen_free=None) for s in first_sight_walker(**kw)]
+    snaps[0] = snap(0.0, 0.0)
+    obs = [s.observations[0] for s in walk(paper(moving_window_s=1.0, moving_displacement_m=0.3), snaps)]
+    assert [o.track_id for o in obs] == [1] * len(obs)
+    assert sum(o.moving for o in obs) >= 5
+    assert any(o.mover for o in obs) == mover
