@@ -395,7 +395,8 @@ def test_an_isolated_body_on_unheld_floor_is_a_first_sight():
     assert snap.first_sight and snap.claimant is None
     assert beams_of(scan, snap) == [20, 21, 22, 23, 24]
     assert snap.radius <= IndividuationConfig().first_sight_max_radius_m
-    assert (found.labels[20:25] == D).all() and (np.delete(found.labels, range(20, 25)) == S).all()
+    # Its readings keep the grid's label until its tracker shows it moved (ObjectDiscovery makes them dynamic).
+    assert (found.labels == scan.labels).all()
     # Flanked by beams that return nothing (open space behind) it is one too.
     ranges, labels, occupied = person()
     ranges[[18, 19, 25, 26]] = np.inf

@@ -48,6 +48,8 @@ sensor, not the tracker. Three beams is also the default
 ``tracking.matches``                      〃
 ``tracking.annotations``                  true movers summed over evaluated scans
 ``tracking.frames``                       scans with at least one true mover
+``tracking.mota_sensor_frame``            MOTA with tracks and truth compared in each scan's sensor frame
+                                          (``--frame sensor``: a map that drifted does not count)
 ``categories.purity``                     of classified trackers → learned categories
 ``categories.ari``                        adjusted Rand index, same instances
 ``categories.nmi``                        normalized mutual information, same instances
@@ -111,7 +113,7 @@ METRIC_NAMES = (
     "individuation.static_precision", "individuation.static_recall", "individuation.unlabelled_rate",
     "individuation.readings", "individuation.true_dynamic",
     "tracking.mota", "tracking.motp_m", "tracking.misses", "tracking.false_positives", "tracking.id_switches",
-    "tracking.matches", "tracking.annotations", "tracking.frames",
+    "tracking.matches", "tracking.annotations", "tracking.frames", "tracking.mota_sensor_frame",
     "categories.purity", "categories.ari", "categories.nmi", "categories.instances", "categories.learned",
     "categories.true_classes", "categories.uncertain_rate", "categories.objects_seen",
     "categories.objects_completed", "categories.objects_classified", "categories.time_to_complete_mean_s",
@@ -341,12 +343,14 @@ def evaluate_all(run_dir: str | Path, truth_dir: str | Path, *, write: bool = Tr
         rpe = None
     labels = evaluate_labels(run_dir, pair.truth, tolerance_s=tolerance_s)
     tracking = evaluate_tracking(pair)
+    in_sensor_frame = evaluate_tracking(pair, frame="sensor").mota
     categories = evaluate_categories(
         pair.tracks, pair.truth, pair.row_truth_scan,
         read_objects(run_file(run_dir, "objects.json")),
         read_category_count(run_file(run_dir, "categories.json")),
     )
-    metrics = {**_slam_metrics(pair.ate, rpe), **labels.metrics(), **tracking.metrics(), **categories.metrics()}
+    metrics = {**_slam_metrics(pair.ate, rpe), **labels.metrics(), **tracking.metrics(),
+               "tracking.mota_sensor_frame": in_sensor_frame, **categories.metrics()}
     ev = Evaluation(str(run_dir), str(truth_dir), pair.ate, rpe, labels, tracking, categories, metrics)
     if write:
         write_text(run_dir / "eval.md", ev.to_markdown())

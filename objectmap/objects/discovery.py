@@ -36,7 +36,7 @@ class ObjectsStep:
     tracking: TrackingStep
     models: dict[int, ModelStatus]
     tracks: tuple[TrackStatus, ...]
-    labels: np.ndarray  # each reading's label as individuation left it (in a snapshot: dynamic)
+    labels: np.ndarray  # each reading's label as the object stages left it (in an object's snapshot: dynamic)
     keep_out: np.ndarray  # readings the map must not learn as structure: the movers' (with claims)
 
 
@@ -79,6 +79,12 @@ class ObjectDiscovery:
         tracking = self.tracking.step(snapshots, scan.scan.stamp, scan.scan.index,
                                       hold=not self.individuation.trusts(scan),
                                       sees_through=partial(seen_through, scan, margin_m=SEE_THROUGH_M))
+        labels = found.labels
+        for obs in tracking.observations:
+            # A first sight belongs to an object once its tracker has shown motion against free space.
+            if obs.proven and obs.snapshot is not None and obs.snapshot.first_sight:
+                labels = labels.copy() if labels is found.labels else labels
+                labels[obs.snapshot.readings] = ReadingLabel.DYNAMIC
         keep_out = np.zeros(len(scan.labels), dtype=bool)
         if ind_cfg.claims:
             for obs in tracking.observations:
@@ -107,12 +113,12 @@ class ObjectDiscovery:
         ):
             self.times[name] += b - a
         self._snapshots += len(snapshots)
-        self._readings_dynamic += int(np.count_nonzero(found.labels == ReadingLabel.DYNAMIC))
+        self._readings_dynamic += int(np.count_nonzero(labels == ReadingLabel.DYNAMIC))
         self._readings_kept_out += int(np.count_nonzero(keep_out))
         self._first_sight += sum(s.first_sight for s in snapshots)
         self._claimed += sum(s.claimant is not None for s in snapshots)
         self._last = scan
-        return ObjectsStep(snapshots, tracking, models, tracks, found.labels, keep_out)
+        return ObjectsStep(snapshots, tracking, models, tracks, labels, keep_out)
 
     def _categorize(self, models: dict[int, ModelStatus]) -> None:
         """A complete model founds or joins a category; an incomplete one that

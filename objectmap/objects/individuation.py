@@ -139,7 +139,9 @@ def cluster_extents(points, labels) -> tuple[np.ndarray, np.ndarray]:
 @dataclass(frozen=True, eq=False)
 class Individuated:
     """One scan's snapshots, and each reading's label as individuation left
-    it: a reading in a snapshot is dynamic (it belongs to an object)."""
+    it: a reading in a claimed snapshot, or in a cluster with dynamic
+    readings, is dynamic (it belongs to an object); a first sight's readings
+    keep the grid's label until its tracker shows motion."""
 
     snapshots: tuple[Snapshot, ...]
     labels: np.ndarray
@@ -215,7 +217,8 @@ class Individuation:
                     # Alone: no other reading, and none the grid holds occupied, within δ_I of it.
                     snapshots.append(self._snapshot(scan, part, first_sight=True))
         for snap in snapshots:
-            labels[snap.readings] = ReadingLabel.DYNAMIC
+            if not snap.first_sight:  # a first sight is dynamic once its tracker shows it moved (tracking)
+                labels[snap.readings] = ReadingLabel.DYNAMIC
         return Individuated(tuple(snapshots), labels)
 
     # ------------------------------------------------------------ internals
