@@ -221,8 +221,8 @@ class LocalGridConfig(_Section):
         "auto", description="Which grid labels the readings: 'map' (the paper's: transient if ever seen free in the "
         "map), 'local' (a robot-centred grid with a short memory: static if it holds occupied now, dynamic if seen "
         "free lately), or 'auto': the local grid while more than blind_fraction of the scans of the last "
-        "blind_window_s were not pinned (the match failed, or was degenerate without odometry to fill in what it "
-        "could not see), the map again once fewer than half that were.",
+        "blind_window_s were not pinned (the match failed, or was degenerate while the robot moved without "
+        "odometry to fill in what the match could not see), the map again once fewer than half that were.",
     )
     size_m: float = Field(20.0, gt=1.0, le=200.0, description="Side of the local grid's square window, centred on the robot.")
     resolution_m: float = Field(0.05, ge=0.01, le=1.0, description="Cell size of the local grid.")

@@ -155,18 +155,22 @@ def test_the_local_grid_leaves_lone_returns_unlabelled(room_scans):
     assert labelled["map"][1] > 0.8 and labelled["local"][1] > 0.8
 
 
-def _scripted(slam: Slam, qualities: list[PoseQuality]) -> None:
-    """Replace the scan matcher: scan k gets qualities[k], at the pose it was guessed at."""
+def _scripted(slam: Slam, qualities: list[PoseQuality], step_m: float = 0.0) -> None:
+    """Replace the scan matcher: scan k gets qualities[k], at the pose it was guessed at, or with
+    ``step_m`` at a pose that much farther along x than the scan before (a robot driving)."""
     script = iter(qualities)
+    count = iter(range(10**6))
 
     def register(thinned, guesses):
-        return guesses[0].pose, 0.5, next(script)
+        k = next(count)
+        pose = guesses[0].pose if step_m == 0 else Pose(step_m * k, 0.0, 0.0)
+        return pose, 0.5, next(script)
 
     slam._register = register
 
 
-def _blind_scans(slam: Slam, scans: list[Scan], qualities: list[PoseQuality]) -> list[int]:
-    _scripted(slam, qualities)
+def _blind_scans(slam: Slam, scans: list[Scan], qualities: list[PoseQuality], step_m: float = 0.0) -> list[int]:
+    _scripted(slam, qualities, step_m)
     blind = []
     for k, s in enumerate(scans[:len(qualities)]):
         _step(slam, s)
@@ -193,13 +197,16 @@ def test_auto_does_not_turn_blind_below_blind_fraction(room_scans):
     assert _blind_scans(_slam(*AUTO), room_scans, [C] * 12 + PATTERN) == []
 
 
-def test_a_degenerate_match_is_pinned_only_with_odometry(room_scans, room_scans_without_odometry):
-    # Odometry fills in the axis a degenerate match cannot see: pinned. Without it, not pinned.
+def test_a_degenerate_match_is_pinned_only_with_odometry_or_a_robot_standing_still(room_scans,
+                                                                                   room_scans_without_odometry):
+    # Odometry fills in the axis a degenerate match cannot see: pinned. Without it, not pinned while the
+    # robot drives; standing still, "where it was" is the right prior: pinned.
     qualities = [C] * 12 + [G] * 12
-    assert _blind_scans(_slam(*AUTO), room_scans, qualities) == []
-    assert _blind_scans(_slam(*AUTO), room_scans_without_odometry, qualities) == list(range(17, 24))
+    assert _blind_scans(_slam(*AUTO), room_scans, qualities, step_m=0.05) == []
+    assert _blind_scans(_slam(*AUTO), room_scans_without_odometry, qualities, step_m=0.05) == list(range(17, 24))
     off = _slam(*AUTO, "slam.use_odometry=false")  # odometry in the log but not used: not pinned either
-    assert _blind_scans(off, room_scans, qualities) == list(range(17, 24))
+    assert _blind_scans(off, room_scans, qualities, step_m=0.05) == list(range(17, 24))
+    assert _blind_scans(_slam(*AUTO), room_scans_without_odometry, qualities) == []  # standing still
 
 
 def test_auto_needs_ten_scans_in_the_window_before_it_judges(room_scans):

@@ -51,8 +51,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from dataclasses import dataclass
@@ -93,13 +91,33 @@ def cluster(points, delta: float) -> np.ndarray:
     if len(pairs):
         d = np.linalg.norm(pts[pairs[:, 0]] - pts[pairs[:, 1]], axis=1)
         pairs = pairs[d < delta]
-    graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, raw = connected_components(graph, directed=False)
-    # Renumber so that labels follow the first point of each component.
-    _, first = np.unique(raw, return_index=True)
-    rank = np.empty(len(first), dtype=np.int64)
-    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-    return rank[raw]
+    # Each component's label is its smallest (first) point, so sorting the labels numbers the components
+    # in the order of their first points.
+    _, numbered = np.unique(_components(n, pairs), return_inverse=True)
+    return numbered.astype(np.int64).reshape(-1)
+
+
+def _components(n: int, pairs: np.ndarray) -> np.ndarray:
+    """Connected components of the graph on 0..n−1 with edges ``pairs`` (E, 2): each node labelled with
+    the smallest node of its component. Label propagation with pointer jumping, all in numpy: a scan has
+    a few hundred readings, and scipy's sparse graph costs more to build than this to run."""
+    label = np.arange(n)
+    if len(pairs) == 0:
+        return label
+    i, j = pairs[:, 0], pairs[:, 1]
+    while True:
+        low = np.minimum(label[i], label[j])
+        new = label.copy()
+        np.minimum.at(new, i, low)
+        np.minimum.at(new, j, low)
+        while True:  # point every node at its label's label until nothing changes
+            jumped = new[new]
+            if np.array_equal(jumped, new):
+                break
+            new = jumped
+        if np.array_equal(new, label):
+            return label
+        label = new
 
 
 def snapshot_extent(points) -> tuple[np.ndarray, float]:
@@ -196,8 +214,6 @@ class Individuation:
         free_floor = unheld & scan.scan.on_surface() if cfg.first_sight else np.zeros(n, dtype=bool)
         snapshots: list[Snapshot] = []
         taken = np.zeros(n, dtype=bool)
-        # The δ_I-clusters of every reading, whatever its label: a first sight must be one, alone.
-        whole = cluster(scan.endpoints, cfg.delta_I_m) if cfg.first_sight else None
         if cfg.claims and len(claims) > 0:
             for claim, rows in self._claims(scan, claims, others, dynamic | unheld):
                 taken[rows] = True
@@ -208,14 +224,16 @@ class Individuation:
             # Ordered by beam, so that cluster numbering — and hence the
             # snapshot order — is by the smallest beam index in each cluster.
             rows = rows[np.argsort(scan.beams[rows], kind="stable")]
-            sizes = np.bincount(whole) if whole is not None else None
+            everything = None  # every reading, for the first sights' isolation test; built when one needs it
             for members in _groups(cluster(scan.endpoints[rows], cfg.delta_I_m)):
                 part = rows[members]
                 if dynamic[part].any():
                     snapshots.append(self._snapshot(scan, part))
-                elif sizes is not None and len(part) == sizes[whole[part[0]]] and self._first_sight(scan, part):
-                    # Alone: no other reading, and none the grid holds occupied, within δ_I of it.
-                    snapshots.append(self._snapshot(scan, part, first_sight=True))
+                elif self._first_sight(scan, part):
+                    if everything is None:
+                        everything = cKDTree(scan.endpoints)
+                    if _alone(everything, scan.endpoints[part], len(part), cfg.delta_I_m):
+                        snapshots.append(self._snapshot(scan, part, first_sight=True))
         for snap in snapshots:
             if not snap.first_sight:  # a first sight is dynamic once its tracker shows it moved (tracking)
                 labels[snap.readings] = ReadingLabel.DYNAMIC
@@ -345,6 +363,13 @@ def seen_through(scan: LocalizedScan, points, margin_m: float) -> np.ndarray:
     b = beam[inside]
     out[inside] = raw.valid[b] & (raw.ranges[b] > np.hypot(pts[inside, 0], pts[inside, 1]) + margin_m)
     return out
+
+
+def _alone(tree: cKDTree, points: np.ndarray, size: int, delta: float) -> bool:
+    """Whether no reading but the cluster's own ``size`` lies within δ_I of one of its ``points``: it is a
+    whole δ_I-cluster of every reading of the scan (none the grid holds occupied next to it)."""
+    near = tree.query_ball_point(points, delta * (1.0 - _QUERY_SLACK), return_sorted=False)
+    return len(set().union(*near)) == size
 
 
 def _groups(labels: np.ndarray) -> list[np.ndarray]:

@@ -38,6 +38,13 @@ VELOCITY_BASELINE_S = 0.1
 _WIDE_SEARCH_MIN_POINTS = 20
 #: grid.local.mode auto judges the map blind only over at least this many recent scans.
 _BLIND_MIN_SCANS = 10
+#: A scan-to-scan step this small is a robot standing still: its prior ("where it was") is right.
+_STILL_M = 0.01
+_STILL_RAD = math.radians(0.5)
+
+
+def _is_still(step: Pose) -> bool:
+    return step.translation_norm() <= _STILL_M and abs(step.theta) <= _STILL_RAD
 #: Stamps closer than this say nothing about time (zero, repeated or clamped stamps).
 _MIN_STAMP_STEP_S = 1e-6
 
@@ -165,6 +172,7 @@ class Slam:
         self.local_grid = LocalGrid(self.grid_cfg) if local.mode != "map" else None
         self._recent_quality: deque[tuple[float, bool]] = deque()  # (stamp, pose pinned) over blind_window_s
         self._blind = local.mode == "local"
+        self._pinned = True  # the last localized scan's pose was pinned (see localize)
         self.times = StageTimes()
         self.counts = SlamCounts()
         self.trajectory = _Trajectory()
@@ -216,7 +224,13 @@ class Slam:
         near = points[np.einsum("ij,ij->i", points, points) <= self.cfg.matcher.max_point_range_m**2]
         thinned = voxel_downsample(near, self.cfg.matcher.voxel_m) if len(near) else near
         loop_closed = self._close_pending_loops()
+        previous = self._last_pose
         pose, score, quality = self._register(thinned, self._predict(scan))
+        # A degenerate match leaves the map unpinned only if something fills in its blind axis badly: not
+        # odometry (_register fuses it), nor "where it was" for a robot that stands still.
+        still = previous is not None and _is_still(previous.between(pose))
+        self._pinned = quality is PoseQuality.CONSTRAINED or (
+            quality is PoseQuality.DEGENERATE and ((self.cfg.use_odometry and scan.odometry is not None) or still))
         is_keyframe = self._needs_keyframe(pose, scan.stamp)
         if is_keyframe:
             loop_closed = self._add_keyframe(scan, thinned, pose) or loop_closed
@@ -499,11 +513,7 @@ class Slam:
         if self.grid.recomposing:
             self.grid.advance(self.grid_cfg.recompose_cells_per_scan)
         t_adv = time.perf_counter()
-        # Odometry fills in the axis a degenerate match cannot see (_register fuses them): only a match that
-        # failed, or was degenerate with nothing but the motion model behind it, leaves the map unpinned.
-        odometry = self.cfg.use_odometry and scan.odometry is not None
-        self._judge_blindness(scan.stamp, quality is PoseQuality.CONSTRAINED
-                              or (quality is PoseQuality.DEGENERATE and odometry))
+        self._judge_blindness(scan.stamp, self._pinned)
         if self._blind:
             labels, occupied, seen_free = self.local_grid.read_readings(endpoints)
             # A short memory cannot learn porous clutter: a leaf lands on cells seen free a moment ago. A lone
