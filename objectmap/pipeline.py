@@ -36,8 +36,9 @@ class StepResult:
     @property
     def labels(self) -> np.ndarray:
         """Each reading's :class:`~objectmap.types.ReadingLabel` as the object
-        stages individuated it (readings a tracker claimed or found at first
-        sight are dynamic), or the grid's labels without them."""
+        stages left it (readings in an object's snapshot are dynamic, a claimed
+        one or a first sight whose tracker has shown motion), or the grid's
+        labels without them."""
         return self.localized.labels if self.objects is None else self.objects.labels
 
 

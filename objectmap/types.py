@@ -86,6 +86,12 @@ SURFACE_STEP_M = 0.1
 SURFACE_BEAM_GAP = 2
 
 
+def surface_joins(beams: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+    """For readings on increasing ``beams`` at ``ranges``, whether each lies on one surface with the next
+    (:data:`SURFACE_STEP_M`, :data:`SURFACE_BEAM_GAP`): one entry fewer than readings."""
+    return (np.diff(beams) <= SURFACE_BEAM_GAP) & (np.abs(np.diff(ranges)) < SURFACE_STEP_M)
+
+
 @dataclass(frozen=True, eq=False)
 class Scan:
     """One sweep of a 2D laser rangefinder.
@@ -219,8 +225,7 @@ class Scan:
         near = np.zeros(len(beams), dtype=bool)
         if len(beams) < 2:
             return near
-        r = self.ranges[beams]
-        joined = (np.diff(beams) <= SURFACE_BEAM_GAP) & (np.abs(np.diff(r)) < SURFACE_STEP_M)
+        joined = surface_joins(beams, self.ranges[beams])
         near[:-1] |= joined
         near[1:] |= joined
         return near
@@ -294,10 +299,11 @@ class LocalizedScan:
         object.__setattr__(self, "occupied", _frozen(self.occupied, dtype=bool))
         object.__setattr__(self, "seen_free", _frozen(self.seen_free, dtype=bool))
 
-    def points_sensor(self) -> np.ndarray:
-        """Endpoints in the sensor frame (for re-projection with newer poses)."""
-        r = self.scan.ranges[self.beams]
-        a = self.scan.angles[self.beams]
+    def points_sensor(self, rows=None) -> np.ndarray:
+        """Endpoints in the sensor frame (for re-projection with newer poses); with ``rows``, of those readings."""
+        beams = self.beams if rows is None else self.beams[rows]
+        r = self.scan.ranges[beams]
+        a = self.scan.angles[beams]
         return np.column_stack((r * np.cos(a), r * np.sin(a)))
 
 

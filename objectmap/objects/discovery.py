@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
-from functools import partial
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 
@@ -37,7 +37,7 @@ class ObjectsStep:
     models: dict[int, ModelStatus]
     tracks: tuple[TrackStatus, ...]
     labels: np.ndarray  # each reading's label as the object stages left it (in an object's snapshot: dynamic)
-    keep_out: np.ndarray  # readings the map must not learn as structure: the movers' (with claims)
+    keep_out: np.ndarray  # readings the map must not learn as structure (with claims: movers' and young trackers')
 
 
 class ObjectDiscovery:
@@ -64,7 +64,7 @@ class ObjectDiscovery:
         self._snapshots = 0
         self._first_sight = 0  # snapshots found at first sight
         self._claimed = 0  # snapshots a mover claimed
-        self._readings_dynamic = 0  # readings individuated (in a snapshot) or labelled dynamic
+        self._readings_dynamic = 0  # readings labelled dynamic as the object stages left them
         self._readings_kept_out = 0  # movers' readings kept out of the grid's occupied evidence
         self._last: LocalizedScan | None = None
         self._radius: dict[int, float] = {}  # last snapshot radius per live tracker, reported through misses
@@ -79,11 +79,10 @@ class ObjectDiscovery:
         tracking = self.tracking.step(snapshots, scan.scan.stamp, scan.scan.index,
                                       hold=not self.individuation.trusts(scan),
                                       sees_through=partial(seen_through, scan, margin_m=SEE_THROUGH_M))
-        labels = found.labels
+        labels = found.labels  # individuation's own array
         for obs in tracking.observations:
             # A first sight belongs to an object once its tracker has shown motion against free space.
             if obs.proven and obs.snapshot is not None and obs.snapshot.first_sight:
-                labels = labels.copy() if labels is found.labels else labels
                 labels[obs.snapshot.readings] = ReadingLabel.DYNAMIC
         keep_out = np.zeros(len(scan.labels), dtype=bool)
         if ind_cfg.claims:

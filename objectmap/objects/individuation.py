@@ -27,36 +27,41 @@ a switch of :class:`~objectmap.config.IndividuationConfig`:
 before the scan: its centre predicted to the scan's stamp and a gate (its
 extent plus a margin). It gets the readings within the gate, whatever their
 label: a person who stops, or walks on floor the grid never saw free, stays
-individuated. The claim is bounded three ways, so a mover cannot swallow a
-wall or a neighbour: readings on cells the grid holds occupied (more hit
-than free evidence) are never claimed unless they are dynamic; a reading
-lying nearer another tracker's last snapshot than the mover's predicted
-extent is left to that tracker; and of the readings in the gate only the
-δ_I-connected part reaching deepest into the predicted extent is kept. Where
-two movers' gates overlap, each reading goes to the mover whose extent it
-lies deepest in, which separates people walking side by side.
+individuated. The claim is bounded, so a mover cannot swallow a wall or a
+neighbour: readings on cells the grid holds occupied (more hit than free
+evidence) are never claimed unless they are dynamic; a reading lying nearer
+another tracker's last snapshot than the mover's predicted extent is left to
+that tracker; a δ_I-cluster of claimable readings that reaches outside every
+gate (but for readings another tracker explains) is not claimed at all (a
+wall turned dynamic); of the readings in the gate only the δ_I-connected
+part reaching deepest into the predicted extent is kept; and a claim needs
+``min_points`` readings on a surface. Where two movers' gates overlap, each
+reading goes to the mover whose extent it lies deepest in, which separates
+people walking side by side.
 
 *First sight.* A person walking away from the robot walks on floor that lay
 in their own shadow; one coming towards it walks on floor seen free only a
 few times, not enough to turn transient. Their readings land on cells the
-grid does not hold occupied, and none is dynamic. Such readings are
-clustered with the dynamic ones; a cluster without a dynamic reading is a
-snapshot only when it stands in front of what lies behind it (the beams on
-either side reach farther by a jump, or return nothing) and is no wider
-than a person-sized radius, so a wall coming into view is not one.
+grid does not hold occupied, and none is dynamic. Such readings, where they
+lie on a surface (a lone return is a leaf or a mixed pixel), are clustered
+with the dynamic ones; a cluster without a dynamic reading is a snapshot
+only when it is alone (no other reading within δ_I), stands in front of what
+lies behind it (the beams on either side reach farther by a jump, or return
+nothing) and is no wider than a person-sized radius, so a wall coming into
+view is not one. Its readings turn dynamic once its tracker shows motion
+(:mod:`objectmap.objects.tracking`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dataclasses import dataclass
-
 from objectmap.config import IndividuationConfig
-from objectmap.types import SURFACE_BEAM_GAP, SURFACE_STEP_M, Claim, LocalizedScan, PoseQuality, ReadingLabel, Snapshot
+from objectmap.types import Claim, LocalizedScan, PoseQuality, ReadingLabel, Snapshot, surface_joins
 
 # cKDTree compares squared distances, which can round a pair lying a hair
 # under δ away from ``query_pairs``; query slightly wider, then apply the
@@ -315,7 +320,7 @@ class Individuation:
             stamp=float(scan.scan.stamp),
             scan_index=scan.scan.index,
             points=world,
-            points_sensor=_sensor_points(scan, rows),
+            points_sensor=scan.points_sensor(rows),
             centre=centre,
             radius=radius,
             viewpoint=np.array([scan.pose.x, scan.pose.y]),
@@ -331,12 +336,11 @@ class Individuation:
 
 def surface_run(scan, beams: np.ndarray) -> int:
     """The longest run of the readings on ``beams`` of ``scan`` that lie on
-    one surface (:data:`objectmap.types.SURFACE_STEP_M`, :data:`~objectmap.types.SURFACE_BEAM_GAP`)."""
+    one surface (:func:`objectmap.types.surface_joins`)."""
     if len(beams) < 2:
         return len(beams)
     b = np.sort(np.asarray(beams, dtype=np.int64))
-    r = scan.ranges[b]
-    joined = (np.diff(b) <= SURFACE_BEAM_GAP) & (np.abs(np.diff(r)) < SURFACE_STEP_M)
+    joined = surface_joins(b, scan.ranges[b])
     # Lengths of the runs of True in `joined`, plus one reading each.
     edges = np.flatnonzero(np.diff(np.concatenate(([0], joined.astype(np.int8), [0]))))
     return int((edges[1::2] - edges[::2]).max() + 1) if len(edges) else 1
@@ -377,10 +381,3 @@ def _groups(labels: np.ndarray) -> list[np.ndarray]:
     order = np.argsort(labels, kind="stable")
     bounds = np.flatnonzero(np.diff(labels[order])) + 1
     return np.split(order, bounds)
-
-
-def _sensor_points(scan: LocalizedScan, rows: np.ndarray) -> np.ndarray:
-    beams = scan.beams[rows]
-    r = scan.scan.ranges[beams]
-    a = scan.scan.angles[beams]
-    return np.column_stack((r * np.cos(a), r * np.sin(a)))

@@ -94,6 +94,21 @@ its recent snapshots must look like those of trackers that moved far
 survives ``mover_missing_frames_tolerated`` missed frames and, with
 ``movers_survive_merges``, merges and splits of its legs.
 
+Fed by individuation, feeding it
+--------------------------------
+Each confirmed mover hands individuation a :class:`~objectmap.types.Claim`
+for the next frame (:meth:`_SuccessorTracking.claims`: its position carried
+forward at its window velocity, its confirmed extent plus a margin); the
+snapshot individuation builds from it (``Snapshot.claimant``) is that
+mover's successor and neither successor nor rival for any other tracker.
+A tracker born on a first-sight snapshot is not *proven*: it cannot become
+a mover until, at a moving verdict, its snapshot stands on floor the grid
+saw free (``MOTION_EVIDENCE`` of it) or the scan sees through where it stood
+one window ago; until then the world description leaves it out. A verdict
+confirms a mover only on a snapshot of ``new_track_min_points`` readings
+that lies partly on a surface, and a merged snapshot teaches the mover
+model nothing.
+
 Variants
 --------
 ``UniqueClearSuccessorTracking`` ("unique_clear_successor") is the paper's
@@ -330,8 +345,8 @@ class _Tracker:
             w.popleft()
         ref_stamp, ref, ref_points = w[0]
         shift = math.hypot(position[0] - ref[0], position[1] - ref[1])
-        self.speed = shift / (stamp - ref_stamp) if stamp > ref_stamp else 0.0
         self.velocity = (np.asarray(position) - ref) / (stamp - ref_stamp) if stamp > ref_stamp else np.zeros(2)
+        self.speed = shift / (stamp - ref_stamp) if stamp > ref_stamp else 0.0
         self.moving = shift > threshold_m
         if self.moving and min_straightness > 0.0:
             xy = np.array([s[1] for s in w])

@@ -41,12 +41,12 @@ _BLIND_MIN_SCANS = 10
 #: A scan-to-scan step this small is a robot standing still: its prior ("where it was") is right.
 _STILL_M = 0.01
 _STILL_RAD = math.radians(0.5)
+#: Stamps closer than this say nothing about time (zero, repeated or clamped stamps).
+_MIN_STAMP_STEP_S = 1e-6
 
 
 def _is_still(step: Pose) -> bool:
     return step.translation_norm() <= _STILL_M and abs(step.theta) <= _STILL_RAD
-#: Stamps closer than this say nothing about time (zero, repeated or clamped stamps).
-_MIN_STAMP_STEP_S = 1e-6
 
 
 @dataclass
@@ -170,7 +170,8 @@ class Slam:
         self.grid = OccupancyGrid(self.grid_cfg)
         local = self.grid_cfg.local
         self.local_grid = LocalGrid(self.grid_cfg) if local.mode != "map" else None
-        self._recent_quality: deque[tuple[float, bool]] = deque()  # (stamp, pose pinned) over blind_window_s
+        self._recent_pinned: deque[tuple[float, bool]] = deque()  # (stamp, pose pinned) over blind_window_s
+        self._unpinned_share: float | None = None  # of those scans, once there are enough to judge
         self._blind = local.mode == "local"
         self._pinned = True  # the last localized scan's pose was pinned (see localize)
         self.times = StageTimes()
@@ -554,14 +555,15 @@ class Slam:
         local = self.grid_cfg.local
         if local.mode != "auto":
             return
-        recent = self._recent_quality
+        recent = self._recent_pinned
         recent.append((stamp, pinned))
         while len(recent) > 1 and (stamp - recent[0][0] > local.blind_window_s or stamp < recent[0][0]):
             recent.popleft()
         # Judged once the window holds enough scans to say (a log's first scans, frozen stamps).
         if len(recent) < _BLIND_MIN_SCANS:
+            self._unpinned_share = None
             return
-        bad = 1.0 - sum(ok for _, ok in recent) / len(recent)
+        self._unpinned_share = bad = 1.0 - sum(ok for _, ok in recent) / len(recent)
         if self._blind:
             self._blind = bad >= 0.5 * local.blind_fraction
         else:
@@ -612,11 +614,8 @@ class Slam:
         holds a few seconds of evidence when the map goes blind; never while matches pin every scan."""
         if self._blind or self.grid_cfg.local.mode == "local":
             return True
-        recent = self._recent_quality
-        if len(recent) < _BLIND_MIN_SCANS:
-            return False
-        bad = 1.0 - sum(ok for _, ok in recent) / len(recent)
-        return bad >= 0.5 * self.grid_cfg.local.blind_fraction
+        share = self._unpinned_share
+        return share is not None and share >= 0.5 * self.grid_cfg.local.blind_fraction
 
     # -------------------------------------------------- the objects' view
     def keyframe_pose(self, key: int) -> Pose:
