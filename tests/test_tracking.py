@@ -416,6 +416,25 @@ def test_a_mover_survives_a_merge_and_a_split_of_its_legs():
     assert obs_by_id(steps[12])[1].snapshot is not None
 
 
+def test_a_merge_with_a_clear_nearest_predecessor_keeps_it_and_the_rival_misses_the_frame():
+    # No mover among them (with one, the nearest mover wins, as above). Two still trackers; their next snapshots fuse into one that lies 0.1 m from tracker 1 and 0.6 m from
+    # tracker 2 (d_S 0.15 and 0.65): tracker 1 keeps its identity, tracker 2 misses the frame and continues
+    # when it is seen apart again.
+    frames = [[snap(0.0, 0.0, 0.1), snap(0.6, 0.0, 0.1)]] * 3 + [[snap(0.1, 0.0, 0.15, n=12)]]
+    frames += [[snap(0.0, 0.0, 0.1), snap(0.6, 0.0, 0.1)]]
+    steps = run(paper(movers_survive_merges=True), frames)
+    assert steps[3].ended == () and [o.track_id for o in steps[3].observations] == [1, 2]
+    assert obs_by_id(steps[3])[1].snapshot.size == 12 and obs_by_id(steps[3])[2].missed == 1
+    assert [o.track_id for o in steps[4].observations] == [1, 2] and obs_by_id(steps[4])[2].missed == 0
+    # Equally near (no clear predecessor), a merge ends both, as in the paper.
+    frames[3] = [snap(0.3, 0.0, 0.15, n=12)]
+    steps = run(paper(movers_survive_merges=True), frames)
+    assert steps[3].ended == (1, 2)
+    # The paper's reading (movers_survive_merges=false) ends both in either case.
+    frames[3] = [snap(0.1, 0.0, 0.15, n=12)]
+    assert run(paper(), frames)[3].ended == (1, 2)
+
+
 def test_held_frames_count_no_miss_and_start_nothing():
     tr = paper(missing_frames_tolerated=0)
     steps = [tr.step((snap(0, 0),), 0.0, 0)]

@@ -521,7 +521,7 @@ class _SuccessorTracking:
             status = np.where((status == Succession.AMBIGUOUS) & mover, Succession.CLEAR, status)
         clear = status == Succession.CLEAR
         merged = np.zeros(len(live), dtype=bool)
-        held = np.zeros(len(live), dtype=bool)  # movers that lost a merge: a missed frame, not an end
+        held = np.zeros(len(live), dtype=bool)  # trackers that lost a merge: a missed frame, not an end
         shared: set[int] = set()
         if N:
             claims = np.bincount(best[clear], minlength=N)
@@ -531,6 +531,15 @@ class _SuccessorTracking:
                 for j in np.unique(best[merged]):
                     rows = np.flatnonzero(merged & (best == j))
                     movers = rows[mover[rows]]
+                    d = np.sort(D[rows, j])
+                    if not len(movers) and d[1] > d[0] + self.cfg.delta_R_m:
+                        # No mover among them: the u.c.s. rule read backwards, a clear nearest predecessor keeps
+                        # its successor and the others miss the frame (a walker passing a stray fragment).
+                        winner = rows[np.argmin(D[rows, j])]
+                        merged[rows] = False
+                        held[rows[rows != winner]] = True
+                        shared.discard(int(j))
+                        continue
                     if len(movers):
                         winner = movers[np.argmin(D[movers, j])]
                         merged[winner] = False
