@@ -1,7 +1,6 @@
 """What the people bench scripts share: an annotated leg_tracker bag and a run of it, in one frame.
 
-Imported by ``people_ceiling.py`` and ``people_shapes.py`` (``python bench/NAME.py``
-puts this folder on the path). Annotations go to the scan received before them
+Imported by :mod:`bench.people_ceiling` and :mod:`bench.people_shapes`. Annotations go to the scan received before them
 (the benchmark's rule, :func:`objectmap.eval.bag.scan_before`); those before the
 first scan are left out. Positions are in the laser frame of the annotations,
 which is the run's sensor frame mirrored when the laser is mounted upside down.
@@ -16,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from objectmap.eval.bag import _annotations, _scans, bag_file, scan_before
+from objectmap.eval.bag import read_annotations, read_scan_stamps, bag_file, scan_before
 from objectmap.eval.runfiles import run_file
 from objectmap.io.tum import read_tum
 from objectmap.types import Pose
@@ -67,8 +66,8 @@ class AnnotatedRun:
 def load(run: Path, bag: Path) -> AnnotatedRun:
     _, poses = read_tum(run_file(run, "trajectory.tum"))
     with bag_file(bag) as path:
-        a_stamp, a_id, a_xy = _annotations(path)
-        scan_stamps, received, flipped = _scans(path, None)
+        a_stamp, a_id, a_xy = read_annotations(path)
+        scan_stamps, received, flipped = read_scan_stamps(path, None)
     if len(poses) != len(scan_stamps):
         raise SystemExit(f"{run} has {len(poses)} poses, {bag} {len(scan_stamps)} scans: not a run of this bag")
     a_scan = scan_before(received, a_stamp)

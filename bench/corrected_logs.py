@@ -1,13 +1,13 @@
 """SLAM on the corrected building logs under strong synthetic odometry drift.
 
-Every ``*-corrected.log.gz`` under ``--data`` (default ../shared/data/carmen) is
+Every ``*-corrected.log.gz`` under ``--data`` (default $OBJECTMAP_DATA/carmen) is
 read with the default reader options; its GMapping-corrected poses are the
 reference, and the odometry fed to SLAM is those poses perturbed by
 :func:`objectmap.eval.perturb_odometry` at the given strength and seeds. One
 row per (log, seed): ATE of odometry and of objectmap, failed and degenerate
 matches, closures, latency. Objects are disabled (this measures SLAM).
 
-    python bench/corrected_logs.py --seeds 1 2 3 --jobs 2 --json out/corrected.json --markdown out/corrected.md
+    python -m bench.corrected_logs --seeds 1 2 3 --jobs 2 --json out/corrected.json --markdown out/corrected.md
 """
 
 from __future__ import annotations
@@ -15,13 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench.common import data_root, read_scans
 
 STRENGTHS = {
     # name: perturb_odometry keyword arguments
@@ -36,10 +35,10 @@ def one(args):
     from objectmap.eval.trajectory import absolute_trajectory_error
     from objectmap.pipeline import Pipeline
     from objectmap.run import peak_rss_mb
-    from run import read_scans, with_synthetic_odometry
+    from objectmap.eval import perturb_scans
 
     raw, total = read_scans(Path(path), limit)
-    scans, truth, odom = with_synthetic_odometry(raw, seed, **STRENGTHS[strength])
+    scans, truth, odom = perturb_scans(raw, seed=seed, **STRENGTHS[strength])
     pipe = Pipeline(load_config(overrides=["objects.enabled=false", *overrides]))
     lat = np.empty(len(scans))
     slowest: list[tuple[float, int, dict]] = []  # the slowest scans and where their time went
@@ -87,7 +86,7 @@ def one(args):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared/data/carmen")
+    ap.add_argument("--data", type=Path, default=data_root() / "carmen")
     ap.add_argument("--logs", nargs="*", help="log names (e.g. aces edmonton); default all")
     ap.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     ap.add_argument("--strength", choices=sorted(STRENGTHS), default="strong")

@@ -1,8 +1,8 @@
 """Readings labelled dynamic per log, for one or more grid settings.
 
-    python bench/dynamic_fraction.py [--logs NAME ...] [--set KEY=VALUE ...] [--compare KEY=VALUE ...] [--jobs 2]
+    python -m bench.dynamic_fraction [--logs NAME ...] [--set KEY=VALUE ...] [--compare KEY=VALUE ...] [--jobs 2]
 
-Each log of ../shared/data/carmen is run with the object stages off (the labels
+Each log of $OBJECTMAP_DATA/carmen is run with the object stages off (the labels
 do not depend on them) and the default configuration plus ``--set``; with
 ``--compare``, once more with those overrides added. The fraction is
 ``readings_dynamic`` over all valid readings, and over the labelled ones
@@ -20,8 +20,9 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared/data/carmen"
+from bench.common import data_root
+
+DATA = data_root() / "carmen"
 
 
 def fraction(log: Path, overrides: list[str], out: Path) -> tuple[float, float]:
@@ -35,7 +36,7 @@ def fraction(log: Path, overrides: list[str], out: Path) -> tuple[float, float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--logs", nargs="*", help="log file names in ../shared/data/carmen (default: all)")
+    ap.add_argument("--logs", nargs="*", help="log file names in $OBJECTMAP_DATA/carmen (default: all)")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--compare", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--jobs", type=int, default=2)

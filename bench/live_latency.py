@@ -32,9 +32,9 @@ Hokuyo only.
 
 Usage::
 
-    .venv/bin/python bench/live_latency.py                       # both sensors, 12 and 40 Hz
-    .venv/bin/python bench/live_latency.py --scans 120 --json out/bench/live_latency.json
-    .venv/bin/python bench/live_latency.py --scenario lab_utm30 --sensors hokuyo --rates 40
+    .venv/bin/python -m bench.live_latency                       # both sensors, 12 and 40 Hz
+    .venv/bin/python -m bench.live_latency --scans 120 --json out/bench/live_latency.json
+    .venv/bin/python -m bench.live_latency --scenario lab_utm30 --sensors hokuyo --rates 40
 """
 
 from __future__ import annotations
@@ -51,9 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-
+from bench.common import REPO
 from objectmap.config import load_config
 from objectmap.io.atomic import write_json
 from objectmap.io.carmen import write_carmen

@@ -1,6 +1,6 @@
 """How many movers a run found and how long each was tracked (from tracks.jsonl).
 
-    python bench/movers_report.py RUN_DIR
+    python -m bench.movers_report RUN_DIR
 
 For a bag without annotations (leg_tracker_demo_stationary.bag) this is what
 can be said of "the movers match the people who walk through": their count,

@@ -1,6 +1,6 @@
 """People on real robots: every row of the issue "Objects on a real robot", measured with the defaults.
 
-    python bench/objects_real_robot.py [--bag ../shared/data/rosbag/general_tracking_moving_1.bag.zip]
+    python -m bench.objects_real_robot [--bag $OBJECTMAP_DATA/rosbag/general_tracking_moving_1.bag.zip]
                                        [--jobs 2] [--set KEY=VALUE ...] [--markdown FILE]
 
 Each row is one ``objectmap simulate`` (built-in scenario, its own seed) or the annotated bag, one
@@ -29,8 +29,9 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
+from bench.common import data_root
+
+DATA = data_root()
 SCENARIOS = ("lab", "hallway", "long_loop", "crowd", "follow", "outdoor")
 SENSOR_FRAME = ("follow", "outdoor")
 

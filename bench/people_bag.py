@@ -1,6 +1,6 @@
 """People on the annotated leg_tracker bag, scored as the benchmark scores it, per switch.
 
-    python bench/people_bag.py [--bag ../shared/data/rosbag/general_tracking_moving_1.bag.zip] [--jobs 2] [--markdown FILE]
+    python -m bench.people_bag [--bag $OBJECTMAP_DATA/rosbag/general_tracking_moving_1.bag.zip] [--jobs 2] [--markdown FILE]
 
 Each row is one `objectmap run` of the bag with the row's `--set` overrides,
 then `eval mot --bag --sector -80 12` (benchmark protocol, movers unless the
@@ -97,8 +97,10 @@ def run_row(bag: Path, out: Path, i: int, overrides: list[str], people: str, pro
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    root = Path(__file__).resolve().parents[1]
-    ap.add_argument("--bag", type=Path, default=root.parent / "shared/data/rosbag/general_tracking_moving_1.bag.zip")
+    from bench.common import REPO as root
+    from bench.common import data_root
+
+    ap.add_argument("--bag", type=Path, default=data_root() / "rosbag/general_tracking_moving_1.bag.zip")
     ap.add_argument("--out", type=Path, default=root / "out/people_bag")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--rows", type=int, nargs="*", help="row numbers to run (default all)")

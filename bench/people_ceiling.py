@@ -1,6 +1,6 @@
 """What a perfect tracker of the annotated bag's walkers would score, under the benchmark's protocol.
 
-    python bench/people_ceiling.py RUN_DIR BAG [--sector -80 12] [--walker-min-travel-m 1.0]
+    python -m bench.people_ceiling RUN_DIR BAG [--sector -80 12] [--walker-min-travel-m 1.0]
 
 No tracker is run: the hypotheses are the annotations themselves, so the
 scores are ceilings set by the annotation and the protocol alone. The run
@@ -40,8 +40,8 @@ from collections import defaultdict
 
 import numpy as np
 
-from annotated_bag import arguments, load
-from objectmap.eval.bag import _in_sector
+from bench.annotated_bag import arguments, load
+from objectmap.eval.bag import in_sector
 from objectmap.eval.mot import GATE_M, MOTFrame, clear_mot
 from objectmap.eval.runfiles import read_tracks, run_file
 
@@ -55,7 +55,7 @@ def _frames(scans: int, hyps: dict[int, list[tuple[int, np.ndarray]]], gt, secto
         h = hyps.get(s, [])
         h_ids = np.array([i for i, _ in h], dtype=np.int64)
         h_xy = np.array([p for _, p in h], dtype=np.float64).reshape(-1, 2)
-        inside = _in_sector(h_xy, sector)
+        inside = in_sector(h_xy, sector)
         out.append(MOTFrame(g_id[m], g_xy[m], h_ids[inside], h_xy[inside], float(s)))
     return out
 
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     ar = load(a.run, a.bag)
     a_scan, a_id, a_xy = ar.a_scan, ar.a_id, ar.a_xy
     sector = tuple(np.radians(a.sector))
-    inside = _in_sector(a_xy, sector)
+    inside = in_sector(a_xy, sector)
     gt = (a_scan[inside], a_id[inside], a_xy[inside])
     to_map, to_laser = ar.to_map, ar.to_laser
 

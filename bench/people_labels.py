@@ -1,6 +1,6 @@
 """How the readings on annotated people are labelled, on an annotated leg_tracker bag.
 
-    python bench/people_labels.py BAG [--set KEY=VALUE ...] [--compare KEY=VALUE ...]
+    python -m bench.people_labels BAG [--set KEY=VALUE ...] [--compare KEY=VALUE ...]
 
 SLAM runs over the bag (objects off: labels do not depend on them) with the
 default configuration plus ``--set``, and, with ``--compare``, once more with
@@ -23,7 +23,7 @@ import numpy as np
 
 from objectmap import Pipeline
 from objectmap.config import load_config
-from objectmap.eval.bag import _annotations, _scans, bag_file, scan_before
+from objectmap.eval.bag import read_annotations, read_scan_stamps, bag_file, scan_before
 from objectmap.io import open_log
 from objectmap.types import ReadingLabel
 
@@ -31,8 +31,8 @@ NEAR_M, FAR_M = 0.3, 1.0
 
 
 def shares(bag: Path, overrides: list[str]) -> tuple[collections.Counter, collections.Counter]:
-    a_stamp, _, a_xy = _annotations(bag)
-    _, received, flipped = _scans(bag, None)
+    a_stamp, _, a_xy = read_annotations(bag)
+    _, received, flipped = read_scan_stamps(bag, None)
     a_scan = scan_before(received, a_stamp)
     by_scan: dict[int, list[np.ndarray]] = collections.defaultdict(list)
     for s, xy in zip(a_scan, a_xy):

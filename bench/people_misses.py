@@ -1,6 +1,6 @@
 """Where a run's people score goes on an annotated leg_tracker bag: per person, per false positive.
 
-    python bench/people_misses.py RUN_DIR BAG [--sector -80 12]
+    python -m bench.people_misses RUN_DIR BAG [--sector -80 12]
 
 For every in-sector annotation (benchmark protocol: on the scan received
 before it), the nearest track of the run at that scan within the benchmark's
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from objectmap.eval.bag import _annotations, _in_sector, _scans, bag_file, scan_before
+from objectmap.eval.bag import read_annotations, in_sector, read_scan_stamps, bag_file, scan_before
 from objectmap.eval.mot import GATE_M
 from objectmap.eval.runfiles import read_tracks
 from objectmap.types import Pose
@@ -46,13 +46,13 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     tracks = read_tracks(a.run / "tracks.jsonl")
     with bag_file(a.bag) as path:
-        a_stamp, a_id, a_xy = _annotations(path)
-        _, received, flipped = _scans(path, None)
+        a_stamp, a_id, a_xy = read_annotations(path)
+        _, received, flipped = read_scan_stamps(path, None)
     if tracks.scans != len(received):
         raise SystemExit(f"{a.run} has {tracks.scans} scans, {a.bag} {len(received)}: not a run of this bag")
     a_scan = scan_before(received, a_stamp)
     sector = tuple(np.radians(a.sector))
-    keep = (a_scan >= 0) & _in_sector(a_xy, sector)
+    keep = (a_scan >= 0) & in_sector(a_xy, sector)
     a_scan, a_id, a_xy = a_scan[keep], a_id[keep], a_xy[keep]
 
     nearest = []
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     for k in tracks.people("mover", str(a.run / "tracks.jsonl")):
         s = tracks.scan[k]
         h = _laser_xy(tracks, np.array([k]), s, flipped)
-        if not _in_sector(h, sector)[0]:
+        if not in_sector(h, sector)[0]:
             continue
         here = a_scan == s
         if not here.any() or np.hypot(*(a_xy[here] - h).T).min() > GATE_M:
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
             continue
         s = int(tracks.scan[k])
         h = _laser_xy(tracks, np.array([k]), s, flipped)
-        if not _in_sector(h, sector)[0]:
+        if not in_sector(h, sector)[0]:
             continue
         here = a_scan == s
         on_person = bool(here.any() and np.hypot(*(a_xy[here] - h).T).min() <= GATE_M)

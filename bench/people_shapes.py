@@ -1,6 +1,6 @@
 """Can the shape of a leg-sized cluster tell people from clutter on an annotated bag?
 
-    python bench/people_shapes.py RUN_DIR BAG [--sector -80 12] [--walker-min-travel-m 1.0]
+    python -m bench.people_shapes RUN_DIR BAG [--sector -80 12] [--walker-min-travel-m 1.0]
 
 A mover is an object seen to move; a person who stands is not one, and the
 benchmark counts them. The only unsupervised way to them would be a shape
@@ -29,8 +29,8 @@ from collections import Counter
 
 import numpy as np
 
-from annotated_bag import arguments, load
-from objectmap.eval.bag import _in_sector, bag_file
+from bench.annotated_bag import arguments, load
+from objectmap.eval.bag import in_sector, bag_file
 from objectmap.io import open_log
 
 CLUSTER_GAP_M = 0.13
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
             here = ar.a_scan == k
             for c in clusters(scan):
                 centre = c.mean(0)
-                if not _in_sector(ar.to_sensor(centre)[None], sector)[0] or (f := features(c)) is None:
+                if not in_sector(ar.to_sensor(centre)[None], sector)[0] or (f := features(c)) is None:
                     continue
                 kind = "unannotated" if not here.any() else "other"
                 if here.any():

@@ -1,6 +1,6 @@
 """How often does a live session lose a good scan across a port drop on a loaded machine?
 
-    python bench/port_drop_stress.py [--runs 30] [--busy 2]
+    python -m bench.port_drop_stress [--runs 30] [--busy 2]
 
 Repeats the session of tests/test_live.py::test_faults_and_a_port_drop_lose_no_good_scan
 (the MIT CSAIL head through the Hokuyo emulator with garbage, corrupted and
@@ -19,8 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from bench.common import REPO
 
 
 def _spin() -> None:

@@ -8,8 +8,8 @@ stage. With ``--profile`` it also runs cProfile around the object stages only
 (not SLAM) and prints the functions with the most own and cumulative time.
 The numbers behind bench/PROFILE_objects.md come from this script::
 
-    PYTHONPATH=. .venv/bin/python bench/profile_objects.py /work/shared/data/carmen/mit-csail.clf --scans 600 --profile
-    PYTHONPATH=. .venv/bin/python bench/profile_objects.py /tmp/lab15/log.clf --profile
+    .venv/bin/python -m bench.profile_objects $OBJECTMAP_DATA/carmen/mit-csail.clf --scans 600 --profile
+    .venv/bin/python -m bench.profile_objects out/sim/lab/log.clf --profile
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """How much a corrected log offers to close loops against: revisits in its reference poses.
 
-    python bench/revisits.py [LOG_NAME ...] [--limit 500] [--gap 30]
+    python -m bench.revisits [LOG_NAME ...] [--limit 500] [--gap 30]
 
-For each ``../shared/data/carmen/NAME-corrected.log.gz`` (default: all), over
+For each ``$OBJECTMAP_DATA/carmen/NAME-corrected.log.gz`` (default: all), over
 its first ``--limit`` scans: the path length, the median step, and how many
 scans have an earlier pose at least ``--gap`` scans back (loop closing's
 ``min_keyframe_gap`` when every scan is a keyframe, as on these sparse logs)
@@ -14,17 +14,14 @@ pass). The reference poses are GMapping's; no SLAM runs.
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench.common import data_root, read_scans
+from objectmap.types import wrap_angle
 
-from objectmap.types import wrap_angle  # noqa: E402
-
-DATA = Path(__file__).resolve().parents[1].parent / "shared/data/carmen"
+DATA = data_root() / "carmen"
 
 
 def revisits(poses: np.ndarray, gap: int) -> dict:
@@ -52,8 +49,6 @@ def main(argv=None) -> int:
     ap.add_argument("--limit", type=int, default=500)
     ap.add_argument("--gap", type=int, default=30)
     a = ap.parse_args(argv)
-    from run import read_scans
-
     names = a.logs or sorted(p.name.replace("-corrected.log.gz", "") for p in DATA.glob("*-corrected.log.gz"))
     print("| log | scans | path (m) | median step (m) | scans with an old pose ≤ 2 m | ≤ 5 m | ≤ 2 m facing the other way |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")

@@ -34,9 +34,9 @@ end and the CPU/wall ratio of each run are recorded so a reader can tell.
 
 Usage::
 
-    .venv/bin/python bench/run.py            # full run, writes BENCHMARKS.md and bench/results.json
-    .venv/bin/python bench/run.py --quick    # < 2 min smoke run, writes under out/bench-quick/
-    .venv/bin/python bench/run.py --only objects
+    .venv/bin/python -m bench.run            # full run, writes BENCHMARKS.md and bench/results.json
+    .venv/bin/python -m bench.run --quick    # < 2 min smoke run, writes under out/bench-quick/
+    .venv/bin/python -m bench.run --only objects
 """
 
 from __future__ import annotations
@@ -65,22 +65,18 @@ from objectmap import Pipeline, load_config, open_log
 from objectmap.eval import (
     Relations,
     absolute_trajectory_error,
-    perturb_odometry,
+    perturb_scans,
     read_relations,
     relation_errors,
 )
 from objectmap.io import guess_format
 from objectmap.io.atomic import write_json, write_text
 from objectmap.run import peak_rss_mb
-from objectmap.types import Pose, Scan
+from objectmap.types import Scan
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import scaling  # noqa: E402  (bench/ is not a package: its modules sit next to this script)
-import live_latency  # noqa: E402
-import whole_runs  # noqa: E402
+from bench import corrected_logs, live_latency, scaling, whole_runs
+from bench.common import REPO, TESTS_DATA, data_root, log, read_scans
 
-REPO = Path(__file__).resolve().parent.parent
-TESTS_DATA = REPO / "tests" / "data"
 BENCHMARKS = ("slam", "corrected", "unseen", "flatness", "objects", "readers", "whole", "categories", "long_run", "movers", "area", "online")
 
 # Published MIT CSAIL relation errors quoted next to ours (translation m, rotation deg; None = not quoted).
@@ -289,30 +285,6 @@ class Outcome:
 
 # ============================================================ helpers
 
-def data_root() -> Path:
-    """``$OBJECTMAP_DATA``, else ``../shared/data`` next to the repository."""
-    env = os.environ.get("OBJECTMAP_DATA")
-    return Path(env).expanduser() if env else (REPO.parent / "shared" / "data")
-
-
-def log(msg: str) -> None:
-    print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
-
-
-def read_scans(path: Path, limit: int | None = None, **options) -> tuple[list[Scan], int]:
-    """The first ``limit`` scans of a log (all when None), and how many the log holds."""
-    scans: list[Scan] = []
-    total = 0
-    with open_log(path, **options) as reader:
-        for scan in reader:
-            total += 1
-            if limit is None or len(scans) < limit:
-                scans.append(scan)
-    if not scans:
-        raise ValueError(f"{path}: no scans")
-    return scans, total
-
-
 def relations_within(rel: Relations, first: float, last: float) -> Relations:
     """The relations whose both stamps fall inside the processed stretch of the log."""
     keep = (rel.t1 >= first) & (rel.t1 <= last) & (rel.t2 >= first) & (rel.t2 <= last)
@@ -468,24 +440,6 @@ CORRECTED = (
 )
 
 
-def with_synthetic_odometry(scans: Sequence[Scan], seed: int, **strength) -> tuple[list[Scan], np.ndarray, np.ndarray]:
-    """Scans whose odometry is perturbed truth, the true sensor poses, and the
-    perturbed sensor poses.
-
-    The log's pose is the *sensor* pose; odometry is a *base* pose, so the
-    truth is moved to the base (x_base = x_sensor ∘ offset⁻¹), perturbed
-    there, and carried back through the same offset for scoring."""
-    truth = np.array([s.logged_pose.as_array() for s in scans])
-    base = np.array([s.logged_pose.compose(s.sensor_offset.inverse()).as_array() for s in scans])
-    noisy = perturb_odometry(base, seed=seed, **strength)
-    out, sensor = [], np.empty_like(noisy)
-    for k, s in enumerate(scans):
-        odom = Pose.from_array(noisy[k])
-        out.append(dataclasses.replace(s, odometry=odom))
-        sensor[k] = odom.compose(s.sensor_offset).as_array()
-    return out, truth, sensor
-
-
 def bench_corrected(ctx: Context) -> tuple[CorrectedRun, ...]:
     results = []
     missing = []
@@ -499,7 +453,7 @@ def bench_corrected(ctx: Context) -> tuple[CorrectedRun, ...]:
         if any(s.logged_pose is None for s in raw):
             raise ValueError(f"{name}: a scan has no logged (corrected) pose to score against")
         seed = ctx.plan.seed + i
-        scans, truth, odom = with_synthetic_odometry(raw, seed)
+        scans, truth, odom = perturb_scans(raw, seed=seed)
         stamps = np.array([s.stamp for s in scans])
         run, d = slam_run(f"{key}", scans, NO_OBJECTS)
         st, est = d.pipe.slam.poses()
@@ -774,9 +728,12 @@ def markdown(report: dict, outcomes: Sequence[Outcome]) -> str:
     L = [
         "# objectmap benchmarks",
         "",
+        "_This file is written whole by `make bench` (`bench/run.py`); do not edit it by hand. "
+        "Studies measured by hand are in [docs/experiments/](docs/experiments/)._",
+        "",
         f"Generated by `{report['command']}` on {report['date']} (git {report['git']}), "
         f"total wall time {report['total_wall_s']:.0f} s. " + ("**Quick smoke run: logs are cut short.** " if report["quick"] else ""),
-        "Regenerate with `make bench` (full, ~35 min on 2 cores) or `.venv/bin/python bench/run.py --quick`.",
+        "Regenerate with `make bench` (full, ~35 min on 2 cores) or `.venv/bin/python -m bench.run --quick`.",
         "",
         ("**All absolute times are from this machine**, which was not reserved for the benchmark: the load "
         f"average (1 min) was {report['load_start'][0]:.2f} at the start and {report['load_end'][0]:.2f} at the end, and the "
@@ -1045,7 +1002,6 @@ UNSEEN_MAX_SCANS = 2100  # freiburg-079 has 4791; every other log runs whole
 
 def bench_unseen(ctx: Context) -> list[dict]:
     """Every corrected log under strong drift, several seeds (bench/corrected_logs.py)."""
-    import corrected_logs
 
     logs = sorted((ctx.data / "carmen").glob("*-corrected.log.gz"))
     if not logs:
@@ -1056,7 +1012,6 @@ def bench_unseen(ctx: Context) -> list[dict]:
 
 
 def md_unseen(o: Outcome) -> list[str]:
-    import corrected_logs
 
     L = _header(o, "1c. SLAM on unseen buildings: strong odometry drift, several seeds")
     if o.status != "ok":
@@ -1132,7 +1087,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     log(f"data: {ctx.data} ({'present' if ctx.data.is_dir() else 'absent'}); benchmarks: {', '.join(names)}")
     outcomes = [run_one(n, ctx) for n in names]
     report = {
-        "command": " ".join(["bench/run.py", *(argv if argv is not None else sys.argv[1:])]),
+        "command": " ".join(["python -m bench.run", *(argv if argv is not None else sys.argv[1:])]),
         "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "git": git_revision(),
         "quick": plan.quick,

@@ -1,7 +1,7 @@
 """Do our poses explain the scans worse than the reference does? Scan consistency on the corrected logs.
 
-    python bench/scan_consistency.py [--logs acapulco edmonton ...] [--seeds 1 2] [--jobs 2] [--json FILE]
-    python bench/scan_consistency.py --control --logs edmonton acapulco
+    python -m bench.scan_consistency [--logs acapulco edmonton ...] [--seeds 1 2] [--jobs 2] [--json FILE]
+    python -m bench.scan_consistency --control --logs edmonton acapulco
 
 The corrected logs' reference poses are GMapping's, built with the robot's
 real odometry; ours are built from the scans and odometry perturbed at the
@@ -35,14 +35,12 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from run import read_scans, with_synthetic_odometry  # noqa: E402 - bench/run.py also puts the repository on the path
-
-from objectmap import load_config  # noqa: E402
-from objectmap.eval.trajectory import absolute_trajectory_error  # noqa: E402
-from objectmap.pipeline import Pipeline  # noqa: E402
-from objectmap.types import Pose  # noqa: E402
+from bench.common import data_root, read_scans
+from objectmap import load_config
+from objectmap.eval import perturb_scans
+from objectmap.eval.trajectory import absolute_trajectory_error
+from objectmap.pipeline import Pipeline
+from objectmap.types import Pose
 
 CAP_M = 0.3
 REVISIT_M = 2.0
@@ -88,7 +86,7 @@ def _ate(ref: np.ndarray, est: np.ndarray) -> float:
 def one(args) -> dict:
     path, seed = args
     raw, _ = read_scans(Path(path), None)
-    scans, ref, _ = with_synthetic_odometry(raw, seed, scale_bias=0.05, yaw_bias_deg_per_m=3.0)
+    scans, ref, _ = perturb_scans(raw, seed=seed, scale_bias=0.05, yaw_bias_deg_per_m=3.0)
     pipe = Pipeline(load_config(overrides=["objects.enabled=false"]))
     for s in scans:
         pipe.step(s)
@@ -143,7 +141,7 @@ def markdown(rows: list[dict]) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared/data/carmen")
+    ap.add_argument("--data", type=Path, default=data_root() / "carmen")
     ap.add_argument("--logs", nargs="*", help="log names (e.g. acapulco edmonton); default all")
     ap.add_argument("--seeds", nargs="+", type=int, default=[1])
     ap.add_argument("--jobs", type=int, default=2)

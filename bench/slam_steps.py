@@ -1,10 +1,10 @@
 """The SLAM front end's scan-to-scan step error against a reference, by match quality.
 
-    python bench/slam_steps.py corrected LOG_NAME [--seed 1] [--drift strong|none] [--limit 500] [--set k=v ...]
-    python bench/slam_steps.py sim SIM_DIR [--limit 400] [--set k=v ...]
+    python -m bench.slam_steps corrected LOG_NAME [--seed 1] [--drift strong|none] [--limit 500] [--set k=v ...]
+    python -m bench.slam_steps sim SIM_DIR [--limit 400] [--set k=v ...]
 
 Loop closing is off, so each step is what matching alone made of it. For a
-corrected log (``../shared/data/carmen/NAME-corrected.log.gz``) the reference
+corrected log (``$OBJECTMAP_DATA/carmen/NAME-corrected.log.gz``) the reference
 is its GMapping poses and the odometry is them perturbed (``--drift strong``:
 5 % scale, 3°/m heading bias; ``none``: the reference itself); for a simulator
 folder (``objectmap simulate … --out SIM_DIR``) the reference is ``truth.npz``
@@ -18,31 +18,28 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench.common import data_root, read_scans
+from objectmap import Pipeline, load_config, open_log
+from objectmap.eval import perturb_scans
+from objectmap.types import Pose
 
-from objectmap import Pipeline, load_config, open_log  # noqa: E402
-from objectmap.types import Pose  # noqa: E402
-
-DATA = Path(__file__).resolve().parents[1].parent / "shared/data/carmen"
+DATA = data_root() / "carmen"
 
 
 def _scans(a) -> tuple[list, np.ndarray]:
     if a.mode == "corrected":
-        from run import read_scans, with_synthetic_odometry
-
         raw, _ = read_scans(DATA / f"{a.source}-corrected.log.gz", a.limit)
         strength = (
             {"scale_bias": 0.05, "yaw_bias_deg_per_m": 3.0}
             if a.drift == "strong"
             else {"trans_sigma_per_m": 0, "rot_sigma_per_rad": 0, "rot_sigma_per_m_deg": 0, "scale_bias": 0, "yaw_bias_deg_per_m": 0}
         )
-        scans, truth, _ = with_synthetic_odometry(raw, a.seed, **strength)
+        scans, truth, _ = perturb_scans(raw, seed=a.seed, **strength)
         return scans, truth
     folder = Path(a.source)
     truth = np.load(folder / "truth.npz")["sensor_poses"]

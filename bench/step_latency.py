@@ -1,6 +1,6 @@
 """Per-scan latency of ``Pipeline.step`` on any log, default configuration.
 
-    python bench/step_latency.py LOG [--set key=value ...] [--json FILE]
+    python -m bench.step_latency LOG [--set key=value ...] [--json FILE]
 
 Prints p50, p99 and max in milliseconds, and the SLAM stages (and objects)
 of the slowest scans: the figures behind "no single scan may stall".

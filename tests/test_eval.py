@@ -16,6 +16,7 @@ from objectmap.eval import (
     compose_poses,
     evaluate_relations,
     perturb_odometry,
+    perturb_scans,
     read_relations,
     read_tum,
     relation_errors,
@@ -331,6 +332,31 @@ def test_perturb_drift_grows_with_distance():
 def test_perturb_of_a_robot_at_rest_does_not_drift():
     truth = np.tile([1.0, 2.0, 0.3], (50, 1))
     np.testing.assert_allclose(perturb_odometry(truth, seed=1), truth, atol=1e-12)
+
+
+def test_perturb_scans_perturbs_the_base_and_reports_the_sensor():
+    """A corrected log's scans: odometry is the base pose drifted, the truth and
+    the perturbed poses are sensor poses (through each scan's own offset)."""
+    import dataclasses
+
+    from objectmap.io import open_log
+
+    with open_log(Path(__file__).parent / "data" / "intel-head.log") as reader:
+        scans = [s for _, s in zip(range(30), reader)]
+    offset = Pose(0.1, -0.05, 0.2)  # a laser off the base, so base and sensor differ
+    scans = [dataclasses.replace(s, sensor_offset=offset) for s in scans]
+    zero = dict(trans_sigma_per_m=0, rot_sigma_per_rad=0, rot_sigma_per_m_deg=0, scale_bias=0, yaw_bias_deg_per_m=0)
+    out, truth, sensor = perturb_scans(scans, seed=3, **zero)
+    np.testing.assert_allclose(truth, [s.logged_pose.as_array() for s in scans])
+    np.testing.assert_allclose(sensor[:, :2], truth[:, :2], atol=1e-9)
+    base = [s.logged_pose.compose(offset.inverse()).as_array() for s in scans]
+    np.testing.assert_allclose([s.odometry.as_array()[:2] for s in out], np.array(base)[:, :2], atol=1e-9)
+    drifted, truth2, sensor2 = perturb_scans(scans, seed=3)
+    np.testing.assert_array_equal(truth2, truth)
+    assert np.max(np.hypot(*(sensor2 - truth)[:, :2].T)) > 1e-3
+    np.testing.assert_allclose([s.odometry.compose(offset).as_array()[:2] for s in drifted], sensor2[:, :2])
+    with pytest.raises(ValueError, match="state their pose"):
+        perturb_scans([dataclasses.replace(scans[0], logged_pose=None)], seed=0)
 
 
 def test_perturb_rejects_bad_input():

@@ -389,9 +389,31 @@ def test_report_of_a_folder_that_is_not_a_sweep(tmp_path, capsys):
 
 
 # ------------------------------------------------------ shipped ablations
-def test_shipped_ablations_validate(tmp_path, capsys):
+def test_data_paths_resolve_through_objectmap_data(tmp_path, monkeypatch):
+    """$OBJECTMAP_DATA names the datasets' folder; a sweep whose files are not
+    there stops naming every missing file and the variable."""
+    data = tmp_path / "data"
+    (data / "carmen").mkdir(parents=True)
+    (data / "carmen" / "a.clf").write_text("")
+    spec = tmp_path / "spec" / "s.yaml"
+    spec.parent.mkdir()
+    spec.write_text(BASE + "datasets:\n  - {name: a, log: $OBJECTMAP_DATA/carmen/a.clf}\n"
+                    "  - name: b\n    log: ${OBJECTMAP_DATA}/carmen/b.clf\n  - {name: c, log: c.clf}\n")
+    monkeypatch.setenv("OBJECTMAP_DATA", str(data))
+    sweep = load_sweep(spec, allow_missing=True)
+    assert [d.log for d in sweep.datasets] == [(data / "carmen" / n).resolve() for n in ("a.clf", "b.clf")] + [spec.parent / "c.clf"]
+    assert [bool(d.missing) for d in sweep.datasets] == [False, True, True]
+    with pytest.raises(SweepError) as err:
+        load_sweep(spec)
+    text = str(err.value)
+    assert "datasets[1] (b).log" in text and "datasets[2] (c).log" in text
+    assert f"$OBJECTMAP_DATA is {data}" in text and "Public datasets" in text
+
+
+def test_shipped_ablations_validate(tmp_path, capsys, monkeypatch):
     """Every configuration of every shipped ablation is valid, and the datasets
-    are the simulator's scenarios and the real logs of ../shared/data."""
+    are the simulator's scenarios and the real logs under $OBJECTMAP_DATA."""
+    monkeypatch.setenv("OBJECTMAP_DATA", str(tmp_path / "data"))
     assert len(ABLATIONS) >= 12, "configs/ablations/*.yaml"
     keys = set()
     for spec in ABLATIONS:
@@ -399,7 +421,7 @@ def test_shipped_ablations_validate(tmp_path, capsys):
         assert len(sweep.points) >= 2, spec
         assert {d.scenario for d in sweep.datasets} >= {"hallway", "lab", "crowd", "long_loop"}, spec
         logs = [d.log for d in sweep.datasets if d.log is not None]
-        assert logs and all(Path("/", *p.parts[-4:-2]) == Path("/shared/data") for p in logs), spec
+        assert logs and all(p.is_relative_to((tmp_path / "data").resolve()) for p in logs), spec
         keys.update(sweep.parameters)
         assert plan(sweep, tmp_path).runs, spec
     assert {

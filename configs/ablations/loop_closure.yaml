@@ -1,7 +1,8 @@
 # Ablation: Verified loop closures in the pose graph (on by default).
 # Run: objectmap sweep configs/ablations/loop_closure.yaml --out out/ablations/loop_closure
 #      objectmap sweep report out/ablations/loop_closure
-# Paths are relative to this file; ../../../shared/data is /work/shared/data next to the checkout.
+# $OBJECTMAP_DATA is the folder of the public datasets (README, "Public datasets"; default ~/objectmap_data);
+# other relative paths are relative to this file. A missing file stops the sweep and is named.
 base:
   config: ../default.yaml
 grid:
@@ -15,23 +16,23 @@ datasets:
   - {name: lab, scenario: lab}
   - {name: crowd, scenario: crowd}
   - {name: long_loop, scenario: long_loop}
-  # Real logs in ../shared/data/ (its README says what each is).
+  # Real logs under $OBJECTMAP_DATA (the README says what each is and where it comes from).
   - name: mit-csail                # raw odometry; Kümmerle et al. 2009 relations
-    log: ../../../shared/data/carmen/mit-csail.clf
-    relations: ../../../shared/data/carmen/mit-csail.relations
+    log: $OBJECTMAP_DATA/carmen/mit-csail.clf
+    relations: $OBJECTMAP_DATA/carmen/mit-csail.relations
   - name: intel                    # people walk through this lab; GMapping-corrected, so drifting
-    log: ../../../shared/data/carmen/intel-corrected.log.gz   # odometry is made from its poses (per seed) and
+    log: $OBJECTMAP_DATA/carmen/intel-corrected.log.gz   # odometry is made from its poses (per seed) and
     perturb_odometry: true         # the poses become the ATE/RPE reference
     skip_bad_lines: true           # 4 scans stamped out of order
   - name: leg-tracker-stationary   # a stationary laser, people walking past (no ground truth: counts only)
-    log: ../../../shared/data/rosbag/leg_tracker_demo_stationary.bag
+    log: $OBJECTMAP_DATA/rosbag/leg_tracker_demo_stationary.bag
   - name: aces
-    log: ../../../shared/data/carmen/aces-corrected.log.gz
+    log: $OBJECTMAP_DATA/carmen/aces-corrected.log.gz
     perturb_odometry: true
     overrides: [sensor.max_range_m=50.0]   # as bench/run.py reads ACES
   - name: csail-corrected
-    log: ../../../shared/data/carmen/csail-corrected.log.gz
+    log: $OBJECTMAP_DATA/carmen/csail-corrected.log.gz
     perturb_odometry: true
   - name: freiburg-079
-    log: ../../../shared/data/carmen/freiburg-079-corrected.log.gz
+    log: $OBJECTMAP_DATA/carmen/freiburg-079-corrected.log.gz
     perturb_odometry: true

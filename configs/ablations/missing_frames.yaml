@@ -1,7 +1,8 @@
 # Ablation: Missing frames a tracker tolerates before it ends (paper §Tracking: two; the third ends it).
 # Run: objectmap sweep configs/ablations/missing_frames.yaml --out out/ablations/missing_frames
 #      objectmap sweep report out/ablations/missing_frames
-# Paths are relative to this file; ../../../shared/data is /work/shared/data next to the checkout.
+# $OBJECTMAP_DATA is the folder of the public datasets (README, "Public datasets"; default ~/objectmap_data);
+# other relative paths are relative to this file. A missing file stops the sweep and is named.
 base:
   config: ../default.yaml
 grid:
@@ -15,13 +16,13 @@ datasets:
   - {name: lab, scenario: lab}
   - {name: crowd, scenario: crowd}
   - {name: long_loop, scenario: long_loop}
-  # Real logs in ../shared/data/ (its README says what each is).
+  # Real logs under $OBJECTMAP_DATA (the README says what each is and where it comes from).
   - name: mit-csail                # raw odometry; Kümmerle et al. 2009 relations
-    log: ../../../shared/data/carmen/mit-csail.clf
-    relations: ../../../shared/data/carmen/mit-csail.relations
+    log: $OBJECTMAP_DATA/carmen/mit-csail.clf
+    relations: $OBJECTMAP_DATA/carmen/mit-csail.relations
   - name: intel                    # people walk through this lab; GMapping-corrected, so drifting
-    log: ../../../shared/data/carmen/intel-corrected.log.gz   # odometry is made from its poses (per seed) and
+    log: $OBJECTMAP_DATA/carmen/intel-corrected.log.gz   # odometry is made from its poses (per seed) and
     perturb_odometry: true         # the poses become the ATE/RPE reference
     skip_bad_lines: true           # 4 scans stamped out of order
   - name: leg-tracker-stationary   # a stationary laser, people walking past (no ground truth: counts only)
-    log: ../../../shared/data/rosbag/leg_tracker_demo_stationary.bag
+    log: $OBJECTMAP_DATA/rosbag/leg_tracker_demo_stationary.bag

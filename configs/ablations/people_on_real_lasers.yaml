@@ -16,10 +16,11 @@
 # Run: objectmap sweep configs/ablations/people_on_real_lasers.yaml --out out/ablations/people
 #      objectmap sweep report out/ablations/people
 # The annotated bag ships zipped, which a sweep cannot read; score it per row as the benchmark does:
-#   unzip ../shared/data/rosbag/general_tracking_moving_1.bag.zip -d /tmp
-#   objectmap run /tmp/general_tracking_moving_1.bag --out out/m1 --set KEY=VALUE ...
-#   objectmap eval mot out/m1 --bag /tmp/general_tracking_moving_1.bag --sector -80 12
-# Paths are relative to this file; ../../../shared/data is /work/shared/data next to the checkout.
+#   unzip $OBJECTMAP_DATA/rosbag/general_tracking_moving_1.bag.zip -d out
+#   objectmap run out/general_tracking_moving_1.bag --out out/m1 --set KEY=VALUE ...
+#   objectmap eval mot out/m1 --bag out/general_tracking_moving_1.bag --sector -80 12
+# $OBJECTMAP_DATA is the folder of the public datasets (README, "Public datasets"; default ~/objectmap_data);
+# other relative paths are relative to this file. A missing file stops the sweep and is named.
 base:
   config: ../default.yaml
 zip:
@@ -43,6 +44,6 @@ datasets:
   - {name: crowd, scenario: crowd}
   - {name: long_loop, scenario: long_loop}
   - name: mit-csail                # walls: the dynamic fraction must stay small
-    log: ../../../shared/data/carmen/mit-csail.clf
+    log: $OBJECTMAP_DATA/carmen/mit-csail.clf
   - name: leg-tracker-stationary
-    log: ../../../shared/data/rosbag/leg_tracker_demo_stationary.bag
+    log: $OBJECTMAP_DATA/rosbag/leg_tracker_demo_stationary.bag

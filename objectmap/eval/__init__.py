@@ -31,7 +31,7 @@ from objectmap.eval.categories import (
 )
 from objectmap.eval.labels import LabelScores, evaluate_labels, label_scores
 from objectmap.eval.mot import MOTFrame, MOTResult, clear_mot
-from objectmap.eval.perturb import perturb_odometry
+from objectmap.eval.perturb import perturb_odometry, perturb_scans
 from objectmap.eval.relations import (
     RelationErrors,
     Relations,
@@ -84,6 +84,7 @@ __all__ = [
     "pair_run_with_truth",
     "partition_scores",
     "perturb_odometry",
+    "perturb_scans",
     "read_relations",
     "read_tracks",
     "read_tum",

@@ -128,7 +128,7 @@ def bag_file(path: str | os.PathLike) -> Iterator[Path]:
         yield out
 
 
-def _annotations(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def read_annotations(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Receive time (s), id and laser-frame position of every annotation."""
     from objectmap.io.rosbag import read_messages
 
@@ -142,7 +142,7 @@ def _annotations(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array(stamps), np.array(ids, dtype=np.int64), np.array(xy).reshape(-1, 2)
 
 
-def _scans(path: Path, scan_topic: str | None) -> tuple[np.ndarray, np.ndarray, bool]:
+def read_scan_stamps(path: Path, scan_topic: str | None) -> tuple[np.ndarray, np.ndarray, bool]:
     """Header stamps and receive times of the bag's scans, in receive order,
     and whether the laser is mounted upside down (the run then negated its
     beam angles, so the sensor frame is the laser frame mirrored about x)."""
@@ -175,7 +175,9 @@ def scan_before(received: np.ndarray, stamps: np.ndarray) -> np.ndarray:
     return np.searchsorted(received, stamps, side="right") - 1
 
 
-def _in_sector(xy: np.ndarray, sector_rad: tuple[float, float] | None) -> np.ndarray:
+def in_sector(xy: np.ndarray, sector_rad: tuple[float, float] | None) -> np.ndarray:
+    """Which laser-frame points ``(n, 2)`` lie within the bearings ``sector_rad``
+    (radians, min and max; None keeps all), as the benchmark's launch files keep them."""
     if sector_rad is None:
         return np.ones(len(xy), dtype=bool)
     bearing = np.arctan2(xy[:, 1], xy[:, 0])
@@ -231,8 +233,8 @@ def evaluate_bag_mot(
     else:
         pose_stamps, poses = tracks.stamps, tracks.poses
     with bag_file(bag_path) as path:
-        a_stamp, a_id, a_xy = _annotations(path)
-        scan_stamps, scan_received, flipped = _scans(path, scan_topic)
+        a_stamp, a_id, a_xy = read_annotations(path)
+        scan_stamps, scan_received, flipped = read_scan_stamps(path, scan_topic)
     if len(scan_stamps) == 0:
         raise BagEvalError(f"{bag_path}: the scan topic holds no message")
     extra: dict[str, float] = {}
@@ -268,7 +270,7 @@ def evaluate_bag_mot(
         extra["walkers"] = len(walkers)
         extra["people who stand (don't-care)"] = len(np.setdiff1d(np.unique(a_id), walkers))
     if sector is not None:
-        inside = _in_sector(a_xy, sector)
+        inside = in_sector(a_xy, sector)
         extra["annotations outside the sector"] = int((~inside).sum())
         a_scan, a_id, a_xy, scored = a_scan[inside], a_id[inside], a_xy[inside], scored[inside]
     if frames == "span":
@@ -296,7 +298,7 @@ def evaluate_bag_mot(
             hyp_xy = Pose.from_array(poses[pose_row]).inverse().transform(tracks.xy[rows])
             if flipped:
                 hyp_xy[:, 1] *= -1.0
-            inside = _in_sector(hyp_xy, sector)
+            inside = in_sector(hyp_xy, sector)
             hyp_ids, hyp_xy = hyp_ids[inside], hyp_xy[inside]
         here = scored[lo:hi]
         mot_frames.append(MOTFrame(a_id[lo:hi][here], a_xy[lo:hi][here], hyp_ids, hyp_xy, float(scan_stamps[s]),

@@ -30,14 +30,16 @@ rotated into the world, ``p_{k+1} = p_k + R(θ_k) (dx'_k, dy'_k)``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from objectmap.eval.trajectory import _as_poses, relative_poses
-from objectmap.types import wrap_angle
+from objectmap.types import Pose, Scan, wrap_angle
 
-__all__ = ["perturb_odometry"]
+__all__ = ["perturb_odometry", "perturb_scans"]
 
 
 def perturb_odometry(
@@ -94,3 +96,24 @@ def perturb_odometry(
     out[:, 2] = wrap_angle(theta)
     out[0, 2] = p[0, 2]
     return out
+
+
+def perturb_scans(scans: Sequence[Scan], *, seed: int, **strength: float) -> tuple[list[Scan], np.ndarray, np.ndarray]:
+    """A corrected log's scans with drifting odometry made from their own
+    poses, the true sensor poses ``(n, 3)``, and the perturbed sensor poses.
+
+    The log's pose is the *sensor* pose; odometry is a *base* pose, so the
+    truth is moved to the base (x_base = x_sensor ∘ offset⁻¹), perturbed there
+    by :func:`perturb_odometry` (``strength`` are its keyword arguments), and
+    carried back through the same offset for scoring."""
+    if not scans or any(s.logged_pose is None for s in scans):
+        raise ValueError("perturbing odometry needs scans that each state their pose (a corrected CARMEN log)")
+    truth = np.array([s.logged_pose.as_array() for s in scans])
+    base = np.array([s.logged_pose.compose(s.sensor_offset.inverse()).as_array() for s in scans])
+    noisy = perturb_odometry(base, seed=seed, **strength)
+    out, sensor = [], np.empty_like(noisy)
+    for k, s in enumerate(scans):
+        odom = Pose.from_array(noisy[k])
+        out.append(dataclasses.replace(s, odometry=odom))
+        sensor[k] = odom.compose(s.sensor_offset).as_array()
+    return out, truth, sensor

@@ -25,7 +25,6 @@ import collections
 import concurrent.futures
 import concurrent.futures.process
 import contextlib
-import dataclasses
 import hashlib
 import json
 import logging
@@ -331,21 +330,16 @@ def _perturbed_log(task: PrepareTask, folder: Path) -> None:
     reference: SLAM must then undo the drift the way it would on a raw log."""
     import numpy as np
 
-    from objectmap.eval import perturb_odometry
+    from objectmap.eval import perturb_scans
     from objectmap.io import open_log
     from objectmap.io.carmen import write_carmen
     from objectmap.io.tum import write_tum
-    from objectmap.types import Pose
 
     with open_log(task.log, task.format, **dict(task.reader_options)) as reader:
         scans = list(reader)
     if not scans or any(s.logged_pose is None for s in scans):
         raise SweepError(f"{task.log}: perturb_odometry needs a log whose every scan states its pose (a corrected CARMEN log)")
-    truth = np.array([s.logged_pose.as_array() for s in scans])
-    # The log states the sensor pose; odometry is the base pose, so perturb at the base.
-    base = np.array([s.logged_pose.compose(s.sensor_offset.inverse()).as_array() for s in scans])
-    noisy = perturb_odometry(base, seed=task.seed)
-    out = [dataclasses.replace(s, odometry=Pose.from_array(noisy[k])) for k, s in enumerate(scans)]
+    out, truth, _ = perturb_scans(scans, seed=task.seed)
     write_carmen(folder / "log.clf", out)
     write_tum(folder / "reference.tum", np.array([s.stamp for s in scans]), truth)
 

@@ -7,14 +7,14 @@ A sweep file is YAML::
       overrides: [objects.enabled=false]
     datasets:
       - name: csail              # names a row of the table and a folder; [A-Za-z0-9_.-]
-        log: ../../../shared/data/carmen/mit-csail.clf
-        relations: ../../../shared/data/carmen/mit-csail.relations   # optional ground truth:
+        log: $OBJECTMAP_DATA/carmen/mit-csail.clf   # the public datasets' folder (objectmap.datasets)
+        relations: $OBJECTMAP_DATA/carmen/mit-csail.relations   # optional ground truth:
         # reference: traj.tum    #   a TUM trajectory (ATE, RPE over 1 m)
         # truth: sim-folder/     #   a simulator folder (objectmap.eval.all.evaluate_all)
         # bag_annotations: x.bag #   a bag with annotated people (CLEAR MOT)
         # format, scan_topic, odom_topic: as `objectmap run` takes them
       - name: intel
-        log: ../../../shared/data/carmen/intel-corrected.log.gz
+        log: $OBJECTMAP_DATA/carmen/intel-corrected.log.gz
         perturb_odometry: true   # corrected log: per seed, drifting odometry from its poses, which become the reference
         skip_bad_lines: true     # it has 4 scans stamped out of order
         overrides: [sensor.max_range_m=50]   # for this dataset only (applied before the grid's values)
@@ -39,7 +39,10 @@ Everything is checked before a run starts, because a typo found after hours of
 computing is hours lost: the sweep file's own keys, that every dataset file
 exists, and every generated configuration, through
 :func:`objectmap.config.load_config` with its overrides. Errors name the sweep
-file and the key. Relative paths resolve against the sweep file's folder.
+file and the key. A path may start with ``$OBJECTMAP_DATA``, the folder of the
+public datasets (:mod:`objectmap.datasets`); other relative paths resolve
+against the sweep file's folder. A missing file stops the sweep with every
+missing file named (a dry run lists them and leaves their runs out).
 """
 
 from __future__ import annotations
@@ -54,6 +57,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from objectmap.config import Config, ConfigError, _format_errors, load_config
+from objectmap.datasets import DATA_ENV, data_root, expand_data_path
 from objectmap.errors import InputError
 from objectmap.yamlfile import load_yaml_file
 
@@ -224,13 +228,23 @@ def _check_values(path: Path, spec: SweepSpec) -> None:
 
 
 def _resolve(folder: Path, text: str) -> Path:
-    p = Path(text).expanduser()
+    p = Path(expand_data_path(text)[0]).expanduser()
     return (p if p.is_absolute() else folder / p).resolve()
+
+
+def _missing_hint(values: list[str]) -> str:
+    """Where the public datasets are looked for, when a missing file was under ``$OBJECTMAP_DATA``."""
+    if not any(expand_data_path(v)[1] for v in values):
+        return ""
+    return (f"\n(${DATA_ENV} is {data_root()}: set it to the folder holding carmen/ and rosbag/; "
+            "the README's 'Public datasets' says where to get each file)")
 
 
 def _datasets(path: Path, spec: SweepSpec, allow_missing: bool) -> tuple[Dataset, ...]:
     folder = path.parent
     out = []
+    all_missing: list[str] = []
+    missing_values: list[str] = []
     for i, d in enumerate(spec.datasets):
         paths: dict[str, Path | None] = {}
         missing = []
@@ -239,14 +253,15 @@ def _datasets(path: Path, spec: SweepSpec, allow_missing: bool) -> tuple[Dataset
             paths[key] = None if value is None else _resolve(folder, value)
             if paths[key] is not None and not paths[key].exists():
                 missing.append(f"{path}: datasets[{i}] ({d.name}).{key}: {paths[key]} does not exist")
+                missing_values.append(value)
         scenario = d.scenario
         if scenario is not None and _looks_like_path(scenario):
             resolved = _resolve(folder, scenario)
             if not resolved.is_file():
                 missing.append(f"{path}: datasets[{i}] ({d.name}).scenario: {resolved} does not exist")
+                missing_values.append(scenario)
             scenario = str(resolved)
-        if missing and not allow_missing:
-            raise SweepError(missing[0])
+        all_missing.extend(missing)
         if scenario is not None and not missing:
             _check_scenario(path, i, d.name, scenario)
         out.append(
@@ -265,6 +280,8 @@ def _datasets(path: Path, spec: SweepSpec, allow_missing: bool) -> tuple[Dataset
                 **paths,
             )
         )
+    if all_missing and not allow_missing:
+        raise SweepError("\n".join(all_missing) + _missing_hint(missing_values))
     return tuple(out)
 
 

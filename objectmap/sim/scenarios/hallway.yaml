@@ -38,8 +38,9 @@ world:
 # so the walls turn transient and 20 % of their readings came out dynamic
 # (1.5 % at 8 m). grid.grazing_margin_max_m stops such a beam short of the wall
 # it grazes; at 30 m it takes the dynamic precision from 10.6 % to 20.9 % and
-# MOTA from -93 % to 8 % (BENCHMARKS.md §13), and grid.grazing_one_sided, for
-# returns whose neighbours hit something else, to 35.6 % and 37.6 % (§15). Walls
+# MOTA from -93 % to 8 %, and grid.grazing_one_sided, for
+# returns whose neighbours hit something else, to 35.6 % and 37.6 %
+# (docs/experiments/grazing-margin.md). Walls
 # a beam only passes by still turn transient, so 8 m stays.
 laser: {max_range_m: 8}
 
