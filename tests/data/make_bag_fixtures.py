@@ -1,8 +1,8 @@
-"""Regenerate the trimmed ROS bag fixtures in tests/data/ from /work/shared/data.
+"""Regenerate the trimmed ROS bag fixtures in tests/data/ from the public datasets ($OBJECTMAP_DATA).
 
 Run from the repository root::
 
-    .venv/bin/python tests/data/make_bag_fixtures.py [--data /work/shared/data]
+    .venv/bin/python tests/data/make_bag_fixtures.py [--data DIR]   # default $OBJECTMAP_DATA
 
 What it writes (existing outputs are replaced):
 
@@ -55,6 +55,8 @@ from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from objectmap.datasets import data_root
 
 HERE = Path(__file__).resolve().parent
 NS = 1_000_000_000
@@ -172,7 +174,7 @@ def make_ros2(src: Path, out: Path, plugin: StoragePlugin) -> Counter:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, default=Path("/work/shared/data"))
+    parser.add_argument("--data", type=Path, default=data_root(), help="the public datasets' folder (default $OBJECTMAP_DATA)")
     args = parser.parse_args()
     print("stationary:", dict(make_stationary(args.data)))
     with tempfile.TemporaryDirectory(prefix="objectmap_bags_") as tmp:
