@@ -408,6 +408,10 @@ def test_data_paths_resolve_through_objectmap_data(tmp_path, monkeypatch):
     text = str(err.value)
     assert "datasets[1] (b).log" in text and "datasets[2] (c).log" in text
     assert f"$OBJECTMAP_DATA is {data}" in text and "Public datasets" in text
+    monkeypatch.delenv("OBJECTMAP_DATA")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    with pytest.raises(SweepError, match=r"OBJECTMAP_DATA is not set, so they are looked for in .*home/objectmap_data"):
+        load_sweep(spec)
 
 
 def test_shipped_ablations_validate(tmp_path, capsys, monkeypatch):

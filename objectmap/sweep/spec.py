@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -236,7 +237,9 @@ def _missing_hint(values: list[str]) -> str:
     """Where the public datasets are looked for, when a missing file was under ``$OBJECTMAP_DATA``."""
     if not any(expand_data_path(v)[1] for v in values):
         return ""
-    return (f"\n(${DATA_ENV} is {data_root()}: set it to the folder holding carmen/ and rosbag/; "
+    where = (f"${DATA_ENV} is {data_root()}" if os.environ.get(DATA_ENV)
+             else f"${DATA_ENV} is not set, so they are looked for in {data_root()}")
+    return (f"\n({where}: set it to the folder holding carmen/ and rosbag/; "
             "the README's 'Public datasets' says where to get each file)")
 
 
