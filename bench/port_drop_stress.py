@@ -61,7 +61,7 @@ def main(argv=None) -> int:
     from objectmap.io.sensors.emulate import load_scans
 
     scans = load_scans(REPO / "tests" / "data" / "mit-csail-head.clf.gz")[:30]
-    cfg = load_config(overrides=["live.skip_stale=false", "live.snapshot_period_s=0.3", "slam.motion.model=stationary"])
+    cfg = load_config(overrides=["experimental.live.skip_stale=false", "live.snapshot_period_s=0.3", "slam.motion.model=stationary"])
     spinners = [mp.Process(target=_spin, daemon=True) for _ in range(a.busy)]
     for p in spinners:
         p.start()

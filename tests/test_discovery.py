@@ -310,7 +310,7 @@ def test_pedestrian_is_an_amorphous_mover(room_run):
     # The moving test compares the position one moving_window_s ago: at
     # 0.5 m/s the tracker is moving from its third scan (1 s, 0.5 m) on.
     assert all(t.moving and t.state == "moving" for _, t in life[2:])
-    # A mover after two moving verdicts in a row (objects.tracking.mover_min_moving_frames), to the end.
+    # A mover after two moving verdicts in a row (experimental.objects.tracking.mover_min_moving_frames), to the end.
     assert all(t.kind == "mover" for _, t in life[3:])
     assert all(t.category is None and t.state != "classified" for _, t in life)
     assert all(person not in c.members for c in run.pipe.objects.library.categories)
@@ -376,8 +376,8 @@ ROBOT_WATCHES_FROM = (-4.5, -2.45)
 
 # The paper's tracker: a merge ends the trackers it fuses, movers or not.
 # The paper's tracker: no claims (tracking does not feed individuation), merges end trackers.
-PAPER_MERGES = ("objects.tracking.movers_survive_merges=false", "objects.tracking.mover_missing_frames_tolerated=null",
-                "objects.individuation.claims=false")
+PAPER_MERGES = ("experimental.objects.tracking.movers_survive_merges=false", "experimental.objects.tracking.mover_missing_frames_tolerated=null",
+                "experimental.objects.individuation.claims=false")
 
 
 def merge_scenario(overrides: tuple[str, ...] = PAPER_MERGES) -> Run:
@@ -458,7 +458,7 @@ def test_by_default_walkers_keep_their_trackers_through_a_merge():
 def test_without_claims_movers_survive_a_merge_on_the_fused_snapshot():
     # movers_survive_merges and mover_missing_frames_tolerated without claims: one mover
     # continues on the fused snapshot, the other misses those frames, and neither ends.
-    run = merge_scenario(("objects.individuation.claims=false",))
+    run = merge_scenario(("experimental.objects.individuation.claims=false",))
     watch = run.legs["watch"]
     before = range(watch.start, watch.start + 14)
     a, b = _only_tracker(run, "walker_a", before), _only_tracker(run, "walker_b", before)
@@ -487,7 +487,7 @@ def test_learnt_box_category_recognises_a_complete_second_box(room_run):
         Prop("room", room_segments()),
         Prop("box2", box_segments(*BOX2[:2], BOX_W_M, BOX_H_M, BOX2[2]), on_s=legs["box2"].start * DT_S - DT_S / 2),
     ]
-    run = _drive(props, poses, legs, seed=3, overrides=("objects.categorization.incomplete_min_buckets=6",),
+    run = _drive(props, poses, legs, seed=3, overrides=("experimental.objects.categorization.incomplete_min_buckets=6",),
                  categories=library)
     pipe = run.pipe
     box = _only_tracker(run, "box2", legs["box2"])

@@ -265,7 +265,7 @@ def test_categories_file_binary_or_unwritable(log, tmp_path, capsys):
 # ------------------------------------------------------------------------ config
 @pytest.mark.parametrize("override", [
     "sensor.max_range_m=.inf", "sensor.min_range_m=.inf", "grid.resolution_m=.inf", "grid.resolution_m=1e-9",
-    "slam.matcher.search_xy_m=1e6", "slam.matcher.fine_resolution_m=1e-7", "slam.matcher.angle_step_deg=1e-6",
+    "slam.matcher.search_xy_m=1e6", "experimental.slam.matcher.fine_resolution_m=1e-7", "experimental.slam.matcher.angle_step_deg=1e-6",
     "sensor.max_range_m=.nan",
 ])
 def test_unphysical_values_are_refused_naming_the_set(override):
@@ -419,9 +419,9 @@ def test_unknown_carmen_message_names_are_warned_about(log, tmp_path, capsys):
 def test_a_sweep_grid_too_large_is_refused_before_it_is_expanded(tmp_path, log):
     from objectmap.sweep.spec import SweepError, load_sweep
 
-    keys = ["grid.free_margin_m", "grid.log_odds_occupied", "objects.tracking.delta_T_m", "objects.shape.delta_M",
+    keys = ["experimental.grid.free_margin_m", "experimental.grid.log_odds_occupied", "objects.tracking.delta_T_m", "objects.shape.delta_M",
             "objects.individuation.delta_I_m", "slam.keyframes.distance_m", "slam.keyframes.rotation_deg",
-            "slam.matcher.min_score", "objects.shape.delta_N", "objects.categorization.delta_C"]
+            "experimental.slam.matcher.min_score", "objects.shape.delta_N", "objects.categorization.delta_C"]
     grid = "\n".join(f"  {k}: [{', '.join(str(round(0.05 * (i + 1), 2)) for i in range(10))}]" for k in keys)
     spec = tmp_path / "big.yaml"
     spec.write_text(f"datasets:\n  - {{name: a, log: {log}}}\ngrid:\n{grid}\n")

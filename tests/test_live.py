@@ -54,7 +54,7 @@ STEADY = ["slam.motion.model=stationary"]
 
 def config(*overrides):
     # Processing every scan makes the outcome independent of the machine's speed.
-    return load_config(overrides=["live.skip_stale=false", "live.snapshot_period_s=0.3", *STEADY, *overrides])
+    return load_config(overrides=["experimental.live.skip_stale=false", "live.snapshot_period_s=0.3", *STEADY, *overrides])
 
 
 def run_session(emu, sensor, out, cfg, **kwargs):
@@ -134,7 +134,7 @@ def test_snapshots_mid_session_are_whole_and_never_outlive_the_final_outputs(tmp
             assert all(json.loads(line)["stamp"] is not None for line in lines)
             json.loads((tmp_path / "scene.json").read_text())
 
-    cfg = config(f"live.snapshot_in_child={str(in_child).lower()}", "live.snapshot_period_s=0.05")
+    cfg = config(f"experimental.live.snapshot_in_child={str(in_child).lower()}", "live.snapshot_period_s=0.05")
     with SickEmulator(scans, speed=0) as emu:
         driver = make_driver("sick", emu.path, min_range=cfg.sensor.min_range_m, stall_s=0.3, reconnect_max_s=0.2)
         session = LiveSession(driver, Pipeline(cfg), tmp_path, config=cfg.live, max_scans=N, on_result=look)
@@ -154,7 +154,7 @@ def test_a_failed_fork_writes_snapshots_inline(tmp_path, scans, monkeypatch):
 
     monkeypatch.setattr(live_session.os, "fork", no_fork)
     messages = []
-    cfg = config("live.snapshot_in_child=true", "live.snapshot_period_s=0.05")
+    cfg = config("experimental.live.snapshot_in_child=true", "live.snapshot_period_s=0.05")
     with SickEmulator(scans, speed=0) as emu:
         _, summary = run_session(emu, "sick", tmp_path, cfg, max_scans=N, log=messages.append,
                                  on_result=lambda reading, result: time.sleep(0.01))
@@ -231,7 +231,7 @@ def test_sigterm_mid_run_leaves_complete_outputs_that_replay_offline(tmp_path, s
         assert emulate.stdout.readline().strip() == str(link)  # the path it serves comes first
         live = subprocess.Popen(
             [sys.executable, "-m", "objectmap", "live", "--sensor", "sick", "--port", str(link), "--out", str(out),
-             "--set", "live.skip_stale=false", "--set", "live.snapshot_period_s=0.5", "--set", STEADY[0]],
+             "--set", "experimental.live.skip_stale=false", "--set", "live.snapshot_period_s=0.5", "--set", STEADY[0]],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
         )
 

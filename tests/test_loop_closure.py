@@ -460,7 +460,7 @@ def test_loop_closing_under_the_budget_is_deterministic():
         s = simulate_scan(world, p, n_beams=181, max_range=12.0, rng=rng, stamp=float(k), index=k)
         scans.append(s)
     cfg = load_config(
-        overrides=["slam.loop_closure.min_keyframe_gap=15", "slam.loop_closure.matches_per_keyframe=1",
+        overrides=["experimental.slam.loop_closure.min_keyframe_gap=15", "experimental.slam.loop_closure.matches_per_keyframe=1",
                    "slam.matcher.max_search_nodes=5000"]
     )  # fmt: skip
 
@@ -558,7 +558,7 @@ def test_closures_searched_on_the_next_scan_give_the_same_trajectory_and_spare_t
         scans = list(log)
 
     def run(on_next_scan: bool):
-        cfg = load_config(overrides=[f"slam.loop_closure.on_next_scan={str(on_next_scan).lower()}"])
+        cfg = load_config(overrides=[f"experimental.slam.loop_closure.on_next_scan={str(on_next_scan).lower()}"])
         slam = Slam(cfg.slam, cfg.grid)
         searched_in_keyframe_scan = 0
         for s in scans:

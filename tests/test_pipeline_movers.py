@@ -5,7 +5,7 @@ then stands and watches while a person (a 0.18 m 8-gon) walks east across floor 
 of the grid's insert is watched: for the person's readings (the simulator says which beams hit the
 person), the probability of their cells just before and just after the scan is mapped. With claims on
 (the default) a confirmed mover's readings are kept out, so their cells never gain from them; with
-``objects.individuation.claims=false`` (the paper's map, every reading an obstacle) they do.
+``experimental.objects.individuation.claims=false`` (the paper's map, every reading an obstacle) they do.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ PROPS = [
 
 def _drive(claims: bool) -> Run:
     frames = simulate_run(PROPS, POSES, dt_s=DT_S, seed=2, odom_sigma_xy_m=0.01, odom_sigma_theta_deg=0.3, **SCAN)
-    pipe = Pipeline(load_config(overrides=[f"objects.individuation.claims={str(claims).lower()}"]))
+    pipe = Pipeline(load_config(overrides=[f"experimental.objects.individuation.claims={str(claims).lower()}"]))
     grid = pipe.slam.grid
     insert = grid.insert
     person: dict[int, PersonReadings] = {}

@@ -1,5 +1,5 @@
 """Slam.localize then Slam.integrate (the object stages decide in between which readings the map must
-not learn), which grid labels the readings (grid.local.mode), and the wide search's acceptance rule.
+not learn), which grid labels the readings (experimental.grid.local.mode), and the wide search's acceptance rule.
 
 A robot standing still in the irregular room of tests/synthetic.py. Where a test needs chosen match
 qualities, Slam._register is replaced by a script: the blindness rule only reads the quality of each
@@ -97,7 +97,7 @@ def test_readings_kept_out_clear_space_but_never_become_occupied(room_scans):
     with_box = _scans(6, world=np.vstack((room_segments(), BOX)), start=20)
     held = {}
     for name in ("kept out", "mapped"):
-        slam = _slam("grid.local.mode=map")
+        slam = _slam("experimental.grid.local.mode=map")
         for s in room_scans[:8]:
             _step(slam, s)
         for s in with_box:
@@ -116,7 +116,7 @@ def test_readings_kept_out_clear_space_but_never_become_occupied(room_scans):
 # -------------------------------------------------------- which grid labels
 @pytest.mark.parametrize("mode", ["local", "map", "auto"])
 def test_mode_local_labels_every_scan_with_the_local_grid_map_and_auto_never_while_pinned(mode, room_scans):
-    slam = _slam(f"grid.local.mode={mode}")
+    slam = _slam(f"experimental.grid.local.mode={mode}")
     out = [_step(slam, s) for s in room_scans[:15]]
     assert all(o.pose_quality is C for o in out[1:])  # a still robot in a room: every match pins it
     c = slam.counts
@@ -143,7 +143,7 @@ def test_the_local_grid_leaves_lone_returns_unlabelled(room_scans):
                             index=scan.index, odometry=scan.odometry)
     labelled = {}
     for mode in ("map", "local"):
-        slam = _slam(f"grid.local.mode={mode}")
+        slam = _slam(f"experimental.grid.local.mode={mode}")
         for s in room_scans[:16]:
             _step(slam, s)
         out = slam.localize(scan)
@@ -180,7 +180,7 @@ def _blind_scans(slam: Slam, scans: list[Scan], qualities: list[PoseQuality], st
     return blind
 
 
-AUTO = ("grid.local.mode=auto", "grid.local.blind_window_s=1.125", "grid.local.blind_fraction=0.5")
+AUTO = ("experimental.grid.local.mode=auto", "experimental.grid.local.blind_window_s=1.125", "experimental.grid.local.blind_fraction=0.5")
 PATTERN = [F, F, C, C, C] * 6  # 4 of any 10 scans not pinned: under blind_fraction, over half of it
 
 
@@ -226,7 +226,7 @@ def _fake_match(*, success: bool, degenerate: bool, pose: Pose, score: float) ->
 
 @pytest.mark.parametrize("wide_success", [False, True])
 def test_a_wide_search_is_accepted_only_if_it_pins_every_axis(room_scans, wide_success):
-    slam = _slam("grid.local.mode=map")
+    slam = _slam("experimental.grid.local.mode=map")
     _step(slam, room_scans[0])
     far = Pose(1.2, -0.8, 0.6)  # metres and tens of degrees from every guess
     calls = []

@@ -122,18 +122,18 @@ def test_seeds_multiply_prepared_datasets_only(data, tmp_path):
 def test_grid_times_zip(data, tmp_path):
     spec = _write(data, "zip.yaml", BASE + """
 datasets: [{name: csail, log: csail.clf}]
-grid: {grid.neighbour_rule: [true, false]}
+grid: {experimental.grid.neighbour_rule: [true, false]}
 zip:
   objects.tracking.delta_T_m: [0.5, 1.5]
   objects.tracking.delta_R_m: [0.0, 0.02]
 """)
     sweep = load_sweep(spec)
-    assert sweep.parameters == ("grid.neighbour_rule", "objects.tracking.delta_T_m", "objects.tracking.delta_R_m")
+    assert sweep.parameters == ("experimental.grid.neighbour_rule", "objects.tracking.delta_T_m", "objects.tracking.delta_R_m")
     assert [p.values for p in sweep.points] == [
-        (("grid.neighbour_rule", True), ("objects.tracking.delta_T_m", 0.5), ("objects.tracking.delta_R_m", 0.0)),
-        (("grid.neighbour_rule", True), ("objects.tracking.delta_T_m", 1.5), ("objects.tracking.delta_R_m", 0.02)),
-        (("grid.neighbour_rule", False), ("objects.tracking.delta_T_m", 0.5), ("objects.tracking.delta_R_m", 0.0)),
-        (("grid.neighbour_rule", False), ("objects.tracking.delta_T_m", 1.5), ("objects.tracking.delta_R_m", 0.02)),
+        (("experimental.grid.neighbour_rule", True), ("objects.tracking.delta_T_m", 0.5), ("objects.tracking.delta_R_m", 0.0)),
+        (("experimental.grid.neighbour_rule", True), ("objects.tracking.delta_T_m", 1.5), ("objects.tracking.delta_R_m", 0.02)),
+        (("experimental.grid.neighbour_rule", False), ("objects.tracking.delta_T_m", 0.5), ("objects.tracking.delta_R_m", 0.0)),
+        (("experimental.grid.neighbour_rule", False), ("objects.tracking.delta_T_m", 1.5), ("objects.tracking.delta_R_m", 0.02)),
     ]
     cfg = sweep.config(sweep.datasets[0], sweep.points[3])
     assert cfg.grid.neighbour_rule is False and cfg.objects.tracking.delta_T_m == 1.5 and cfg.objects.enabled is False
@@ -175,7 +175,7 @@ def test_override_text_round_trips(value):
         (TINY.replace("log: intel.clf", "log: intel.clf\n    duration_s: 3"), ["duration_s: only for a 'scenario'"]),
         (BASE + "datasets: [{name: sim, scenario: no_such_world}]\n", ["datasets[0] (sim).scenario", "not a built-in"]),
         (TINY.replace("log: intel.clf", "log: intel.clf\n    scenario: hallway"), ["datasets.1", "exactly one of 'log' or 'scenario'"]),
-        (TINY + "zip:\n  grid.free_margin_m: [0.1, 0.2]\n  grid.log_odds_free: [-0.4]\n", ["zip", "equal lengths"]),
+        (TINY + "zip:\n  experimental.grid.free_margin_m: [0.1, 0.2]\n  experimental.grid.log_odds_free: [-0.4]\n", ["zip", "equal lengths"]),
         (TINY + "zip:\n  grid.resolution_m: [0.1]\n", ["grid.resolution_m", "both 'grid' and 'zip'"]),
         (TINY.replace("name: intel", "name: csail"), ["datasets[1].name", "twice"]),
         (TINY.replace("[0.05, 0.1]", "[0.05, 0.05]"), ["same computation"]),
@@ -405,8 +405,8 @@ def test_shipped_ablations_validate(tmp_path, capsys):
     assert {
         "objects.individuation.delta_I_m", "objects.tracking.delta_T_m", "objects.tracking.delta_R_m",
         "objects.shape.delta_M", "objects.shape.delta_N", "objects.categorization.delta_C",
-        "objects.tracking.missing_frames_tolerated", "objects.tracking.smoothing.enabled",
-        "objects.shape.align_with_slam", "grid.neighbour_rule", "grid.resolution_m", "slam.loop_closure.enabled",
+        "objects.tracking.missing_frames_tolerated", "experimental.objects.tracking.smoothing.enabled",
+        "experimental.objects.shape.align_with_slam", "experimental.grid.neighbour_rule", "grid.resolution_m", "slam.loop_closure.enabled",
     } <= keys
     assert main(["sweep", str(ABLATIONS[0]), "--dry-run"]) == 0
     assert "every configuration validated" in capsys.readouterr().out

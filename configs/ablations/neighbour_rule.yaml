@@ -5,7 +5,7 @@
 base:
   config: ../default.yaml
 grid:
-  grid.neighbour_rule: [true, false]
+  experimental.grid.neighbour_rule: [true, false]
 seeds: [0, 1, 2]                   # simulations and perturbed odometry; plain logs run once
 metrics: ["slam.*", "individuation.*", "tracking.mota", "run.keyframes", "run.loop_closures", "run.matches_failed", "run.readings_dynamic_fraction", "time.*"]
 datasets:

@@ -1,12 +1,12 @@
 # Ablation: Re-projecting shape-model snapshots with optimized poses and refining them in a small GTSAM
-# graph (objects.shape.align_with_slam; on by default, and the object stages' main cost).
+# graph (experimental.objects.shape.align_with_slam; on by default, and the object stages' main cost).
 # Run: objectmap sweep configs/ablations/shape_alignment.yaml --out out/ablations/shape_alignment
 #      objectmap sweep report out/ablations/shape_alignment
 # Paths are relative to this file; ../../../shared/data is /work/shared/data next to the checkout.
 base:
   config: ../default.yaml
 grid:
-  objects.shape.align_with_slam: [true, false]
+  experimental.objects.shape.align_with_slam: [true, false]
 seeds: [0, 1, 2]                   # simulations and perturbed odometry; plain logs run once
 metrics: ["individuation.*", "tracking.*", "categories.*", "slam.ate_rmse_m", "run.snapshots", "run.trackers", "run.categories", "time.ms_per_scan"]
 datasets:

@@ -5,7 +5,7 @@
 base:
   config: ../default.yaml
 grid:
-  objects.tracking.smoothing.enabled: [false, true]
+  experimental.objects.tracking.smoothing.enabled: [false, true]
 seeds: [0, 1, 2]                   # simulations and perturbed odometry; plain logs run once
 metrics: ["individuation.*", "tracking.*", "categories.*", "slam.ate_rmse_m", "run.snapshots", "run.trackers", "run.categories", "time.ms_per_scan"]
 datasets:

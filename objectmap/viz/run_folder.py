@@ -297,7 +297,7 @@ class RunFolder:
         from objectmap.config import ConfigError, load_config
 
         try:
-            return load_config(self.file("config.yaml"))
+            return load_config(self.file("config.yaml"), migrate=True)  # a folder written before `experimental`
         except ConfigError as exc:
             raise RunFolderError(str(exc)) from None
 

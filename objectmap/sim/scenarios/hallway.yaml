@@ -34,11 +34,11 @@ world:
 
 # A SICK LMS in its 8 m mode (181 beams over 180°, 15 Hz: the defaults). With
 # 30 m, beams that hit the side walls far ahead graze them: the last metres of
-# such a beam run through the wall's own grid cells, beyond grid.free_margin_m,
+# such a beam run through the wall's own grid cells, beyond experimental.grid.free_margin_m,
 # so the walls turn transient and 20 % of their readings came out dynamic
-# (1.5 % at 8 m). grid.grazing_margin_max_m stops such a beam short of the wall
+# (1.5 % at 8 m). experimental.grid.grazing_margin_max_m stops such a beam short of the wall
 # it grazes; at 30 m it takes the dynamic precision from 10.6 % to 20.9 % and
-# MOTA from -93 % to 8 % (BENCHMARKS.md §13), and grid.grazing_one_sided, for
+# MOTA from -93 % to 8 % (BENCHMARKS.md §13), and experimental.grid.grazing_one_sided, for
 # returns whose neighbours hit something else, to 35.6 % and 37.6 % (§15). Walls
 # a beam only passes by still turn transient, so 8 m stays.
 laser: {max_range_m: 8}
