@@ -824,6 +824,7 @@ def _format_errors(source: str, exc: ValidationError, overrides: list[tuple[str,
     ``--set`` gave names that ``--set``."""
     lines = []
     errors = exc.errors()
+    ours = exc.title == Config.__name__  # other schemas (a sweep spec) have their own keys
     for err in errors[:_MAX_REPORTED]:
         loc = [str(p) for p in err.get("loc", ())]
         got = err.get("input")
@@ -834,13 +835,13 @@ def _format_errors(source: str, exc: ValidationError, overrides: list[tuple[str,
                          or _within(msg.partition(":")[0], dotted)]
                 lines.append(f"{', '.join(named) or source}: {msg}")
             continue
-        written = key(".".join(loc))
+        written = key(".".join(loc)) if ours else ".".join(loc)
         where = source
         for item, dotted in overrides:
             parts, mine = dotted.split("."), written.split(".")
             if parts[: len(mine)] == mine or mine[: len(parts)] == parts:
                 where = f"--set {_short(item)}"
-        if err.get("type") == "extra_forbidden":
+        if err.get("type") == "extra_forbidden" and ours:
             lines.append(f"{where}: {_unknown(written)}")
         else:
             lines.append(f"{where}: {written}: {_describe(err)}{shown}")

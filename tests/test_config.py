@@ -274,3 +274,16 @@ def test_stage_limits_match_the_configs():
 
     assert RIM_MAX_CELLS == grid._MARGIN_CELLS
     assert REFERENCE_MAX_CELLS == matching.MAX_GRID_CELLS
+
+
+def test_other_schemas_get_no_config_key_suggestions(tmp_path):
+    from objectmap.sweep.spec import SweepError, load_sweep
+
+    spec = tmp_path / "s.yaml"
+    spec.write_text("seedz: [1]\ndatasets:\n  - {name: lab, scenario: lab}\n")
+    with pytest.raises(SweepError) as err:
+        load_sweep(spec)
+    assert "seedz: unknown key" in str(err.value) and "did you mean" not in str(err.value)
+    spec.write_text("grid:\n  grid.neighbour_rule: [true]\ndatasets:\n  - {name: lab, scenario: lab}\n")
+    with pytest.raises(SweepError, match="grid.neighbour_rule: moved to experimental.grid.neighbour_rule"):
+        load_sweep(spec)
