@@ -145,6 +145,7 @@ output:
   graph: true
   tracks: true
   reading_labels: true      # labels.npz: each beam's label (-1 no reading, 0 static, 1 dynamic, 2 unlabelled)
+  state: true               # state.npz + state.json: what `objectmap run --from` continues or localizes in
   progress: true
 
 live:                        # `objectmap live`: a serial laser through the same pipeline as `run`

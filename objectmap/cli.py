@@ -66,6 +66,21 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--categories", metavar="FILE", help="category library to load at start and save at the end")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--profile", action="store_true", help="per-stage timings in run.json (always recorded) and printed")
+    add_prior_options(p)
+
+
+def add_prior_options(p: argparse.ArgumentParser) -> None:
+    """--from, --localize, --initial-pose (docs/lifelong.md)."""
+    p.add_argument("--from", dest="prior", metavar="PREV",
+                   help="start from an earlier session: a run folder (its saved state; the new log continues its map "
+                        "and graph, and its category library is loaded unless --categories is given), or, with "
+                        "--localize, a ROS map_server map.yaml or a bag holding a /map. PREV is only read")
+    p.add_argument("--localize", action="store_true",
+                   help="with --from: keep the map frozen and localize the robot in it (objects against its "
+                        "ever-free memory); lost localization is recovered by a global search, see run.json")
+    p.add_argument("--initial-pose", nargs=3, type=float, metavar=("X", "Y", "THETA"),
+                   help="with --from: the first scan's sensor pose in the map: X, Y in metres, THETA in degrees "
+                        "(default: continue where PREV's last scan was; with --localize, a global search over the whole map)")
 
 
 def build_parser(handlers: dict | None = None) -> argparse.ArgumentParser:
@@ -158,14 +173,17 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
 
     cfg = load_config(args.config, args.set)
     prepare_out(out, allow=allow, check_only=True)  # before the log is read, so a bad --out fails at once
+    prior = open_prior_option(args, out, cfg)
     categories = None
     if getattr(args, "categories", None):
         categories = _load_categories(Path(args.categories), cfg)
-    pipe = Pipeline(cfg, categories=categories)
+    elif prior is not None:
+        categories = prior_categories(prior, cfg)
+    pipe = Pipeline(cfg, categories=categories, slam=None if prior is None else prior.slam)
 
     def save_categories() -> None:
         # inside the run, so that run.json says "error" if the library cannot be written
-        if categories is not None and pipe.objects is not None:
+        if getattr(args, "categories", None) and pipe.objects is not None:
             pipe.objects.library.save(args.categories)
 
     reader = open_log(
@@ -179,7 +197,7 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
     try:
         with reader:
             summary = execute(pipe, reader, out, input_path=log_path, progress=bar, reader=reader, allow=allow,
-                              finish=save_categories)
+                              finish=save_categories, extra=None if prior is None else {"from": prior.info})
     finally:
         if bar is not None:
             bar.close()
@@ -198,6 +216,30 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
             print(f"  {k:28s} {1000 * v / max(1, summary.scans):8.3f} ms/scan")
     print(f"outputs in {Path(out).resolve()}: " + ", ".join(summary.files + ["config.yaml", "run.json"]))
     return 0
+
+
+def prior_categories(prior, cfg):
+    """The category library saved with the --from state (None if it has none)."""
+    if prior.categories is None:
+        return None
+    from objectmap.objects.categorization import CategoryLibrary
+
+    return CategoryLibrary.from_json(prior.categories, prior.categories_source, cfg.objects.categorization,
+                                     cfg.objects.shape.epsilon_m)
+
+
+def open_prior_option(args, out: str, cfg):
+    """The earlier session --from names (None without it), after checking the options that go with it."""
+    source = getattr(args, "prior", None)
+    if source is None:
+        if getattr(args, "localize", False) or getattr(args, "initial_pose", None) is not None:
+            raise InputError("--localize and --initial-pose need --from PREV (the map to work in)")
+        return None
+    from objectmap.lifelong import PriorError, open_prior, parse_initial_pose, same_folder
+
+    if same_folder(source, out):
+        raise PriorError(f"{out}: --out is the --from folder; the earlier run is never modified: give a new --out")
+    return open_prior(source, cfg, localize=args.localize, initial_pose=parse_initial_pose(args.initial_pose))
 
 
 def _warn_unknown_messages(reader, log_path: str) -> None:

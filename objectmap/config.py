@@ -512,6 +512,7 @@ class OutputConfig(_Section):
     graph: bool = True
     tracks: bool = True
     reading_labels: bool = True  # labels.npz: every beam's static/dynamic label, for `objectmap eval`
+    state: bool = True  # state.npz + state.json: what `objectmap run --from` continues or localizes in (docs/state-format.md)
     progress: bool = True
 
 

@@ -49,9 +49,10 @@ class Pipeline:
     (``step`` per scan as it arrives); ``finish`` runs the final optimisation.
     """
 
-    def __init__(self, config: Config | None = None, *, categories=None) -> None:
+    def __init__(self, config: Config | None = None, *, categories=None, slam=None) -> None:
         self.config = config or Config()
-        self.slam = Slam(self.config.slam, self.config.grid)
+        # ``slam``: a SLAM stage that starts from an earlier session (objectmap.lifelong)
+        self.slam = slam if slam is not None else Slam(self.config.slam, self.config.grid)
         self.objects = None
         if self.config.objects.enabled:
             from objectmap.objects import ObjectDiscovery

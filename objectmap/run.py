@@ -189,13 +189,21 @@ def write_outputs(pipe: Pipeline, out: Path) -> list[str]:
             free_thresh=meta.free_thresh,
         )
         written += ["map.pgm", "map.yaml"]
-    if cfg.output.graph:
+    if cfg.output.graph and pipe.slam.graph is not None:
         pipe.slam.graph.write_g2o(out / "graph.g2o")
         written.append("graph.g2o")
     if pipe.objects is not None:
         for name, data in pipe.objects.outputs(pipe.slam).items():
             write_json(out / name, data)
             written.append(name)
+    if cfg.output.state and getattr(pipe.slam, "finished", False):  # not a live snapshot, nor a frozen map
+        from objectmap.slam.state import save_state
+
+        st = pipe.slam.grid.stats()
+        written += save_state(pipe.slam.state_arrays(), out, summary={
+            "keyframes": pipe.slam.counts.keyframes, "scans": len(pipe.slam.trajectory.stamps),
+            "grid_cells": int(st.shape[0] * st.shape[1]), "grid_record_entries": int(st.record_entries)},
+            categories=None if pipe.objects is None else pipe.objects.library.to_json())
     return written
 
 
@@ -308,6 +316,8 @@ def execute(
         info["stage_seconds"] = {k: round(v, 4) for k, v in summary.stage_seconds.items()}
         info["realtime_factor"] = round(summary.realtime_factor, 2) if summary.seconds > 0 else None
         info["memory"] = memory_report(pipe)
+        if hasattr(pipe.slam, "report"):
+            info["localization"] = pipe.slam.report()
         if reader is not None:
             info["skipped_lines"] = reader.skipped
             info["warnings"] = list(reader.warnings)[:20]

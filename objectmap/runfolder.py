@@ -33,7 +33,7 @@ from objectmap.errors import InputError, check_output_folder
 #: What a run writes (README, "Outputs of a run").
 OUTPUTS = (
     "trajectory.tum", "map.pgm", "map.yaml", "graph.g2o", "tracks.jsonl", "scene.json", "objects.json",
-    "categories.json", "labels.npz", "config.yaml", "run.json",
+    "categories.json", "labels.npz", "config.yaml", "run.json", "state.npz", "state.json",
 )
 #: Made from a run's outputs afterwards (eval, report, export); stale once the run is replaced.
 DERIVED = ("eval.md", "eval.csv", "eval.json", "report.html", "export.mcap", "export.bag")

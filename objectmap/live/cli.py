@@ -14,7 +14,7 @@ SENSOR_CHOICES = ("sick", "hokuyo")
 
 
 def register(command) -> dict:
-    from objectmap.cli import add_config_options
+    from objectmap.cli import add_config_options, add_prior_options
 
     p: argparse.ArgumentParser = command(
         "live",
@@ -33,6 +33,7 @@ def register(command) -> dict:
     add_config_options(p)
     p.add_argument("--max-scans", type=int, metavar="N", help="stop after recording N scans")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    add_prior_options(p)
 
     e: argparse.ArgumentParser = command(
         "emulate",
@@ -85,6 +86,9 @@ def run_live(args) -> int:
     _check_live_args(args)
     cfg = load_config(args.config, args.set)
     prepare_out(args.out, check_only=True)  # a foreign or impossible --out fails before the port is opened
+    from objectmap.cli import open_prior_option, prior_categories
+
+    prior = open_prior_option(args, args.out, cfg)  # before the port is opened, too
     live = cfg.live
     driver = make_driver(
         args.sensor,
@@ -104,8 +108,9 @@ def run_live(args) -> int:
     out = prepare_out(args.out)  # the previous run's outputs go (a recording never does)
     _say(f"live: {driver.protocol} on {args.port} at {driver.baud} baud; recording to {out / 'recording.clf'}; "
          "Ctrl-C or SIGTERM to stop")
-    session = LiveSession(driver, Pipeline(cfg), out, config=live, max_scans=args.max_scans,
-                          duration_s=args.duration, log=_say)
+    pipe = Pipeline(cfg) if prior is None else Pipeline(cfg, categories=prior_categories(prior, cfg), slam=prior.slam)
+    session = LiveSession(driver, pipe, out, config=live, max_scans=args.max_scans,
+                          duration_s=args.duration, log=_say, extra=None if prior is None else {"from": prior.info})
     session.install_signal_handlers()
     summary = session.run()
     s = summary.stats

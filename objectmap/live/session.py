@@ -160,7 +160,9 @@ class LiveSession:
         duration_s: float | None = None,
         on_result: Callable[[Reading, StepResult], None] | None = None,
         log: Callable[[str], None] | None = None,
+        extra: dict | None = None,
     ) -> None:
+        self.extra = dict(extra or {})  # more for run.json (e.g. "from": the session it started from)
         self.driver = driver
         self.pipeline = pipeline
         self.out = Path(out)
@@ -507,6 +509,9 @@ class LiveSession:
         info["seconds"] = {"wall": None if wall is None else round(wall, 4), "data": round(data, 4)}
         info["stage_seconds"] = {k: round(v, 4) for k, v in pipe.timings().items()}
         info["memory"] = memory_report(pipe)
+        if hasattr(pipe.slam, "report"):
+            info["localization"] = pipe.slam.report()
+        info.update(self.extra)
         info["outputs"] = files + [RECORDING, "config.yaml", "run.json"]
         write_json(self.out / "run.json", info)
 

@@ -83,6 +83,9 @@ from objectmap.types import Pose
 
 FactorKind = Literal["prior", "odometry", "match", "loop"]
 _BETWEEN_KINDS = ("odometry", "match")
+#: Factor kinds and closure verdicts by their code in a saved state (append only: codes are a file format).
+FACTOR_KINDS: tuple[FactorKind, ...] = ("prior", "odometry", "match", "loop")
+REJECTIONS = (None, "innovation", "isam2_chi2", "gnc", "final_chi2")
 
 # A closure's residual has 3 degrees of freedom (x, y, θ).
 _POSE2_DOF = 3
@@ -362,6 +365,70 @@ class PoseGraph:
         self._loops.append(rec)
         self._push(rec)
         return rec.closure_id
+
+    # ------------------------------------------------- saved state (objectmap.slam.state)
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """Keyframe estimates and every factor (rejected closures too, with
+        why) as plain arrays, for a saved run state."""
+        poses = self.poses()
+        fs = self._factors
+        return {
+            "kf_keys": np.array(list(poses), dtype=np.int64),
+            "kf_poses": np.array([p.as_array() for p in poses.values()], dtype=np.float64).reshape(-1, 3),
+            "f_kind": np.array([FACTOR_KINDS.index(f.kind) for f in fs], dtype=np.int8),
+            "f_ij": np.array([(f.i, f.j) for f in fs], dtype=np.int64).reshape(-1, 2),
+            "f_measured": np.array([f.measured.as_array() for f in fs], dtype=np.float64).reshape(-1, 3),
+            "f_covariance": np.array([f.covariance for f in fs], dtype=np.float64).reshape(-1, 3, 3),
+            "f_active": np.array([f.active for f in fs], dtype=bool),
+            "f_rejected_by": np.array([REJECTIONS.index(f.rejected_by) for f in fs], dtype=np.int8),
+        }
+
+    def restore(self, a: dict[str, np.ndarray]) -> None:
+        """The graph :meth:`state_arrays` gave, into this empty graph, in one
+        iSAM2 update from the saved estimates. The closures keep the verdicts
+        of the run that judged them (no gate runs again here); the final
+        batch optimisation judges them all once more. Raises ValueError for
+        arrays that do not fit together."""
+        if self._initial:
+            raise RuntimeError("PoseGraph.restore: the graph is not empty")
+        keys, poses = np.asarray(a["kf_keys"]), np.asarray(a["kf_poses"], dtype=np.float64)
+        kinds, ij = np.asarray(a["f_kind"]), np.asarray(a["f_ij"])
+        n = len(kinds)
+        if poses.shape != (len(keys), 3) or not np.isfinite(poses).all():
+            raise ValueError("kf_poses must hold one finite (x, y, theta) per entry of kf_keys")
+        for name, shape in (("f_ij", (n, 2)), ("f_measured", (n, 3)), ("f_covariance", (n, 3, 3)), ("f_active", (n,)),
+                            ("f_rejected_by", (n,))):
+            if np.shape(a[name]) != shape:
+                raise ValueError(f"{name} has shape {np.shape(a[name])}, expected {shape}")
+        if n and (kinds.min() < 0 or kinds.max() >= len(FACTOR_KINDS)):
+            raise ValueError(f"f_kind holds codes outside 0..{len(FACTOR_KINDS) - 1}")
+        rejected = np.asarray(a["f_rejected_by"])
+        if n and (rejected.min() < 0 or rejected.max() >= len(REJECTIONS)):
+            raise ValueError(f"f_rejected_by holds codes outside 0..{len(REJECTIONS) - 1}")
+        for k, p in zip(keys.tolist(), poses, strict=True):
+            k = self._check_key_type(k)
+            if k in self._initial:
+                raise ValueError(f"kf_keys lists keyframe {k} twice")
+            self._initial[k] = Pose.from_array(p)
+            self._pending_keys.append(k)
+        for code, (i, j), z, cov, active, why in zip(kinds.tolist(), ij.tolist(), a["f_measured"], a["f_covariance"],
+                                                     a["f_active"].tolist(), rejected.tolist(), strict=True):
+            kind, measured = FACTOR_KINDS[code], Pose.from_array(z)
+            if kind == "prior":
+                if i not in self._initial:
+                    raise ValueError(f"a prior on keyframe {i}, which kf_keys does not list")
+                c = check_covariance(cov, f"prior({i})")
+                noise = gtsam.noiseModel.Gaussian.Covariance(c)
+                self._push(_Factor("prior", i, i, measured, c, gtsam.PriorFactorPose2(X(i), to_pose2(measured), noise)))
+            elif kind == "loop":
+                self.add_loop(i, j, measured, cov)
+                rec = self._loops[-1]
+                rec.active, rec.rejected_by = bool(active), REJECTIONS[why]
+            else:
+                self.add_between(i, j, measured, cov, kind)
+        self._insert([f for f in self._pending_factors if f.active])
+        self._pending_factors.clear()
+        self._revision += 1
 
     # ------------------------------------------------------------ solving
     def update(self) -> None:

@@ -1011,3 +1011,78 @@ class OccupancyGrid:
         hi = np.floor(corners.max(axis=0) / self.resolution).astype(int) + 1
         return (int(lo[1]), int(hi[1]), int(lo[0]), int(hi[0])), rec
 
+
+    # ------------------------------------------------- saved state (objectmap.slam.state)
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """The cells and every submap's record as plain arrays, for a saved
+        run state: enough to keep mapping (records follow the graph as they
+        would have) or to label readings against the frozen map."""
+        while self._job is not None:
+            self.advance(1 << 40)
+        recs = sorted((r for lst in self._records.values() for r in lst), key=lambda r: r.seq)
+        sub_of = {id(r): sub for sub, lst in self._records.items() for r in lst}
+        counts = np.array([r.n for r in recs], dtype=np.int64)
+
+        def cat(name: str, dtype) -> np.ndarray:
+            parts = [getattr(r, name)[: r.n].astype(dtype) for r in recs]
+            return np.concatenate(parts) if parts else np.empty(0, dtype=dtype)
+
+        return {
+            "grid_logodds": self._logodds.copy(),
+            "grid_flags": self._flags.copy(),
+            "grid_offset": np.array(self._offset, dtype=np.int64),
+            "grid_resolution": np.array(self.resolution),
+            "rec_submap": np.array([sub_of[id(r)] for r in recs], dtype=np.int64),
+            "rec_seq": np.array([r.seq for r in recs], dtype=np.int64),
+            "rec_ref": np.array([r.ref.as_array() for r in recs], dtype=np.float64).reshape(-1, 3),
+            "rec_placed": np.array([r.placed.as_array() for r in recs], dtype=np.float64).reshape(-1, 3),
+            "rec_base": np.array([r.base for r in recs], dtype=np.int64).reshape(-1, 2),
+            "rec_count": counts,
+            "rec_dy": cat("_dy", np.int32),
+            "rec_dx": cat("_dx", np.int32),
+            "rec_delta": cat("_delta", np.int16),
+            "rec_flags": cat("_flags", np.uint8),
+        }
+
+    def restore_arrays(self, a: dict[str, np.ndarray]) -> None:
+        """The grid :meth:`state_arrays` gave, on a fresh grid of the same resolution.
+        Raises ValueError (what is inconsistent) for arrays that do not fit together."""
+        if self._records or self.shape[0]:
+            raise RuntimeError("OccupancyGrid.restore_arrays: the grid is not empty")
+        if not math.isclose(float(a["grid_resolution"]), self.resolution, rel_tol=1e-9):
+            raise ValueError(f"the saved grid has cells of {float(a['grid_resolution']):g} m, this configuration "
+                             f"{self.resolution:g} m (grid.resolution_m)")
+        lo, fl = np.asarray(a["grid_logodds"]), np.asarray(a["grid_flags"])
+        if lo.ndim != 2 or lo.shape != fl.shape or lo.dtype != _LOGODDS or fl.dtype != np.uint8:
+            raise ValueError("grid_logodds and grid_flags must be int16 and uint8 arrays of one 2-D shape")
+        counts = np.asarray(a["rec_count"], dtype=np.int64)
+        n = len(counts)
+        for name, shape in (("rec_submap", (n,)), ("rec_seq", (n,)), ("rec_ref", (n, 3)), ("rec_placed", (n, 3)),
+                            ("rec_base", (n, 2))):
+            if np.shape(a[name]) != shape:
+                raise ValueError(f"{name} has shape {np.shape(a[name])}, expected {shape}")
+        total = int(counts.sum()) if n else 0
+        if (counts < 0).any() or any(len(a[k]) != total for k in ("rec_dy", "rec_dx", "rec_delta", "rec_flags")):
+            raise ValueError(f"the records' entry arrays do not hold the {total} entries rec_count says")
+        info = np.iinfo(self._coord_dtype)
+        for k in ("rec_dy", "rec_dx"):
+            if total and (int(a[k].min()) < info.min or int(a[k].max()) > info.max):
+                raise ValueError(f"{k} holds offsets beyond this grid's record range")
+        self._logodds, self._flags = lo.copy(), fl.copy()
+        self._offset = (int(a["grid_offset"][0]), int(a["grid_offset"][1]))
+        self._counts = np.array([np.count_nonzero(fl & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)], dtype=np.int64)
+        start = 0
+        for i in range(n):
+            rec = _Record(int(a["rec_seq"][i]), Pose.from_array(a["rec_ref"][i]),
+                          (int(a["rec_base"][i][0]), int(a["rec_base"][i][1])), self._coord_dtype)
+            rec.placed = Pose.from_array(a["rec_placed"][i])
+            k = int(counts[i])
+            sl = slice(start, start + k)
+            rec._dy = a["rec_dy"][sl].astype(self._coord_dtype)
+            rec._dx = a["rec_dx"][sl].astype(self._coord_dtype)
+            rec._delta = a["rec_delta"][sl].astype(np.int16)
+            rec._flags = a["rec_flags"][sl].astype(np.uint8)
+            rec.n = k
+            start += k
+            self._records.setdefault(int(a["rec_submap"][i]), []).append(rec)
+        self._seq = int(a["rec_seq"].max()) + 1 if n else 0

@@ -178,6 +178,7 @@ class Slam:
         self.counts = SlamCounts()
         self.trajectory = _Trajectory()
         self._keyframes: deque[_Keyframe] = deque(maxlen=self.cfg.matcher.local_map_keyframes)
+        self._saved_keyframes: list[tuple[float, np.ndarray]] = []  # every keyframe's (stamp, thinned points)
         self._anchors: dict[int, int] = {}  # submap id -> anchor keyframe key
         self._reference = None
         self._last_match = None
@@ -402,6 +403,7 @@ class Slam:
         submap = key // self.grid_cfg.submap_keyframes
         self._anchors.setdefault(submap, key)
         self._keyframes.append(_Keyframe(key, scan.stamp, thinned, submap))
+        self._saved_keyframes.append((scan.stamp, thinned))  # what a saved state needs to close loops later
         self.counts.keyframes += 1
         if self.cfg.loop_closure.on_next_scan:
             self._pending_loops = (key, thinned, scan)
@@ -616,6 +618,74 @@ class Slam:
             return True
         share = self._unpinned_share
         return share is not None and share >= 0.5 * self.grid_cfg.local.blind_fraction
+
+    # ------------------------------------------ saved state (objectmap.slam.state)
+    @property
+    def finished(self) -> bool:
+        return self._finished
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """What it takes to continue mapping, as plain arrays: the graph, every keyframe's thinned scan, the
+        grid with its records and every scan's pose relative to its keyframe. Call after :meth:`finish`."""
+        if not self._finished:
+            raise RuntimeError("Slam.state_arrays: call finish() first")
+        clouds = [pts for _, pts in self._saved_keyframes]
+        lengths = np.array([len(c) for c in clouds], dtype=np.int64)
+        out = {
+            **self.graph.state_arrays(),
+            **self.grid.state_arrays(),
+            "kf_stamps": np.array([t for t, _ in self._saved_keyframes], dtype=np.float64),
+            "kf_point_offsets": np.concatenate(([0], np.cumsum(lengths))).astype(np.int64),
+            "kf_points": np.concatenate(clouds).astype(np.float64) if clouds else np.empty((0, 2)),
+            "anchor_submaps": np.array(list(self._anchors), dtype=np.int64),
+            "anchor_keys": np.array(list(self._anchors.values()), dtype=np.int64),
+            "scan_stamps": np.asarray(self.trajectory.stamps, dtype=np.float64),
+            "scan_keys": np.asarray(self.trajectory.keys, dtype=np.int64),
+            "scan_relative": np.asarray(self.trajectory.relative, dtype=np.float64).reshape(-1, 3),
+        }
+        return out
+
+    def resume(self, a: dict[str, np.ndarray], start: Pose | None = None) -> None:
+        """Continue the run whose :meth:`state_arrays` ``a`` holds, on this fresh Slam: new keyframes extend its
+        graph (the first matched against its last keyframes, later ones closing loops with any of them) and its
+        grid. ``start`` is the pose of the next scan in the map (default: where the saved run's last scan was).
+        Raises ValueError for arrays that do not fit together."""
+        if self.counts.scans or self.counts.keyframes:
+            raise RuntimeError("Slam.resume: this Slam has already processed scans")
+        keys = np.asarray(a["kf_keys"])
+        k = len(keys)
+        if not np.array_equal(keys, np.arange(k)):
+            raise ValueError("kf_keys must be 0, 1, ... in order")
+        offsets, points = np.asarray(a["kf_point_offsets"]), np.asarray(a["kf_points"], dtype=np.float64)
+        if (len(offsets) != k + 1 or len(a["kf_stamps"]) != k or offsets[0] != 0 or offsets[-1] != len(points)
+                or (np.diff(offsets) < 0).any() or points.ndim != 2 or points.shape[1] != 2):
+            raise ValueError("kf_point_offsets, kf_stamps and kf_points do not describe one cloud per keyframe")
+        n = len(a["scan_stamps"])
+        if np.shape(a["scan_keys"]) != (n,) or np.shape(a["scan_relative"]) != (n, 3) or k == 0 or n == 0:
+            raise ValueError("scan_stamps, scan_keys and scan_relative must describe the same scans (at least one)")
+        if (np.asarray(a["scan_keys"]) >= k).any() or (np.asarray(a["scan_keys"]) < 0).any():
+            raise ValueError("scan_keys names keyframes that kf_keys does not list")
+        if len(a["anchor_submaps"]) != len(a["anchor_keys"]) or (np.asarray(a["anchor_keys"]) >= k).any():
+            raise ValueError("anchor_submaps and anchor_keys do not name one keyframe per submap")
+        self.graph.restore(a)
+        self.grid.restore_arrays(a)
+        self._anchors = {int(s): int(key) for s, key in zip(a["anchor_submaps"], a["anchor_keys"], strict=True)}
+        for key in range(k):
+            stamp, pts = float(a["kf_stamps"][key]), points[offsets[key]:offsets[key + 1]]
+            self._saved_keyframes.append((stamp, pts))
+            if self.loops is not None:
+                self.loops.add_keyframe(key, pts)
+            if key >= k - self._keyframes.maxlen:
+                self._keyframes.append(_Keyframe(key, stamp, pts, key // self.grid_cfg.submap_keyframes))
+        self.counts.keyframes = self._recomposed_at = k
+        self.trajectory.stamps = [float(t) for t in a["scan_stamps"]]
+        self.trajectory.keys = [int(key) for key in a["scan_keys"]]
+        self.trajectory.relative = [tuple(float(v) for v in r) for r in a["scan_relative"]]
+        if start is None:
+            last = self.graph.pose(self.trajectory.keys[-1])
+            start = last.compose(Pose(*self.trajectory.relative[-1]))
+        self._last_pose = start
+        self._prepare_reference()
 
     # -------------------------------------------------- the objects' view
     def keyframe_pose(self, key: int) -> Pose:

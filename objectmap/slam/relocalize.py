@@ -1,0 +1,292 @@
+"""Localization in a frozen map, with a global search when the pose is unknown.
+
+The map (a saved run's grid, or a ROS map loaded as one) does not change:
+each scan is matched against the walls of the map near the robot (its
+occupied cells), and its readings are labelled by the map's cells, so the
+object stages see what the earlier session saw free as transient from the
+first scan on (the paper's labels, section Individuation).
+
+Where the robot is unknown (no ``--initial-pose``, or lost), the whole map
+is searched: the correlative matcher's branch and bound (exact over its
+likelihood-field pyramid, :mod:`objectmap.slam.matching`) over every
+position of the map and every heading, at a coarser lattice
+(:data:`GLOBAL_FINE_M`), then refined by the ordinary matcher. A fix is
+accepted when the refined match pins every axis and explains at least
+:data:`GLOBAL_MIN_SCORE` of the scan.
+
+The robot is *lost* after :data:`LOST_AFTER_SCANS` scans in a row that did
+not match; from then on every :data:`RETRY_EVERY_SCANS`-th scan gets a
+global search until one is accepted. Every loss and recovery is reported
+(run.json, ``localization``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from objectmap.config import GridConfig, SlamConfig
+from objectmap.geometry import covariance_in_frame
+from objectmap.slam.grid import OccupancyGrid
+from objectmap.slam.mapping import StageTimes, _motion_covariance, _odometry_covariance
+from objectmap.slam.matching import make_matcher, voxel_downsample
+from objectmap.types import LocalizedScan, Pose, PoseQuality, ReadingLabel, Scan
+
+#: Consecutive unmatched scans after which the robot counts as lost.
+LOST_AFTER_SCANS = 5
+#: While lost (or not yet found), a global search on every this many scans.
+RETRY_EVERY_SCANS = 10
+#: A global fix must explain at least this share of the scan's points (after refinement).
+GLOBAL_MIN_SCORE = 0.6
+#: The global search's lattice (fine, coarse) and rotation step: coarse enough for a whole building.
+GLOBAL_FINE_M = 0.1
+GLOBAL_COARSE_M = 0.4
+GLOBAL_ANGLE_STEP_DEG = 1.0
+#: Scan points the global search scores (an even subsample; the refinement uses all).
+GLOBAL_POINTS = 120
+GLOBAL_MAX_NODES = 3_000_000
+#: The local reference is rebuilt once the robot is this share of its reach away from its centre.
+_REBUILD_SHARE = 0.25
+
+
+@dataclass
+class LocalizeCounts:
+    scans: int = 0
+    keyframes: int = 0  # of the frozen map (none for a ROS map)
+    loop_closures: int = 0  # none: the map is frozen
+    matches_failed: int = 0
+    matches_degenerate: int = 0
+    global_searches: int = 0
+    global_fixes: int = 0
+    scans_lost: int = 0  # scans while lost (not localized; their readings unlabelled)
+    times_lost: int = 0
+    references_built: int = 0
+    readings_static: int = 0
+    readings_dynamic: int = 0
+    readings_unlabelled: int = 0
+
+
+@dataclass
+class _Events:
+    start: dict | None = None
+    lost: list[dict] = field(default_factory=list)
+
+
+def map_points(grid: OccupancyGrid) -> np.ndarray:
+    """Centres of the map's occupied cells (its walls), world frame."""
+    img = grid.map_image()[::-1]  # row 0 = min y again
+    rows, cols = np.nonzero(img == 0)
+    ox, oy = grid.origin
+    r = grid.resolution
+    return np.column_stack((ox + (cols + 0.5) * r, oy + (rows + 0.5) * r))
+
+
+class Localizer:
+    """The SLAM stage's interface (``localize``/``integrate`` per scan, ``finish``, ``poses``) over a frozen map."""
+
+    def __init__(self, cfg: SlamConfig, grid_cfg: GridConfig, grid: OccupancyGrid, *, graph=None,
+                 initial: Pose | None = None, keyframes: int = 0) -> None:
+        self.cfg, self.grid_cfg, self.grid, self.graph = cfg, grid_cfg, grid, graph
+        self.matcher = make_matcher(cfg.matcher)
+        self.times = StageTimes()
+        self.counts = LocalizeCounts(keyframes=keyframes)
+        self._walls = map_points(grid)
+        if not len(self._walls):
+            raise ValueError("the map has no occupied cell to localize against")
+        self._tree = cKDTree(self._walls)
+        self._reach = cfg.matcher.max_point_range_m + cfg.matcher.search_xy_m + 1.0
+        self._reference = None
+        self._ref_centre: np.ndarray | None = None
+        self._global = None  # (matcher, reference, centre, half-width), built at the first global search
+        self._pose: Pose | None = initial  # None: not localized (search globally)
+        self._last_odom: Pose | None = None
+        self._last_step = Pose()
+        self._failures = 0
+        self._since_search = RETRY_EVERY_SCANS  # a search at once when the start is unknown
+        self._events = _Events(start=None if initial is None else {"source": "initial_pose", "pose": _json(initial)})
+        self._stamps: list[float] = []
+        self._poses: list[tuple[float, float, float]] = []
+        self._covs: list[np.ndarray | None] = []
+        self._pending: LocalizedScan | None = None
+
+    # ------------------------------------------------------------ one scan
+    def localize(self, scan: Scan) -> LocalizedScan:
+        if self._pending is not None:
+            raise RuntimeError(f"Localizer.localize: scan {self._pending.scan.index} was never integrated")
+        t0 = time.perf_counter()
+        points = scan.points()
+        near = points[np.einsum("ij,ij->i", points, points) <= self.cfg.matcher.max_point_range_m**2]
+        thinned = voxel_downsample(near, self.cfg.matcher.voxel_m) if len(near) else near
+        odom = scan.sensor_odometry() if self.cfg.use_odometry else None
+        pose, quality, score, cov = self._track(scan, thinned, odom)
+        self._last_odom = odom
+        self.times.matching += time.perf_counter() - t0
+        t1 = time.perf_counter()
+        endpoints = pose.transform(points)
+        if quality is PoseQuality.FAILED and self._pose is None:
+            n = len(points)
+            labels = np.full(n, ReadingLabel.UNLABELLED, dtype=np.int8)
+            occupied, seen_free = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        else:
+            labels, occupied, seen_free = self.grid.read_readings(endpoints)
+        static, dynamic, unlabelled = np.bincount(labels, minlength=3)[:3]
+        self.counts.readings_static += int(static)
+        self.counts.readings_dynamic += int(dynamic)
+        self.counts.readings_unlabelled += int(unlabelled)
+        self.times.labelling += time.perf_counter() - t1
+        key = len(self._poses)
+        self._stamps.append(scan.stamp)
+        self._poses.append((pose.x, pose.y, pose.theta))
+        self._covs.append(cov)
+        self.counts.scans += 1
+        self._pending = LocalizedScan(
+            scan=scan, pose=pose, key=key, relative=Pose(), endpoints=endpoints, beams=np.flatnonzero(scan.valid),
+            labels=labels, match_score=score, pose_quality=quality, occupied=occupied, seen_free=seen_free,
+        )
+        return self._pending
+
+    def integrate(self, localized: LocalizedScan, keep_out: np.ndarray | None = None) -> None:
+        """The map is frozen: nothing is learnt; only the localize/integrate pairing is checked."""
+        if localized is not self._pending:
+            raise RuntimeError("Localizer.integrate: expected the scan returned by the last Localizer.localize")
+        self._pending = None
+
+    def _track(self, scan: Scan, thinned: np.ndarray, odom: Pose | None):
+        last = self._pose
+        if last is None:
+            self.counts.scans_lost += 1
+            self._since_search += 1
+            if self._since_search >= RETRY_EVERY_SCANS and len(thinned) >= 20:
+                self._since_search = 0
+                fix = self._global_fix(thinned)
+                if fix is not None:
+                    self._found(scan, fix)
+                    return fix.pose, PoseQuality.CONSTRAINED, fix.score, fix.covariance
+            fallback = Pose(*self._poses[-1]) if self._poses else Pose()
+            return fallback, PoseQuality.FAILED, float("nan"), None
+        if odom is not None and self._last_odom is not None:
+            step = self._last_odom.between(odom)
+            cov = covariance_in_frame(_odometry_covariance(step, self.cfg.motion), last.theta)
+        else:
+            step = self._last_step
+            cov = covariance_in_frame(_motion_covariance(step), last.theta)
+        guess = last.compose(step)
+        xy, th = self._window(cov)
+        match = self.matcher.match(thinned, self._reference_near(guess), guess, search_xy_m=xy, search_theta_deg=th)
+        if match.success:
+            pose, quality = match.pose, PoseQuality.CONSTRAINED
+        elif match.degenerate:
+            self.counts.matches_degenerate += 1
+            pose, quality = match.fused_with(guess, cov), PoseQuality.DEGENERATE
+        else:
+            self.counts.matches_failed += 1
+            pose, quality = guess, PoseQuality.FAILED
+        self._failures = self._failures + 1 if quality is PoseQuality.FAILED else 0
+        self._last_step = last.between(pose)
+        self._pose = pose
+        if self._failures >= LOST_AFTER_SCANS:
+            self.counts.times_lost += 1
+            self._events.lost.append({"scan": int(scan.index), "stamp": round(scan.stamp, 6), "last_pose": _json(pose),
+                                      "recovered_scan": None, "recovered_stamp": None})
+            self._pose, self._failures, self._since_search = None, 0, RETRY_EVERY_SCANS
+        return pose, quality, match.score, match.covariance if quality is not PoseQuality.FAILED else None
+
+    def _found(self, scan: Scan, fix) -> None:
+        self.counts.global_fixes += 1
+        self._pose, self._failures, self._last_step = fix.pose, 0, Pose()
+        where = {"scan": int(scan.index), "stamp": round(scan.stamp, 6), "pose": _json(fix.pose),
+                 "score": round(float(fix.score), 4)}
+        if self._events.lost:
+            self._events.lost[-1].update(recovered_scan=where["scan"], recovered_stamp=where["stamp"])
+        elif self._events.start is None:
+            self._events.start = {"source": "global_search", **where}
+
+    def _window(self, cov: np.ndarray) -> tuple[float, float]:
+        m = self.cfg.matcher
+        sxy = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
+        sth = math.degrees(math.sqrt(max(float(cov[2, 2]), 0.0)))
+        xy = min(max(m.search_xy_m, m.prior_window_sigmas * sxy), max(m.search_xy_m, m.wide_search_xy_m))
+        th = min(max(m.search_theta_deg, m.prior_window_sigmas * sth), max(m.search_theta_deg, m.wide_search_theta_deg))
+        return xy, th
+
+    def _reference_near(self, pose: Pose):
+        """The map's walls within reach of ``pose``, prepared for the matcher; rebuilt only after the robot
+        moved a share of that reach, so a scan's cost does not grow with the map."""
+        here = np.array([pose.x, pose.y])
+        if self._ref_centre is None or np.hypot(*(here - self._ref_centre)) > _REBUILD_SHARE * self._reach:
+            idx = self._tree.query_ball_point(here, self._reach * (1.0 + _REBUILD_SHARE))
+            self._reference = self.matcher.prepare(self._walls[np.sort(np.asarray(idx, dtype=np.int64))])
+            self._ref_centre = here
+            self.counts.references_built += 1
+        return self._reference
+
+    # ------------------------------------------------------------ global search
+    def _global_fix(self, thinned: np.ndarray):
+        """The best pose of the scan anywhere in the map, refined and checked; None when none is convincing."""
+        self.counts.global_searches += 1
+        t0 = time.perf_counter()
+        if self._global is None:
+            m = self.cfg.matcher
+            coarse = m.model_copy(update={
+                "fine_resolution_m": max(m.fine_resolution_m, GLOBAL_FINE_M),
+                "coarse_resolution_m": max(m.coarse_resolution_m, GLOBAL_COARSE_M),
+                "angle_step_deg": max(m.angle_step_deg, GLOBAL_ANGLE_STEP_DEG),
+                "voxel_m": max(m.voxel_m, GLOBAL_FINE_M),
+                "max_search_nodes": GLOBAL_MAX_NODES,
+            })
+            matcher = make_matcher(coarse)
+            lo, hi = self._walls.min(axis=0), self._walls.max(axis=0)
+            centre = 0.5 * (lo + hi)
+            self._global = (matcher, matcher.prepare(self._walls), centre, float(0.5 * (hi - lo).max()) + 1.0)
+        matcher, ref, centre, half = self._global
+        found = matcher.search(thinned[:: max(1, len(thinned) // GLOBAL_POINTS)], ref, Pose(centre[0], centre[1], 0.0),
+                               search_xy_m=half, search_theta_deg=180.0)
+        fix = None
+        if found.num_points and found.score > 0:
+            local = self._reference_near(found.pose)
+            m = self.cfg.matcher
+            match = self.matcher.match(thinned, local, found.pose, search_xy_m=max(m.search_xy_m, 2 * GLOBAL_FINE_M),
+                                       search_theta_deg=max(m.search_theta_deg, 2 * GLOBAL_ANGLE_STEP_DEG))
+            if match.success and match.score >= GLOBAL_MIN_SCORE:
+                fix = match
+        self.times.loop_closure += time.perf_counter() - t0  # reported as the global search's time
+        return fix
+
+    # ------------------------------------------------------------ what the rest reads
+    @property
+    def labels_from_local_grid(self) -> bool:
+        return False
+
+    def keyframe_pose(self, key: int) -> Pose:
+        return Pose(*self._poses[key])
+
+    def keyframe_covariance(self, key: int) -> np.ndarray | None:
+        cov = self._covs[key]
+        return None if cov is None else np.array(cov)
+
+    def finish(self) -> None:
+        pass
+
+    def poses(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.asarray(self._stamps), np.asarray(self._poses, dtype=np.float64).reshape(-1, 3)
+
+    def report(self) -> dict:
+        """run.json's ``localization``: how the start was found, every loss and its recovery."""
+        c = self.counts
+        return {
+            "mode": "localize",
+            "start": self._events.start,
+            "scans_localized": c.scans - c.scans_lost,
+            "scans_not_localized": c.scans_lost,
+            "times_lost": c.times_lost,
+            "recovered": sum(e["recovered_scan"] is not None for e in self._events.lost),
+            "lost": self._events.lost[:100],
+        }
+
+
+def _json(p: Pose) -> list[float]:
+    return [round(p.x, 5), round(p.y, 5), round(p.theta, 6)]
