@@ -411,21 +411,33 @@ class PoseGraph:
                 raise ValueError(f"kf_keys lists keyframe {k} twice")
             self._initial[k] = Pose.from_array(p)
             self._pending_keys.append(k)
-        for code, (i, j), z, cov, active, why in zip(kinds.tolist(), ij.tolist(), a["f_measured"], a["f_covariance"],
-                                                     a["f_active"].tolist(), rejected.tolist(), strict=True):
+        covs = np.asarray(a["f_covariance"], dtype=np.float64)
+        if not np.isfinite(covs).all() or not np.allclose(covs, covs.transpose(0, 2, 1)):
+            raise ValueError("f_covariance holds a covariance that is not finite or not symmetric")
+        try:
+            np.linalg.cholesky(covs)  # every factor's at once
+        except np.linalg.LinAlgError:
+            raise ValueError("f_covariance holds a covariance that is not positive definite") from None
+        if n and not np.isin(ij, keys).all():
+            raise ValueError("f_ij names keyframes that kf_keys does not list")
+        infos = np.linalg.inv(covs) if n else covs
+        for code, (i, j), z, cov, info, active, why in zip(kinds.tolist(), ij.tolist(), a["f_measured"], covs, infos,
+                                                           a["f_active"].tolist(), rejected.tolist(), strict=True):
             kind, measured = FACTOR_KINDS[code], Pose.from_array(z)
+            noise = gtsam.noiseModel.Gaussian.Covariance(cov)
             if kind == "prior":
-                if i not in self._initial:
-                    raise ValueError(f"a prior on keyframe {i}, which kf_keys does not list")
-                c = check_covariance(cov, f"prior({i})")
-                noise = gtsam.noiseModel.Gaussian.Covariance(c)
-                self._push(_Factor("prior", i, i, measured, c, gtsam.PriorFactorPose2(X(i), to_pose2(measured), noise)))
-            elif kind == "loop":
-                self.add_loop(i, j, measured, cov)
-                rec = self._loops[-1]
-                rec.active, rec.rejected_by = bool(active), REJECTIONS[why]
-            else:
-                self.add_between(i, j, measured, cov, kind)
+                self._push(_Factor("prior", i, i, measured, cov, gtsam.PriorFactorPose2(X(i), to_pose2(measured), noise)))
+                continue
+            between = gtsam.BetweenFactorPose2(X(i), X(j), to_pose2(measured), noise)
+            if kind != "loop":
+                self._push(_Factor(kind, i, j, measured, cov, between))
+                continue
+            robust = gtsam.BetweenFactorPose2(X(i), X(j), to_pose2(measured),
+                                              gtsam.noiseModel.Robust.Create(self._kernel, noise))
+            rec = _Factor("loop", i, j, measured, cov, robust, gaussian=between, information=info,
+                          closure_id=len(self._loops), active=bool(active), rejected_by=REJECTIONS[why])
+            self._loops.append(rec)
+            self._push(rec)
         self._insert([f for f in self._pending_factors if f.active])
         self._pending_factors.clear()
         self._revision += 1

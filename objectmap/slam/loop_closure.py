@@ -293,9 +293,10 @@ class LoopCloser:
         self._queue: list[_Task] = []  # candidate matches carried over, oldest first
 
     # ------------------------------------------------------------ input
-    def add_keyframe(self, key: int, points_sensor: np.ndarray) -> None:
+    def add_keyframe(self, key: int, points_sensor: np.ndarray, *, thinned: bool = False) -> None:
         """Store keyframe ``key``'s cloud ((N, 2), its own sensor frame),
-        thinned to the matcher's voxel size."""
+        thinned to the matcher's voxel size (``thinned``: it already is, as
+        :meth:`cloud` gave it for a saved state)."""
         if key in self._ordinal:
             raise ValueError(f"LoopCloser.add_keyframe: keyframe {key} already added")
         pts = np.asarray(points_sensor, dtype=np.float64)
@@ -305,7 +306,7 @@ class LoopCloser:
             raise ValueError(f"LoopCloser.add_keyframe({key}): points must be (N, 2), got shape {pts.shape}")
         if not np.isfinite(pts).all():
             raise ValueError(f"LoopCloser.add_keyframe({key}): points contain NaN or infinite values")
-        if self._voxel_m > 0.0 and len(pts):
+        if self._voxel_m > 0.0 and len(pts) and not thinned:
             pts = voxel_downsample(pts, self._voxel_m)
         else:
             pts = pts.copy()
@@ -313,6 +314,10 @@ class LoopCloser:
         self._ordinal[key] = len(self._order)
         self._order.append(key)
         self._clouds[key] = pts
+
+    def cloud(self, key: int) -> np.ndarray:
+        """Keyframe ``key``'s stored cloud (read-only)."""
+        return self._clouds[key]
 
     # ------------------------------------------------------------ search
     def search_radius(self, key: int, graph: PoseGraph, relative_to: int | None = None) -> float:

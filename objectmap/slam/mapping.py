@@ -637,6 +637,7 @@ class Slam:
             "kf_stamps": np.array([t for t, _ in self._saved_keyframes], dtype=np.float64),
             "kf_point_offsets": np.concatenate(([0], np.cumsum(lengths))).astype(np.int64),
             "kf_points": np.concatenate(clouds).astype(np.float64) if clouds else np.empty((0, 2)),
+            **self._closure_clouds(),
             "anchor_submaps": np.array(list(self._anchors), dtype=np.int64),
             "anchor_keys": np.array(list(self._anchors.values()), dtype=np.int64),
             "scan_stamps": np.asarray(self.trajectory.stamps, dtype=np.float64),
@@ -644,6 +645,15 @@ class Slam:
             "scan_relative": np.asarray(self.trajectory.relative, dtype=np.float64).reshape(-1, 3),
         }
         return out
+
+    def _closure_clouds(self) -> dict[str, np.ndarray]:
+        """The loop closer's own (re-thinned) keyframe clouds: stored, so a resumed run need not thin them again."""
+        if self.loops is None:
+            return {}
+        clouds = [self.loops.cloud(k) for k in range(self.counts.keyframes)]
+        lengths = np.array([len(c) for c in clouds], dtype=np.int64)
+        return {"lc_point_offsets": np.concatenate(([0], np.cumsum(lengths))).astype(np.int64),
+                "lc_points": np.concatenate(clouds).astype(np.float64) if clouds else np.empty((0, 2))}
 
     def resume(self, a: dict[str, np.ndarray], start: Pose | None = None) -> None:
         """Continue the run whose :meth:`state_arrays` ``a`` holds, on this fresh Slam: new keyframes extend its
@@ -670,11 +680,21 @@ class Slam:
         self.graph.restore(a)
         self.grid.restore_arrays(a)
         self._anchors = {int(s): int(key) for s, key in zip(a["anchor_submaps"], a["anchor_keys"], strict=True)}
+        lc = None
+        if "lc_points" in a and "lc_point_offsets" in a:
+            lc_off, lc_pts = np.asarray(a["lc_point_offsets"]), np.asarray(a["lc_points"], dtype=np.float64)
+            if len(lc_off) == k + 1 and lc_off[0] == 0 and lc_off[-1] == len(lc_pts) and (np.diff(lc_off) >= 0).all():
+                lc = (lc_off, lc_pts)
+            else:
+                raise ValueError("lc_point_offsets and lc_points do not describe one cloud per keyframe")
         for key in range(k):
             stamp, pts = float(a["kf_stamps"][key]), points[offsets[key]:offsets[key + 1]]
             self._saved_keyframes.append((stamp, pts))
             if self.loops is not None:
-                self.loops.add_keyframe(key, pts)
+                if lc is None:
+                    self.loops.add_keyframe(key, pts)
+                else:
+                    self.loops.add_keyframe(key, lc[1][lc[0][key]:lc[0][key + 1]], thinned=True)
             if key >= k - self._keyframes.maxlen:
                 self._keyframes.append(_Keyframe(key, stamp, pts, key // self.grid_cfg.submap_keyframes))
         self.counts.keyframes = self._recomposed_at = k

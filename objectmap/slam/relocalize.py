@@ -158,7 +158,6 @@ class Localizer:
     def _track(self, scan: Scan, thinned: np.ndarray, odom: Pose | None):
         last = self._pose
         if last is None:
-            self.counts.scans_lost += 1
             self._since_search += 1
             if self._since_search >= RETRY_EVERY_SCANS and len(thinned) >= 20:
                 self._since_search = 0
@@ -166,6 +165,7 @@ class Localizer:
                 if fix is not None:
                     self._found(scan, fix)
                     return fix.pose, PoseQuality.CONSTRAINED, fix.score, fix.covariance
+            self.counts.scans_lost += 1
             fallback = Pose(*self._poses[-1]) if self._poses else Pose()
             return fallback, PoseQuality.FAILED, float("nan"), None
         if odom is not None and self._last_odom is not None:
