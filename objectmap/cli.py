@@ -74,7 +74,7 @@ def add_prior_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--from", dest="prior", metavar="PREV",
                    help="start from an earlier session: a run folder (its saved state; the new log continues its map "
                         "and graph, and its category library is loaded unless --categories is given), or, with "
-                        "--localize, a ROS map_server map.yaml or a bag holding a /map. PREV is only read")
+                        "--localize, a ROS map_server map.yaml or a bag holding a /map. PREV is only read (docs/lifelong.md)")
     p.add_argument("--localize", action="store_true",
                    help="with --from: keep the map frozen and localize the robot in it (objects against its "
                         "ever-free memory); lost localization is recovered by a global search, see run.json")

@@ -377,3 +377,18 @@ def test_live_starts_from_a_saved_run_and_localizes(tmp_path, saved_whole, capsy
     assert run["status"] == "ok" and run["from"]["mode"] == "localize"
     assert run["localization"]["start"]["source"] == "global_search"
     assert run["localization"]["scans_localized"] >= 15
+
+
+def test_the_lab_second_session_moves_adds_and_removes_objects():
+    from objectmap.sim.scenario import load_scenario
+
+    one, two = load_scenario("lab"), load_scenario("lab_session2")
+    assert one.world == two.world and one.robot == two.robot and one.seed != two.seed
+    first = {o.name: o for o in one.objects}
+    second = {o.name: o for o in two.objects}
+    assert all(o.appear_s == 0 for o in two.objects)  # there from the first scan of the session
+    assert set(first) - set(second) == {"bin", "wheelchair"}  # removed
+    assert set(second) - set(first) == {"bin2"}  # added, where the wheelchair stood
+    assert (second["bin2"].pose.x_m, second["bin2"].pose.y_m) == (first["wheelchair"].pose.x_m, first["wheelchair"].pose.y_m)
+    assert (second["small_robot"].pose.x_m, second["small_robot"].pose.y_m) == (first["bin"].pose.x_m, first["bin"].pose.y_m)
+    assert second["chair"].pose == first["chair"].pose

@@ -1038,8 +1038,8 @@ class OccupancyGrid:
             "rec_placed": np.array([r.placed.as_array() for r in recs], dtype=np.float64).reshape(-1, 3),
             "rec_base": np.array([r.base for r in recs], dtype=np.int64).reshape(-1, 2),
             "rec_count": counts,
-            "rec_dy": cat("_dy", np.int32),
-            "rec_dx": cat("_dx", np.int32),
+            "rec_dy": cat("_dy", self._coord_dtype),
+            "rec_dx": cat("_dx", self._coord_dtype),
             "rec_delta": cat("_delta", np.int16),
             "rec_flags": cat("_flags", np.uint8),
         }
