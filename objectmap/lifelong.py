@@ -88,7 +88,7 @@ def open_prior(source: str | Path, cfg: Config, *, localize: bool, initial_pose:
                 from objectmap.slam.mapping import Slam
 
                 slam = Slam(cfg.slam, cfg.grid)
-                slam.resume(state.arrays, start=initial_pose)
+                slam.resume(state.arrays, start=initial_pose, search=lambda pts: _search(slam, cfg, pts))
         except (ValueError, KeyError) as exc:
             raise StateError(src / "state.npz", f"cannot be used: {exc}") from None
         info["keyframes"] = int(len(state.arrays["kf_keys"]))
@@ -123,6 +123,14 @@ def open_prior(source: str | Path, cfg: Config, *, localize: bool, initial_pose:
         raise PriorError(f"{src}: {exc}") from None
     info["load_seconds"] = round(time.perf_counter() - t0, 4)
     return Prior(slam, None, info)
+
+
+def _search(slam, cfg: Config, thinned: np.ndarray):
+    """The global search of a continued run's first scan, over the saved map (built only if it is needed)."""
+    from objectmap.slam.relocalize import GlobalSearch, map_points
+
+    walls = map_points(slam.grid)
+    return GlobalSearch(cfg.slam.matcher, walls).find(thinned) if len(walls) else None
 
 
 def _grid_config(cfg: Config, resolution: float):

@@ -316,8 +316,9 @@ def execute(
         info["stage_seconds"] = {k: round(v, 4) for k, v in summary.stage_seconds.items()}
         info["realtime_factor"] = round(summary.realtime_factor, 2) if summary.seconds > 0 else None
         info["memory"] = memory_report(pipe)
-        if hasattr(pipe.slam, "report"):
-            info["localization"] = pipe.slam.report()
+        report = pipe.slam.report() if hasattr(pipe.slam, "report") else None
+        if report is not None:  # a session started from an earlier one (objectmap.lifelong)
+            info["localization"] = report
         if reader is not None:
             info["skipped_lines"] = reader.skipped
             info["warnings"] = list(reader.warnings)[:20]

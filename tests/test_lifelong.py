@@ -392,3 +392,23 @@ def test_the_lab_second_session_moves_adds_and_removes_objects():
     assert (second["bin2"].pose.x_m, second["bin2"].pose.y_m) == (first["wheelchair"].pose.x_m, first["wheelchair"].pose.y_m)
     assert (second["small_robot"].pose.x_m, second["small_robot"].pose.y_m) == (first["bin"].pose.x_m, first["bin"].pose.y_m)
     assert second["chair"].pose == first["chair"].pose
+
+
+def test_continue_without_a_start_pose_finds_a_restarted_robot_by_global_search(scans, saved_whole, whole):
+    """A robot restarted elsewhere (here: session B's start, while the saved run ended at scan 150) is found
+    by the global search, and its keyframes join the saved ones near it."""
+    _, ref_poses = whole.slam.poses()
+    prior = open_prior(saved_whole, _cfg(), localize=False)
+    pipe = _run(_cfg(), scans[SPLIT:SPLIT + 30], slam=prior.slam)
+    report = pipe.slam.report()
+    assert report["mode"] == "continue" and report["start"]["source"] == "global_search"
+    stamps, poses = pipe.slam.poses()
+    new = poses[END:]
+    err = np.hypot(*(new[:, :2] - ref_poses[SPLIT:SPLIT + 30, :2]).T)
+    assert np.median(err) < 0.1, f"median {np.median(err):.3f} m"
+
+
+def test_continue_where_the_saved_run_stopped_needs_no_search(scans, saved_a):
+    prior = open_prior(saved_a, _cfg(), localize=False)
+    pipe = _run(_cfg(), scans[SPLIT:SPLIT + 5], slam=prior.slam)
+    assert pipe.slam.report()["start"]["source"] == "last_pose"

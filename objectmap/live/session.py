@@ -509,8 +509,9 @@ class LiveSession:
         info["seconds"] = {"wall": None if wall is None else round(wall, 4), "data": round(data, 4)}
         info["stage_seconds"] = {k: round(v, 4) for k, v in pipe.timings().items()}
         info["memory"] = memory_report(pipe)
-        if hasattr(pipe.slam, "report"):
-            info["localization"] = pipe.slam.report()
+        report = pipe.slam.report() if hasattr(pipe.slam, "report") else None
+        if report is not None:  # a session started from an earlier one (objectmap.lifelong)
+            info["localization"] = report
         info.update(self.extra)
         info["outputs"] = files + [RECORDING, "config.yaml", "run.json"]
         write_json(self.out / "run.json", info)

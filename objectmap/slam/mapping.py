@@ -45,6 +45,15 @@ _STILL_RAD = math.radians(0.5)
 _MIN_STAMP_STEP_S = 1e-6
 
 
+#: A match that explains this share of a scan is trusted to say where a robot is in a whole map (a resumed
+#: run's start, a global fix): a narrow match can fit a wrong place with a third of its points on walls.
+TRUSTED_MATCH_SCORE = 0.6
+
+
+def _rounded(p: Pose) -> list[float]:
+    return [round(p.x, 5), round(p.y, 5), round(p.theta, 6)]
+
+
 def _is_still(step: Pose) -> bool:
     return step.translation_norm() <= _STILL_M and abs(step.theta) <= _STILL_RAD
 
@@ -179,6 +188,8 @@ class Slam:
         self.trajectory = _Trajectory()
         self._keyframes: deque[_Keyframe] = deque(maxlen=self.cfg.matcher.local_map_keyframes)
         self._saved_keyframes: list[tuple[float, np.ndarray]] = []  # every keyframe's (stamp, thinned points)
+        self._start_search = None  # resumed without a start pose: finds the first scan in the map (resume)
+        self._resumed: dict | None = None  # how a resumed run started, for run.json
         self._anchors: dict[int, int] = {}  # submap id -> anchor keyframe key
         self._reference = None
         self._last_match = None
@@ -228,6 +239,8 @@ class Slam:
         loop_closed = self._close_pending_loops()
         previous = self._last_pose
         pose, score, quality = self._register(thinned, self._predict(scan))
+        if self._start_search is not None:
+            pose, score, quality = self._find_start(thinned, pose, score, quality)
         # A degenerate match leaves the map unpinned only if something fills in its blind axis badly: not
         # odometry (_register fuses it), nor "where it was" for a robot that stands still.
         still = previous is not None and _is_still(previous.between(pose))
@@ -655,10 +668,12 @@ class Slam:
         return {"lc_point_offsets": np.concatenate(([0], np.cumsum(lengths))).astype(np.int64),
                 "lc_points": np.concatenate(clouds).astype(np.float64) if clouds else np.empty((0, 2))}
 
-    def resume(self, a: dict[str, np.ndarray], start: Pose | None = None) -> None:
+    def resume(self, a: dict[str, np.ndarray], start: Pose | None = None, search=None) -> None:
         """Continue the run whose :meth:`state_arrays` ``a`` holds, on this fresh Slam: new keyframes extend its
         graph (the first matched against its last keyframes, later ones closing loops with any of them) and its
-        grid. ``start`` is the pose of the next scan in the map (default: where the saved run's last scan was).
+        grid. ``start`` is the pose of the next scan in the map; without it, where the saved run's last scan was,
+        unless the next scan does not match there and ``search`` (thinned points -> a match in the map, or None;
+        :class:`objectmap.slam.relocalize.GlobalSearch`) finds it elsewhere.
         Raises ValueError for arrays that do not fit together."""
         if self.counts.scans or self.counts.keyframes:
             raise RuntimeError("Slam.resume: this Slam has already processed scans")
@@ -701,11 +716,43 @@ class Slam:
         self.trajectory.stamps = [float(t) for t in a["scan_stamps"]]
         self.trajectory.keys = [int(key) for key in a["scan_keys"]]
         self.trajectory.relative = [tuple(float(v) for v in r) for r in a["scan_relative"]]
+        source = "initial_pose"
         if start is None:
             last = self.graph.pose(self.trajectory.keys[-1])
             start = last.compose(Pose(*self.trajectory.relative[-1]))
+            source, self._start_search = "last_pose", search
+        self._resumed = {"mode": "continue", "start": {"source": source, "pose": _rounded(start)}}
         self._last_pose = start
         self._prepare_reference()
+
+    def _find_start(self, thinned: np.ndarray, pose: Pose, score: float, quality: PoseQuality):
+        """A resumed run's first scan, when it did not match where the saved run stopped: found by the global
+        search, then matched against the saved keyframes nearest to it, the last of which the first new
+        keyframe hangs on."""
+        search, self._start_search = self._start_search, None
+        if quality is PoseQuality.CONSTRAINED and score >= TRUSTED_MATCH_SCORE:
+            return pose, score, quality
+        fix = search(thinned)
+        if fix is None or not fix.score > (score if math.isfinite(score) else 0.0):
+            self._resumed["start"]["matched"] = bool(quality is PoseQuality.CONSTRAINED)
+            return pose, score, quality
+        here = fix.pose
+        poses = self.graph.poses()
+        keys = sorted(poses, key=lambda k: -poses[k].between(here).translation_norm())[-self._keyframes.maxlen:]
+        self._keyframes.clear()
+        for key in keys:  # nearest last
+            stamp, pts = self._saved_keyframes[key]
+            self._keyframes.append(_Keyframe(key, stamp, pts, key // self.grid_cfg.submap_keyframes))
+        self._last_pose = here
+        self._prepare_reference()
+        guess = _Guess(here, np.array(fix.covariance), "stationary")
+        pose, score, quality = self._register(thinned, [guess])
+        self._resumed["start"] = {"source": "global_search", "pose": _rounded(pose), "score": round(float(score), 4)}
+        return pose, score, quality
+
+    def report(self) -> dict | None:
+        """run.json's ``localization`` for a resumed run (how it started); None for a run from nothing."""
+        return self._resumed
 
     # -------------------------------------------------- the objects' view
     def keyframe_pose(self, key: int) -> Pose:

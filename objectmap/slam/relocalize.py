@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 from objectmap.config import GridConfig, SlamConfig
 from objectmap.geometry import covariance_in_frame
 from objectmap.slam.grid import OccupancyGrid
-from objectmap.slam.mapping import StageTimes, _motion_covariance, _odometry_covariance
+from objectmap.slam.mapping import TRUSTED_MATCH_SCORE, StageTimes, _motion_covariance, _odometry_covariance
 from objectmap.slam.matching import make_matcher, voxel_downsample
 from objectmap.types import LocalizedScan, Pose, PoseQuality, ReadingLabel, Scan
 
@@ -41,7 +41,7 @@ LOST_AFTER_SCANS = 5
 #: While lost (or not yet found), a global search on every this many scans.
 RETRY_EVERY_SCANS = 10
 #: A global fix must explain at least this share of the scan's points (after refinement).
-GLOBAL_MIN_SCORE = 0.6
+GLOBAL_MIN_SCORE = TRUSTED_MATCH_SCORE
 #: The global search's lattice (fine, coarse) and rotation step: coarse enough for a whole building.
 GLOBAL_FINE_M = 0.1
 GLOBAL_COARSE_M = 0.4
@@ -85,6 +85,46 @@ def map_points(grid: OccupancyGrid) -> np.ndarray:
     return np.column_stack((ox + (cols + 0.5) * r, oy + (rows + 0.5) * r))
 
 
+class GlobalSearch:
+    """Where a scan is anywhere in a map: branch and bound over every position and heading of the map's
+    walls at a coarse lattice, then the ordinary matcher around the optimum (module docstring)."""
+
+    def __init__(self, matcher_cfg, walls: np.ndarray) -> None:
+        m = self.cfg = matcher_cfg
+        coarse = m.model_copy(update={
+            "fine_resolution_m": max(m.fine_resolution_m, GLOBAL_FINE_M),
+            "coarse_resolution_m": max(m.coarse_resolution_m, GLOBAL_COARSE_M),
+            "angle_step_deg": max(m.angle_step_deg, GLOBAL_ANGLE_STEP_DEG),
+            "voxel_m": max(m.voxel_m, GLOBAL_FINE_M),
+            "max_search_nodes": GLOBAL_MAX_NODES,
+        })
+        self.walls = walls
+        self._tree = cKDTree(walls)
+        self._coarse = make_matcher(coarse)
+        self._fine = make_matcher(m)
+        self._reference = self._coarse.prepare(walls)
+        lo, hi = walls.min(axis=0), walls.max(axis=0)
+        self._centre = 0.5 * (lo + hi)
+        self._half = float(0.5 * (hi - lo).max()) + 1.0
+        self._reach = m.max_point_range_m + m.search_xy_m + 1.0
+
+    def find(self, thinned: np.ndarray):
+        """The refined match (a :class:`~objectmap.slam.matching.MatchResult`) of the scan's thinned points,
+        or None when no pose explains :data:`GLOBAL_MIN_SCORE` of them with every axis pinned."""
+        pts = thinned[:: max(1, len(thinned) // GLOBAL_POINTS)]
+        found = self._coarse.search(pts, self._reference, Pose(self._centre[0], self._centre[1], 0.0),
+                                    search_xy_m=self._half, search_theta_deg=180.0)
+        if not found.num_points or found.score <= 0:
+            return None
+        here = np.array([found.pose.x, found.pose.y])
+        local = self._fine.prepare(self.walls[np.sort(np.asarray(self._tree.query_ball_point(here, self._reach),
+                                                                 dtype=np.int64))])
+        m = self.cfg
+        match = self._fine.match(thinned, local, found.pose, search_xy_m=max(m.search_xy_m, 2 * GLOBAL_FINE_M),
+                                 search_theta_deg=max(m.search_theta_deg, 2 * GLOBAL_ANGLE_STEP_DEG))
+        return match if match.success and match.score >= GLOBAL_MIN_SCORE else None
+
+
 class Localizer:
     """The SLAM stage's interface (``localize``/``integrate`` per scan, ``finish``, ``poses``) over a frozen map."""
 
@@ -101,7 +141,7 @@ class Localizer:
         self._reach = cfg.matcher.max_point_range_m + cfg.matcher.search_xy_m + 1.0
         self._reference = None
         self._ref_centre: np.ndarray | None = None
-        self._global = None  # (matcher, reference, centre, half-width), built at the first global search
+        self._search: GlobalSearch | None = None  # built at the first global search
         self._pose: Pose | None = initial  # None: not localized (search globally)
         self._last_odom: Pose | None = None
         self._last_step = Pose()
@@ -224,35 +264,12 @@ class Localizer:
             self.counts.references_built += 1
         return self._reference
 
-    # ------------------------------------------------------------ global search
     def _global_fix(self, thinned: np.ndarray):
-        """The best pose of the scan anywhere in the map, refined and checked; None when none is convincing."""
         self.counts.global_searches += 1
         t0 = time.perf_counter()
-        if self._global is None:
-            m = self.cfg.matcher
-            coarse = m.model_copy(update={
-                "fine_resolution_m": max(m.fine_resolution_m, GLOBAL_FINE_M),
-                "coarse_resolution_m": max(m.coarse_resolution_m, GLOBAL_COARSE_M),
-                "angle_step_deg": max(m.angle_step_deg, GLOBAL_ANGLE_STEP_DEG),
-                "voxel_m": max(m.voxel_m, GLOBAL_FINE_M),
-                "max_search_nodes": GLOBAL_MAX_NODES,
-            })
-            matcher = make_matcher(coarse)
-            lo, hi = self._walls.min(axis=0), self._walls.max(axis=0)
-            centre = 0.5 * (lo + hi)
-            self._global = (matcher, matcher.prepare(self._walls), centre, float(0.5 * (hi - lo).max()) + 1.0)
-        matcher, ref, centre, half = self._global
-        found = matcher.search(thinned[:: max(1, len(thinned) // GLOBAL_POINTS)], ref, Pose(centre[0], centre[1], 0.0),
-                               search_xy_m=half, search_theta_deg=180.0)
-        fix = None
-        if found.num_points and found.score > 0:
-            local = self._reference_near(found.pose)
-            m = self.cfg.matcher
-            match = self.matcher.match(thinned, local, found.pose, search_xy_m=max(m.search_xy_m, 2 * GLOBAL_FINE_M),
-                                       search_theta_deg=max(m.search_theta_deg, 2 * GLOBAL_ANGLE_STEP_DEG))
-            if match.success and match.score >= GLOBAL_MIN_SCORE:
-                fix = match
+        if self._search is None:
+            self._search = GlobalSearch(self.cfg.matcher, self._walls)
+        fix = self._search.find(thinned)
         self.times.loop_closure += time.perf_counter() - t0  # reported as the global search's time
         return fix
 
