@@ -108,6 +108,9 @@ output:
   # Write labels.npz: every beam's label (-1 no reading, 0 static, 1 dynamic, 2 unlabelled), for
   # `objectmap eval`.
   reading_labels: true
+  # Write state.npz and state.json: what `objectmap run --from` continues or localizes in
+  # (docs/state-format.md).
+  state: true
   # Show a progress bar.
   progress: true
 

@@ -479,6 +479,7 @@ class OutputConfig(_Section):
     graph: bool = Field(True, description="Write the pose graph (graph.g2o).")
     tracks: bool = Field(True, description="Write tracks.jsonl and the scene.")
     reading_labels: bool = Field(True, description="Write labels.npz: every beam's label (-1 no reading, 0 static, 1 dynamic, 2 unlabelled), for `objectmap eval`.")
+    state: bool = Field(True, description="Write state.npz and state.json: what `objectmap run --from` continues or localizes in (docs/state-format.md).")
     progress: bool = Field(True, description="Show a progress bar.")
 
 

@@ -143,8 +143,9 @@ def test_to_dict_puts_experimental_keys_under_experimental_and_round_trips():
 
 
 def test_digest_does_not_depend_on_the_layout():
-    # the hash of the effective values, as before the experimental section: sweep results stay addressable
-    assert Config().digest() == "5e8631f57e383b02"
+    # The hash of the effective values, whichever section a key is written in: sweep results stay addressable.
+    # (A new key changes it: output.state came with the saved run state.)
+    assert Config().digest() == "5e5ebdacf90f8b0a"
 
 
 def test_experimental_key_in_the_users_section_says_where_it_moved(tmp_path):

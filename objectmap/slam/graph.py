@@ -83,6 +83,9 @@ from objectmap.types import Pose
 
 FactorKind = Literal["prior", "odometry", "match", "loop"]
 _BETWEEN_KINDS = ("odometry", "match")
+#: Factor kinds and closure verdicts by their code in a saved state (append only: codes are a file format).
+FACTOR_KINDS: tuple[FactorKind, ...] = ("prior", "odometry", "match", "loop")
+REJECTIONS = (None, "innovation", "isam2_chi2", "gnc", "final_chi2")
 
 # A closure's residual has 3 degrees of freedom (x, y, θ).
 _POSE2_DOF = 3
@@ -362,6 +365,82 @@ class PoseGraph:
         self._loops.append(rec)
         self._push(rec)
         return rec.closure_id
+
+    # ------------------------------------------------- saved state (objectmap.slam.state)
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """Keyframe estimates and every factor (rejected closures too, with
+        why) as plain arrays, for a saved run state."""
+        poses = self.poses()
+        fs = self._factors
+        return {
+            "kf_keys": np.array(list(poses), dtype=np.int64),
+            "kf_poses": np.array([p.as_array() for p in poses.values()], dtype=np.float64).reshape(-1, 3),
+            "f_kind": np.array([FACTOR_KINDS.index(f.kind) for f in fs], dtype=np.int8),
+            "f_ij": np.array([(f.i, f.j) for f in fs], dtype=np.int64).reshape(-1, 2),
+            "f_measured": np.array([f.measured.as_array() for f in fs], dtype=np.float64).reshape(-1, 3),
+            "f_covariance": np.array([f.covariance for f in fs], dtype=np.float64).reshape(-1, 3, 3),
+            "f_active": np.array([f.active for f in fs], dtype=bool),
+            "f_rejected_by": np.array([REJECTIONS.index(f.rejected_by) for f in fs], dtype=np.int8),
+        }
+
+    def restore(self, a: dict[str, np.ndarray]) -> None:
+        """The graph :meth:`state_arrays` gave, into this empty graph, in one
+        iSAM2 update from the saved estimates. The closures keep the verdicts
+        of the run that judged them (no gate runs again here); the final
+        batch optimisation judges them all once more. Raises ValueError for
+        arrays that do not fit together."""
+        if self._initial:
+            raise RuntimeError("PoseGraph.restore: the graph is not empty")
+        keys, poses = np.asarray(a["kf_keys"]), np.asarray(a["kf_poses"], dtype=np.float64)
+        kinds, ij = np.asarray(a["f_kind"]), np.asarray(a["f_ij"])
+        n = len(kinds)
+        if poses.shape != (len(keys), 3) or not np.isfinite(poses).all():
+            raise ValueError("kf_poses must hold one finite (x, y, theta) per entry of kf_keys")
+        for name, shape in (("f_ij", (n, 2)), ("f_measured", (n, 3)), ("f_covariance", (n, 3, 3)), ("f_active", (n,)),
+                            ("f_rejected_by", (n,))):
+            if np.shape(a[name]) != shape:
+                raise ValueError(f"{name} has shape {np.shape(a[name])}, expected {shape}")
+        if n and (kinds.min() < 0 or kinds.max() >= len(FACTOR_KINDS)):
+            raise ValueError(f"f_kind holds codes outside 0..{len(FACTOR_KINDS) - 1}")
+        rejected = np.asarray(a["f_rejected_by"])
+        if n and (rejected.min() < 0 or rejected.max() >= len(REJECTIONS)):
+            raise ValueError(f"f_rejected_by holds codes outside 0..{len(REJECTIONS) - 1}")
+        for k, p in zip(keys.tolist(), poses, strict=True):
+            k = self._check_key_type(k)
+            if k in self._initial:
+                raise ValueError(f"kf_keys lists keyframe {k} twice")
+            self._initial[k] = Pose.from_array(p)
+            self._pending_keys.append(k)
+        covs = np.asarray(a["f_covariance"], dtype=np.float64)
+        if not np.isfinite(covs).all() or not np.allclose(covs, covs.transpose(0, 2, 1)):
+            raise ValueError("f_covariance holds a covariance that is not finite or not symmetric")
+        try:
+            np.linalg.cholesky(covs)  # every factor's at once
+        except np.linalg.LinAlgError:
+            raise ValueError("f_covariance holds a covariance that is not positive definite") from None
+        if n and not np.isin(ij, keys).all():
+            raise ValueError("f_ij names keyframes that kf_keys does not list")
+        infos = np.linalg.inv(covs) if n else covs
+        for code, (i, j), z, cov, info, active, why in zip(kinds.tolist(), ij.tolist(), a["f_measured"], covs, infos,
+                                                           a["f_active"].tolist(), rejected.tolist(), strict=True):
+            kind, measured = FACTOR_KINDS[code], Pose.from_array(z)
+            noise = gtsam.noiseModel.Gaussian.Covariance(cov)
+            if kind == "prior":
+                self._push(_Factor("prior", i, i, measured, cov, gtsam.PriorFactorPose2(X(i), to_pose2(measured), noise)))
+                continue
+            between = gtsam.BetweenFactorPose2(X(i), X(j), to_pose2(measured), noise)
+            if kind != "loop":
+                self._push(_Factor(kind, i, j, measured, cov, between))
+                continue
+            robust = gtsam.BetweenFactorPose2(X(i), X(j), to_pose2(measured),
+                                              gtsam.noiseModel.Robust.Create(self._kernel, noise))
+            rec = _Factor("loop", i, j, measured, cov, robust, gaussian=between, information=info,
+                          closure_id=len(self._loops), active=bool(active), rejected_by=REJECTIONS[why])
+            self._loops.append(rec)
+            self._push(rec)
+        self._insert([f for f in self._pending_factors if f.active])
+        self._pending_factors.clear()
+        self._revision += 1
 
     # ------------------------------------------------------------ solving
     def update(self) -> None:
