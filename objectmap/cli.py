@@ -22,11 +22,13 @@ from objectmap.errors import (
 )
 
 FORMATS = ("carmen", "rosbag")  # objectmap.io.FORMATS, without importing the readers for --help
+PHYSICAL_MAX_RANGE_M = 250.0  # SensorConfig's default, without building the config models for `info`
 
 _EXAMPLES = {
-    "run": "objectmap run ../shared/data/carmen/mit-csail.clf --out out/csail --set slam.loop_closure.enabled=false",
+    "run": "objectmap run mit-csail.clf --out out/csail --set slam.loop_closure.enabled=false\n"
+           "  objectmap run general_tracking_moving_1.bag.zip --out out/moving",
     "demo": "objectmap demo --out out/demo",
-    "info": "objectmap info tests/data/mit-csail-head.clf.gz",
+    "info": "objectmap info intel.log.gz",
     "config": "objectmap config show --set objects.tracking.delta_T_m=0.8",
 }
 
@@ -54,7 +56,7 @@ def add_config_options(p: argparse.ArgumentParser) -> None:
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", help="CARMEN log (.clf/.log, optionally .gz) or ROS bag (.bag, ROS 2 folder, .mcap)")
+    p.add_argument("log", help="CARMEN log (.clf/.log, optionally .gz) or ROS bag (.bag, .bag.zip, ROS 2 folder, .mcap)")
     p.add_argument("--format", choices=FORMATS, help="override the format guessed from the path")
     p.add_argument("--scan-topic", help="bags: the LaserScan topic when there are several")
     p.add_argument("--odom-topic", help="bags: the Odometry topic when there are several")
@@ -68,6 +70,29 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", action="store_true", help="per-stage timings in run.json (always recorded) and printed")
 
 
+def package_version() -> str:
+    """The installed distribution's version (the package's own when run from a source tree)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("objectmap")
+    except metadata.PackageNotFoundError:
+        import objectmap
+
+        return objectmap.__version__
+
+
+class _VersionAction(argparse.Action):
+    """``--version``, reading the package metadata only when asked for."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"objectmap {package_version()}")
+        parser.exit()
+
+
 def build_parser(handlers: dict | None = None) -> argparse.ArgumentParser:
     """The parser; ``handlers`` (when given) receives each command module's
     ``{name: function(args) -> exit status}``."""
@@ -76,8 +101,10 @@ def build_parser(handlers: dict | None = None) -> argparse.ArgumentParser:
         prog="objectmap",
         description="Map a changing world with a 2D laser and discover the objects in it (Modayil & Kuipers).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="examples:\n" + "\n".join(f"  {v}" for v in _EXAMPLES.values()),
+        epilog="examples (LOG files are your own, or the public datasets the README lists):\n"
+               + "\n".join(f"  {v}" for v in _EXAMPLES.values()),
     )
+    parser.add_argument("--version", action=_VersionAction, help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def command(name: str, help_text: str, example: str | None = None) -> argparse.ArgumentParser:
@@ -117,11 +144,18 @@ def build_parser(handlers: dict | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def _progress(quiet: bool, total: int | None = None):
+def _progress(quiet: bool, reader=None):
+    """A bar on a terminal, with the reader's scan count as total (so an ETA)."""
     if quiet or not sys.stderr.isatty():
         return None
     from tqdm import tqdm
 
+    total = None
+    if reader is not None:
+        try:
+            total = reader.scan_count() if hasattr(reader, "scan_count") else None
+        except (InputError, OSError):
+            pass  # the run's own pass meets the same problem and reports it properly
     return tqdm(total=total, unit="scan", dynamic_ncols=True, smoothing=0.1)
 
 
@@ -175,11 +209,15 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
         **sensor_options(cfg.sensor),
         **_reader_options(args),
     )
-    bar = _progress(args.quiet or not cfg.output.progress)
+    bar = None
     try:
         with reader:
+            bar = _progress(args.quiet or not cfg.output.progress, reader)
             summary = execute(pipe, reader, out, input_path=log_path, progress=bar, reader=reader, allow=allow,
                               finish=save_categories)
+            if bar is not None:
+                bar.total = bar.n  # the count was an estimate (a skipped line, a scan without odometry)
+                bar.refresh()
     finally:
         if bar is not None:
             bar.close()
@@ -189,15 +227,29 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
     skipped = getattr(reader, "skipped", 0)
     if skipped:
         print(f"warning: skipped {skipped} bad line(s) in {log_path}; first: {reader.warnings[0]}", file=sys.stderr)
-    print(
-        f"{summary.scans} scans in {summary.seconds:.1f} s ({summary.realtime_factor:.3g}x real time); "
-        f"{pipe.slam.counts.keyframes} keyframes, {pipe.slam.counts.loop_closures} loop closures"
-    )
+    print(_found(summary, pipe))
     if getattr(args, "profile", False):
         for k, v in sorted(summary.stage_seconds.items()):
             print(f"  {k:28s} {1000 * v / max(1, summary.scans):8.3f} ms/scan")
     print(f"outputs in {Path(out).resolve()}: " + ", ".join(summary.files + ["config.yaml", "run.json"]))
     return 0
+
+
+def _found(summary, pipe) -> str:
+    """One line of what a run found."""
+    counts = pipe.slam.counts
+    line = (f"{summary.scans} scans in {summary.seconds:.1f} s ({summary.realtime_factor:.3g}x real time); "
+            f"{counts.keyframes} keyframes, {counts.loop_closures} loop closures")
+    if pipe.objects is not None:
+        records = pipe.objects.history.records()
+        movers = sum(r.kind == "mover" for r in records)
+        categories = len(pipe.objects.library.categories)
+        line += (f"; {len(records)} tracker{'s' * (len(records) != 1)} ({movers} mover{'s' * (movers != 1)}), "
+                 f"{categories} categor{'ies' if categories != 1 else 'y'}")
+    readings = counts.readings_static + counts.readings_dynamic + counts.readings_unlabelled
+    if readings:
+        line += f"; {100 * counts.readings_dynamic / readings:.2f} % of readings dynamic"
+    return line
 
 
 def _warn_unknown_messages(reader, log_path: str) -> None:
@@ -250,14 +302,13 @@ def _seconds(value: float, digits: int = 3) -> str:
 
 
 def _info(args) -> int:
-    from objectmap.config import SensorConfig
     from objectmap.io import open_log
 
     with open_log(args.log, args.format) as reader:
         s = reader.summary()
         _warn_unknown_messages(reader, args.log)
         sentinels = reader.detect() if s.scans else ()
-        cap = SensorConfig().physical_max_range_m
+        cap = PHYSICAL_MAX_RANGE_M
     beams = ", ".join(str(b) for b in sorted(s.beams)) or "-"
     lines = [
         f"log:           {s.path}",

@@ -23,7 +23,8 @@ import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
 
-from objectmap.types import Pose, wrap_angle
+# interpolate_pose lives with Pose, so that reading a log needs neither SciPy nor numba
+from objectmap.types import Pose, interpolate_pose, wrap_angle  # noqa: F401 - part of this module's interface
 
 # ICP: correspondences within ICP_GATE_EPSILONS·ε count (wide, then narrow);
 # a result needs this many inliers and this much overlap to be usable.
@@ -69,22 +70,6 @@ def readonly(a, dtype=np.float64, *, copy: bool = True) -> np.ndarray:
     out = np.array(a, dtype=dtype) if copy else np.asarray(a, dtype=dtype)
     out.flags.writeable = False
     return out
-
-
-# ----------------------------------------------------------------- poses
-def interpolate_pose(t0: float, p0: Pose, t1: float, p1: Pose, t: float) -> Pose:
-    """The pose at ``t`` between two timed poses: linear in x and y, and in θ
-    along the shorter arc from θ0 to θ1 (so −179° → 179° turns 2°, not 358°).
-    ``t`` outside [t0, t1] extrapolates linearly; equal stamps give ``p1``."""
-    if t1 == t0:
-        return p1
-    u = (t - t0) / (t1 - t0)
-    dtheta = float(wrap_angle(p1.theta - p0.theta))
-    return Pose(
-        p0.x + u * (p1.x - p0.x),
-        p0.y + u * (p1.y - p0.y),
-        float(wrap_angle(p0.theta + u * dtheta)),
-    )
 
 
 # --------------------------------------------------------------- normals

@@ -80,6 +80,21 @@ class Pose:
         return math.hypot(self.x, self.y)
 
 
+def interpolate_pose(t0: float, p0: Pose, t1: float, p1: Pose, t: float) -> Pose:
+    """The pose at ``t`` between two timed poses: linear in x and y, and in θ
+    along the shorter arc from θ0 to θ1 (so −179° → 179° turns 2°, not 358°).
+    ``t`` outside [t0, t1] extrapolates linearly; equal stamps give ``p1``."""
+    if t1 == t0:
+        return p1
+    u = (t - t0) / (t1 - t0)
+    dtheta = float(wrap_angle(p1.theta - p0.theta))
+    return Pose(
+        p0.x + u * (p1.x - p0.x),
+        p0.y + u * (p1.y - p0.y),
+        float(wrap_angle(p0.theta + u * dtheta)),
+    )
+
+
 #: Two readings lie on one surface when their beams are neighbours (one beam between them may have dropped
 #: out) and their ranges differ by less than this.
 SURFACE_STEP_M = 0.1

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from objectmap.eval.bag import BagEvalError, evaluate_bag_mot
+from objectmap.io.bagzip import BagZipError
 from objectmap.eval.mot import MOTFrame, clear_mot
 from objectmap.io.rosbag import read_messages
 from objectmap.io.tum import write_tum
@@ -200,15 +201,15 @@ def test_bag_zip_is_extracted_and_unsafe_members_refused(tmp_path):
     evil = tmp_path / "evil.bag.zip"
     with zipfile.ZipFile(evil, "w") as zf:
         zf.writestr("../../evil.bag", b"x")
-    with pytest.raises(BagEvalError, match="unsafe member"):
+    with pytest.raises(BagZipError, match="unsafe member"):
         evaluate_bag_mot(run, evil, **OLD)
     empty = tmp_path / "none.zip"
     with zipfile.ZipFile(empty, "w") as zf:
         zf.writestr("readme.txt", b"x")
-    with pytest.raises(BagEvalError, match="exactly one .bag"):
+    with pytest.raises(BagZipError, match="exactly one .bag"):
         evaluate_bag_mot(run, empty, **OLD)
     (tmp_path / "junk.zip").write_bytes(b"not a zip")
-    with pytest.raises(BagEvalError, match="not a readable zip"):
+    with pytest.raises(BagZipError, match="not a readable zip"):
         evaluate_bag_mot(run, tmp_path / "junk.zip", **OLD)
 
 

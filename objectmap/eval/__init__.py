@@ -15,44 +15,24 @@
 * :mod:`~objectmap.eval.runfiles` — reading a run folder back.
 """
 
-from objectmap.eval.all import (
-    METRIC_NAMES,
-    Evaluation,
-    evaluate_all,
-    evaluate_tracking,
-    pair_run_with_truth,
-)
-from objectmap.eval.bag import BagEvalError, evaluate_bag_mot
-from objectmap.eval.categories import (
-    CategoryResult,
-    PartitionScores,
-    evaluate_categories,
-    partition_scores,
-)
-from objectmap.eval.labels import LabelScores, evaluate_labels, label_scores
-from objectmap.eval.mot import MOTFrame, MOTResult, clear_mot
-from objectmap.eval.perturb import perturb_odometry
-from objectmap.eval.relations import (
-    RelationErrors,
-    Relations,
-    evaluate_relations,
-    read_relations,
-    relation_errors,
-)
-from objectmap.eval.runfiles import RunFileError, read_tracks
-from objectmap.eval.trajectory import (
-    ATEResult,
-    RPEResult,
-    absolute_trajectory_error,
-    align_se2,
-    associate,
-    compose_poses,
-    nearest_stamps,
-    read_tum,
-    relative_pose_error,
-    relative_poses,
-    write_tum,
-)
+from objectmap.lazy import exports_of, lazy_exports
+
+__getattr__ = lazy_exports(__name__, {
+    **exports_of("objectmap.eval.all",
+        "METRIC_NAMES", "Evaluation", "evaluate_all", "evaluate_tracking", "pair_run_with_truth"),
+    **exports_of("objectmap.eval.bag", "BagEvalError", "evaluate_bag_mot"),
+    **exports_of("objectmap.eval.categories",
+        "CategoryResult", "PartitionScores", "evaluate_categories", "partition_scores"),
+    **exports_of("objectmap.eval.labels", "LabelScores", "evaluate_labels", "label_scores"),
+    **exports_of("objectmap.eval.mot", "MOTFrame", "MOTResult", "clear_mot"),
+    **exports_of("objectmap.eval.perturb", "perturb_odometry"),
+    **exports_of("objectmap.eval.relations",
+        "RelationErrors", "Relations", "evaluate_relations", "read_relations", "relation_errors"),
+    **exports_of("objectmap.eval.runfiles", "RunFileError", "read_tracks"),
+    **exports_of("objectmap.eval.trajectory",
+        "ATEResult", "RPEResult", "absolute_trajectory_error", "align_se2", "associate", "compose_poses",
+        "nearest_stamps", "read_tum", "relative_pose_error", "relative_poses", "write_tum"),
+})
 
 __all__ = [
     "METRIC_NAMES",

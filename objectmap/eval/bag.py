@@ -57,20 +57,16 @@ annotators saw).
 A scan the run has no pose or tracks for (dropped, say, for lack of
 odometry) still counts: its annotations are misses.
 
-A ``.bag.zip`` (how the benchmark distributes its bags) is extracted into a
-temporary folder first; only a member that is a plain relative ``.bag``
-path is accepted.
+A ``.bag.zip`` (how the benchmark distributes its bags) is read as ``objectmap
+run`` reads it (:mod:`objectmap.io.bagzip`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-import shutil
-import tempfile
-import zipfile
 from collections.abc import Iterator
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 import numpy as np
 
@@ -78,6 +74,7 @@ from objectmap.errors import InputError
 from objectmap.eval.mot import GATE_M, MOTFrame, MOTResult, clear_mot
 from objectmap.eval.runfiles import RunFileError, read_tracks, run_file
 from objectmap.eval.trajectory import associate, nearest_stamps
+from objectmap.io.bagzip import extracted_bag
 from objectmap.io.tum import read_tum
 from objectmap.types import Pose
 
@@ -98,34 +95,12 @@ class BagEvalError(InputError):
 @contextlib.contextmanager
 def bag_file(path: str | os.PathLike) -> Iterator[Path]:
     """``path`` itself, or for a ``.zip`` its one ``.bag`` member extracted
-    into a temporary folder that is removed afterwards."""
+    into a temporary folder that is removed afterwards (as ``objectmap run`` reads it)."""
     path = Path(path)
     if not path.exists():
         raise BagEvalError(f"{path}: no such file (expected a .bag or a .bag.zip)")
-    if path.suffix.lower() != ".zip":
-        yield path
-        return
-    try:
-        zf = zipfile.ZipFile(path)
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise BagEvalError(f"{path}: not a readable zip file: {exc}") from None
-    with zf, tempfile.TemporaryDirectory(prefix="objectmap-bag-") as tmp:
-        bags = [m for m in zf.infolist() if not m.is_dir() and m.filename.lower().endswith(".bag")
-                and not PurePosixPath(m.filename).name.startswith(".")]
-        if len(bags) != 1:
-            names = ", ".join(m.filename for m in bags) or "none"
-            raise BagEvalError(f"{path}: expected exactly one .bag member, found {names}")
-        member = bags[0]
-        name = PurePosixPath(member.filename.replace("\\", "/"))
-        if name.is_absolute() or ".." in name.parts or ":" in member.filename:
-            raise BagEvalError(f"{path}: unsafe member name {member.filename!r} (absolute or leaving the folder)")
-        out = Path(tmp) / name.name
-        try:
-            with zf.open(member) as src, open(out, "wb") as dst:
-                shutil.copyfileobj(src, dst, 1 << 20)
-        except (OSError, zipfile.BadZipFile, EOFError) as exc:
-            raise BagEvalError(f"{path}: cannot extract {member.filename}: {exc}") from None
-        yield out
+    with extracted_bag(path) as bag:
+        yield bag
 
 
 def _annotations(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -23,9 +23,9 @@ def register(command) -> dict:
     p: argparse.ArgumentParser = command(
         "eval",
         "score a run: trajectory (relations, ate), or every stage against ground truth (all, labels, mot)",
-        "objectmap eval relations out/csail/trajectory.tum ../shared/data/carmen/mit-csail.relations\n"
+        "objectmap eval relations out/csail/trajectory.tum mit-csail.relations\n"
         "  objectmap eval all out/lab sim/lab\n"
-        "  objectmap eval mot out/moving --bag ../shared/data/rosbag/general_tracking_moving_1.bag.zip",
+        "  objectmap eval mot out/moving --bag general_tracking_moving_1.bag.zip",
     )
     sub = p.add_subparsers(dest="metric", required=True, metavar="METRIC")
     for name, text, ref in (

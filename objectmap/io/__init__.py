@@ -16,7 +16,7 @@ from objectmap.io.errors import FormatError, LineError, LogError
 FORMATS = ("carmen", "rosbag")
 
 _CARMEN_SUFFIXES = (".clf", ".log", ".carmen", ".clf.gz", ".log.gz", ".carmen.gz", ".gz")
-_BAG_SUFFIXES = (".bag", ".db3", ".mcap")
+_BAG_SUFFIXES = (".bag", ".db3", ".mcap", ".zip")  # a zip: a zipped .bag (objectmap.io.bagzip)
 
 
 def guess_format(path: str | Path) -> str:

@@ -52,4 +52,9 @@ class LogReader(Protocol):
 
     def summary(self) -> LogSummary: ...
 
+    def scan_count(self) -> int:
+        """About how many scans a pass yields, known without decoding them (a
+        bag's index, a log's message names): the progress bar's total."""
+        ...
+
     def close(self) -> None: ...

@@ -122,11 +122,10 @@ from typing import IO, Any, Self
 
 import numpy as np
 
-from objectmap.geometry import interpolate_pose  # the one tested copy; callers import it from here too
 from objectmap.io.atomic import atomic_open
 from objectmap.io.base import LogSummary
 from objectmap.io.errors import FormatError, LineError
-from objectmap.types import Pose, Scan, wrap_angle
+from objectmap.types import Pose, Scan, interpolate_pose, wrap_angle  # interpolate_pose: callers import it from here too
 
 __all__ = [
     "DEFAULT_MAX_RANGE_M",
@@ -157,6 +156,7 @@ MAX_OFFSET_M = 1.0  # a derived laser offset longer than this is not a mounting 
 MAX_LINE_BYTES = 1 << 20  # a 10,000-beam ROBOTLASER1 with remissions is ~200 kB
 MAX_WARNINGS = 10
 MAX_MESSAGE_NAMES = 64  # distinct message names counted before lumping into "(other)"
+_LISTED_UNKNOWN = 5  # unknown message names a "no scans" error lists
 _HEAD_BYTES = 4096  # what is sniffed to tell text from binary
 
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
@@ -804,6 +804,14 @@ class _Pass:
         if self.other_lasers:
             found = ", ".join(f"{k} x{v}" for k, v in sorted(self.other_lasers.items()))
             msg += f"; found {found} (choose that laser with laser=)"
+        if self.unknown:
+            # Most likely another format (a DP-SLAM log of Odometry/Laser lines, say): name what it holds.
+            kinds = list(self.unknown.items())
+            listed = ", ".join(f"{name} ({n} line{'s' if n > 1 else ''} from line {first})"
+                               for name, (n, first) in kinds[:_LISTED_UNKNOWN])
+            more = f" and {len(kinds) - _LISTED_UNKNOWN} more" if len(kinds) > _LISTED_UNKNOWN else ""
+            msg += (f"; line kinds not recognised: {listed}{more} (another format? objectmap reads CARMEN logs "
+                    "and ROS bags)")
         return msg
 
 
@@ -894,6 +902,21 @@ class CarmenReader:
 
     def __iter__(self) -> Iterator[Scan]:
         return self._run()[1]
+
+    def scan_count(self) -> int:
+        """The laser lines of the kind a pass streams, counted from the message
+        names alone (a line skipped as bad is counted all the same)."""
+        mine = {k.encode(): style for k, (laser, style) in _LASER_MESSAGES.items() if laser == self.laser}
+        counts: dict[bytes, int] = {}  # in the order of first appearance
+        with contextlib.closing(_first_words(self.path)) as words:
+            for word in words:
+                if word in mine:
+                    counts[word] = counts.get(word, 0) + 1
+        # The kind streamed, as _Pass.choose_kind picks it.
+        kind = next(iter(counts), None)
+        if kind is not None and mine[kind] == "raw":
+            kind = next((k for k in counts if mine[k] != "raw"), kind)
+        return counts.get(kind, 0)
 
     def summary(self) -> LogSummary:
         """What ``objectmap info`` prints, from one streaming pass."""

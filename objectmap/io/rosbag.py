@@ -79,6 +79,7 @@ frame, so its beam angles are negated.
 from __future__ import annotations
 
 import bisect
+import contextlib
 import itertools
 import math
 import re
@@ -97,6 +98,7 @@ from rosbags.rosbag2 import ReaderError as Ros2ReaderError
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_typestore
 
+from objectmap.io.bagzip import extracted_bag
 from objectmap.io.base import LogSummary
 from objectmap.io.errors import FormatError, LineError
 from objectmap.types import Pose, Scan, wrap_angle
@@ -375,7 +377,13 @@ class BagReader:
         self._warned: set[str] = set()
         self._closed = False
 
-        self._bag_path, self._reader = _open_any_reader(path)
+        # A .bag.zip is read from its extracted member, removed again on close.
+        self._extracted = contextlib.ExitStack()
+        try:
+            self._bag_path, self._reader = _open_any_reader(self._extracted.enter_context(extracted_bag(path)))
+        except BaseException:
+            self._extracted.close()
+            raise
         try:
             self.format = _bag_kind(self._bag_path)
             self.scan_topic = self._choose_scan_topic(scan_topic)
@@ -748,6 +756,11 @@ class BagReader:
 
     # ---------------------------------------------------------------- summary
 
+    def scan_count(self) -> int:
+        """The scan topic's messages, from the bag's index (scans dropped
+        for want of odometry are counted all the same)."""
+        return sum(c.msgcount for c in self._scan_conns)
+
     def summary(self) -> LogSummary:
         """Message counts from the bag's index, plus one pass over the scan
         topic for stamps, beam counts, field of view and range."""
@@ -772,6 +785,7 @@ class BagReader:
             self._closed = True
             if self._reader.stack is not None:  # AnyReader.close() refuses a closed reader
                 self._reader.close()
+            self._extracted.close()
 
     def __enter__(self) -> Self:
         return self

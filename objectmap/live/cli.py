@@ -38,7 +38,7 @@ def register(command) -> dict:
         "emulate",
         "serve a log as an emulated SICK LMS2xx or Hokuyo (SCIP 2.0) on a pseudo-terminal, so `live` can be "
         "tried without hardware; prints the device path to open",
-        "objectmap emulate --sensor sick tests/data/mit-csail-head.clf.gz --link /tmp/laser",
+        "objectmap emulate --sensor sick mit-csail.clf --link /tmp/laser",
     )
     e.add_argument("--sensor", choices=SENSOR_CHOICES, required=True, help="the protocol to speak")
     e.add_argument("log", help="any log objectmap reads (CARMEN, ROS bag)")

@@ -2,6 +2,10 @@
 description (shape models, standard shape images), categorization, and the
 world description. :class:`ObjectDiscovery` runs them in order per scan."""
 
-from objectmap.objects.discovery import ObjectDiscovery, ObjectsStep
+from objectmap.lazy import exports_of, lazy_exports
+
+__getattr__ = lazy_exports(__name__, {
+    **exports_of("objectmap.objects.discovery", "ObjectDiscovery", "ObjectsStep"),
+})
 
 __all__ = ["ObjectDiscovery", "ObjectsStep"]

@@ -9,24 +9,15 @@ scenario YAML files (built-in ones in ``objectmap/sim/scenarios/``),
 a simulation folder (:func:`simulate`).
 """
 
-from objectmap.sim.scenario import (
-    OBJECT_CLASSES,
-    Scenario,
-    ScenarioError,
-    builtin_scenarios,
-    load_scenario,
-    scenario_from_dict,
-)
-from objectmap.sim.simulate import Frame, SimulationSummary, Simulator, simulate
-from objectmap.sim.truth import (
-    NO_RETURN,
-    STATIC_WORLD,
-    Entity,
-    Truth,
-    TruthError,
-    read_truth,
-    write_truth,
-)
+from objectmap.lazy import exports_of, lazy_exports
+
+__getattr__ = lazy_exports(__name__, {
+    **exports_of("objectmap.sim.scenario",
+        "OBJECT_CLASSES", "Scenario", "ScenarioError", "builtin_scenarios", "load_scenario", "scenario_from_dict"),
+    **exports_of("objectmap.sim.simulate", "Frame", "SimulationSummary", "Simulator", "simulate"),
+    **exports_of("objectmap.sim.truth",
+        "NO_RETURN", "STATIC_WORLD", "Entity", "Truth", "TruthError", "read_truth", "write_truth"),
+})
 
 __all__ = [
     "NO_RETURN",

@@ -7,6 +7,10 @@ dataset, seed) once — resumably, on a local process pool or on Dask — and
 :mod:`objectmap.sweep.results` writes the tables, plots and summary.
 """
 
-from objectmap.sweep.spec import Sweep, SweepError, load_sweep
+from objectmap.lazy import exports_of, lazy_exports
+
+__getattr__ = lazy_exports(__name__, {
+    **exports_of("objectmap.sweep.spec", "Sweep", "SweepError", "load_sweep"),
+})
 
 __all__ = ["Sweep", "SweepError", "load_sweep"]
