@@ -12,7 +12,10 @@ interleaved, e.g. the commit before a change::
     .venv/bin/python bench/cli_startup.py --compare /tmp/before
 
 Only the vendored excerpts in ``tests/data`` are used (the 7-scan FR079
-excerpt, the 300-scan MIT CSAIL head, the 75-scan bag head).
+excerpt, the 300-scan MIT CSAIL head, the 75-scan bag head). One run of each
+command per tree is discarded first (it writes the bytecode cache). With
+``PYTHONDONTWRITEBYTECODE`` set there is no cache, and every objectmap module
+is compiled from source at every start (about 0.1-0.2 s of the CPU time).
 """
 
 from __future__ import annotations
@@ -62,6 +65,8 @@ def main() -> int:
     rows = []
     for argv in COMMANDS:
         runs: dict[str, list[dict]] = {name: [] for name in trees}
+        for tree in trees.values():
+            measure(tree, argv, args.python)  # warm-up: the bytecode cache, the page cache
         for _ in range(args.repeats):
             for name, tree in trees.items():
                 runs[name].append(measure(tree, argv, args.python))

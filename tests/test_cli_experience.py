@@ -203,3 +203,21 @@ def test_an_unrecognised_format_is_named(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert str(log) in err and "line kinds not recognised: Odometry (5 lines from line 1), Laser (5 lines from line 2)" in err
+
+
+def test_a_bag_without_type_definitions_still_reads(tmp_path):
+    """The default typestore is built only for a bag that carries no definitions (ROS 1 bags always do)."""
+    import shutil
+    import sqlite3
+
+    from objectmap.io import open_log
+
+    bare = tmp_path / "bare"
+    shutil.copytree(DATA / "general_tracking_moving_head_ros2", bare)
+    with sqlite3.connect(next(bare.glob("*.db3"))) as db:
+        db.execute("DELETE FROM message_definitions")
+    with open_log(bare) as a, open_log(DATA / "general_tracking_moving_head_ros2") as b:
+        pairs = list(zip(a, b, strict=True))
+    assert len(pairs) == 75
+    assert all(x.stamp == y.stamp and np.array_equal(x.ranges, y.ranges, equal_nan=True) and x.odometry == y.odometry
+               for x, y in pairs)

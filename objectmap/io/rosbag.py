@@ -215,6 +215,21 @@ def _bag_kind(path: Path) -> str:
     return {".bag": "rosbag1", ".db3": "rosbag2/sqlite3", ".mcap": "rosbag2/mcap"}[path.suffix]
 
 
+class _DefaultTypestore:
+    """The typestore AnyReader falls back on for a bag without type definitions
+    of its own, built only then: building ROS 1 Noetic's takes ~0.2 s, and a
+    ROS 1 bag always carries its definitions."""
+
+    def __init__(self, store: Stores) -> None:
+        self._store = store
+        self._typestore = None
+
+    def __getattr__(self, name: str):
+        if self._typestore is None:
+            self._typestore = get_typestore(self._store)
+        return getattr(self._typestore, name)
+
+
 def _open_any_reader(path: str | Path) -> tuple[Path, AnyReader]:
     """Check the path, open an AnyReader on it, and turn every failure into a
     :class:`BagFormatError`."""
@@ -231,7 +246,7 @@ def _open_any_reader(path: str | Path) -> tuple[Path, AnyReader]:
         )
     store = Stores.ROS1_NOETIC if p.suffix == ".bag" else Stores.ROS2_HUMBLE
     try:
-        reader = AnyReader([p], default_typestore=get_typestore(store))
+        reader = AnyReader([p], default_typestore=_DefaultTypestore(store))
         reader.open()
     except UnicodeDecodeError:
         # rosbags decodes a header field of whatever the file holds as text
