@@ -221,3 +221,12 @@ def test_a_bag_without_type_definitions_still_reads(tmp_path):
     assert len(pairs) == 75
     assert all(x.stamp == y.stamp and np.array_equal(x.ranges, y.ranges, equal_nan=True) and x.odometry == y.odometry
                for x, y in pairs)
+
+
+def test_the_command_line_copies_of_library_constants_agree():
+    """cli keeps two constants of its own so that --help and info need not import their modules."""
+    from objectmap import cli, io
+    from objectmap.config import SensorConfig
+
+    assert cli.PHYSICAL_MAX_RANGE_M == SensorConfig().physical_max_range_m
+    assert cli.FORMATS == io.FORMATS
