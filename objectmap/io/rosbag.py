@@ -79,6 +79,7 @@ frame, so its beam angles are negated.
 from __future__ import annotations
 
 import bisect
+import contextlib
 import itertools
 import math
 import re
@@ -97,6 +98,7 @@ from rosbags.rosbag2 import ReaderError as Ros2ReaderError
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_typestore
 
+from objectmap.io.bagzip import extracted_bag
 from objectmap.io.base import LogSummary
 from objectmap.io.errors import FormatError, LineError
 from objectmap.types import Pose, Scan, wrap_angle
@@ -213,6 +215,21 @@ def _bag_kind(path: Path) -> str:
     return {".bag": "rosbag1", ".db3": "rosbag2/sqlite3", ".mcap": "rosbag2/mcap"}[path.suffix]
 
 
+class _DefaultTypestore:
+    """The typestore AnyReader falls back on for a bag without type definitions
+    of its own, built only then: building ROS 1 Noetic's takes ~0.2 s, and a
+    ROS 1 bag always carries its definitions."""
+
+    def __init__(self, store: Stores) -> None:
+        self._store = store
+        self._typestore = None
+
+    def __getattr__(self, name: str):
+        if self._typestore is None:
+            self._typestore = get_typestore(self._store)
+        return getattr(self._typestore, name)
+
+
 def _open_any_reader(path: str | Path) -> tuple[Path, AnyReader]:
     """Check the path, open an AnyReader on it, and turn every failure into a
     :class:`BagFormatError`."""
@@ -229,7 +246,7 @@ def _open_any_reader(path: str | Path) -> tuple[Path, AnyReader]:
         )
     store = Stores.ROS1_NOETIC if p.suffix == ".bag" else Stores.ROS2_HUMBLE
     try:
-        reader = AnyReader([p], default_typestore=get_typestore(store))
+        reader = AnyReader([p], default_typestore=_DefaultTypestore(store))
         reader.open()
     except UnicodeDecodeError:
         # rosbags decodes a header field of whatever the file holds as text
@@ -375,7 +392,13 @@ class BagReader:
         self._warned: set[str] = set()
         self._closed = False
 
-        self._bag_path, self._reader = _open_any_reader(path)
+        # A .bag.zip is read from its extracted member, removed again on close.
+        self._extracted = contextlib.ExitStack()
+        try:
+            self._bag_path, self._reader = _open_any_reader(self._extracted.enter_context(extracted_bag(path)))
+        except BaseException:
+            self._extracted.close()
+            raise
         try:
             self.format = _bag_kind(self._bag_path)
             self.scan_topic = self._choose_scan_topic(scan_topic)
@@ -748,6 +771,11 @@ class BagReader:
 
     # ---------------------------------------------------------------- summary
 
+    def scan_count(self) -> int:
+        """The scan topic's messages, from the bag's index (scans dropped
+        for want of odometry are counted all the same)."""
+        return sum(c.msgcount for c in self._scan_conns)
+
     def summary(self) -> LogSummary:
         """Message counts from the bag's index, plus one pass over the scan
         topic for stamps, beam counts, field of view and range."""
@@ -772,6 +800,7 @@ class BagReader:
             self._closed = True
             if self._reader.stack is not None:  # AnyReader.close() refuses a closed reader
                 self._reader.close()
+            self._extracted.close()
 
     def __enter__(self) -> Self:
         return self
