@@ -25,7 +25,17 @@ import yaml
 
 from objectmap.cli import main
 from objectmap.types import ReadingLabel
-from objectmap.viz.figures import FIGURES, SIZES, fig_individuation, fig_slam
+from objectmap.viz.canvas import Sheet
+from objectmap.viz.figs_shapes import robust_hull
+from objectmap.viz.figures import FIGURES, SIZES, fig_categories, fig_individuation, fig_shape_model, fig_slam
+from objectmap.viz.placement import (
+    LEGEND_MAX_COVER,
+    Label,
+    busy_pixels,
+    distinct_colours,
+    place_labels,
+    place_legend,
+)
 from objectmap.viz.report import SECTIONS, metrics_section
 from objectmap.viz.run_folder import RunFolder, RunFolderError
 
@@ -75,6 +85,23 @@ def inked(path: Path) -> float:
 
     img = imread(path)
     return float(np.mean(img[..., :3].min(axis=-1) < 0.95))
+
+
+def blank(path: Path) -> float:
+    """Share of the PNG's pixels in rows or columns with nothing drawn (all near-white)."""
+    from matplotlib.image import imread
+
+    white = imread(path)[..., :3].min(axis=-1) >= 0.95
+    return float(np.mean(white.all(axis=1)[:, None] | white.all(axis=0)[None, :]))
+
+
+# Grids of panels are as tall as their panels need (at most their SIZES); the others are exactly their SIZES.
+GRIDS = ("shape_model", "categories")
+
+
+def fits(name: str, size: tuple[int, int]) -> bool:
+    w, h = SIZES[name]
+    return size == (w, h) if name not in GRIDS else size[0] <= w and size[1] <= h
 
 
 # ------------------------------------------------------------ the reader
@@ -144,9 +171,152 @@ def test_objects_json_splits_each_shape_model_into_its_snapshots(sim):
 def test_each_figure_is_a_png_of_its_size(sim_folder, tmp_path, spec):
     path = spec.draw(sim_folder, tmp_path / spec.filename)
     assert path == tmp_path / spec.filename
-    assert png_size(path.read_bytes()) == SIZES[spec.name]
+    assert fits(spec.name, png_size(path.read_bytes()))
     assert inked(path) > 0.02  # drawn, not blank
     assert not list(tmp_path.glob(".*.tmp"))  # written atomically: no temporary left behind
+
+
+def test_grids_of_panels_are_as_tall_and_wide_as_their_panels_need(sim_folder, tmp_path):
+    """Figures 3 and 4 hold no wide blank margins: the simulated run's single
+    category draws one panel, not one panel in a four-panel canvas."""
+    for name, draw in (("shape_model", fig_shape_model), ("categories", fig_categories)):
+        path = draw(sim_folder, tmp_path / f"{name}.png")
+        w, h = png_size(path.read_bytes())
+        assert w * h < 0.8 * SIZES[name][0] * SIZES[name][1], name
+        assert blank(path) < 0.2, name
+
+
+# ------------------------------------------------------------ placement
+def _panel(size_in: float = 4.0):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(size_in, size_in), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.set_xlim(-5, 5)
+    ax.set_ylim(-5, 5)
+    return fig, ax
+
+
+def _overlap(a, b) -> bool:
+    return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
+
+
+def _text_boxes(ax) -> list:
+    """Where each label's text is drawn (an annotation's own extent includes its leader line)."""
+    from matplotlib.text import Text
+
+    renderer = ax.figure.canvas.get_renderer()
+    return [Text.get_window_extent(t, renderer) for t in ax.texts]
+
+
+def test_labels_cover_neither_data_nor_each_other():
+    fig, ax = _panel()
+    rng = np.random.default_rng(0)
+    blob = rng.normal(0.0, 0.5, (400, 2))
+    ax.scatter(blob[:, 0], blob[:, 1], s=6, color="black")
+    # Six names crowded on the blob: drawn where each would first go, they would pile up on it.
+    anchors = [(0.5, 0.0), (0.6, 0.2), (0.4, -0.2), (0.0, 0.6), (-0.5, 0.1), (0.1, -0.6)]
+    fig.canvas.draw()
+    busy = busy_pixels(fig)
+    boxes = place_labels([Label(ax, f"T{i}", xy, 0.0, {"fontsize": 10}) for i, xy in enumerate(anchors)], busy)
+    assert len(boxes) == len(anchors)
+    for i, a in enumerate(boxes):
+        assert busy.share(a) == 0.0
+        assert not any(_overlap(a, b) for b in boxes[i + 1:])
+    fig.canvas.draw()
+    drawn = _text_boxes(ax)
+    assert len(drawn) == len(anchors)
+    for i, a in enumerate(drawn):
+        assert not any(_overlap(a, b) for b in drawn[i + 1:])
+    # Pushed off the blob, a label is tied to its point by a leader line.
+    assert all(t.arrow_patch is not None for t in ax.texts)
+
+
+def test_a_label_with_room_sits_next_to_its_point_without_a_leader():
+    fig, ax = _panel()
+    ax.plot([2.0], [2.0], marker="o", color="red")
+    fig.canvas.draw()
+    (box,) = place_labels([Label(ax, "T7", (2.0, 2.0), 0.3, {"fontsize": 10})], busy_pixels(fig))
+    (text,) = ax.texts
+    assert text.arrow_patch is None
+    x, y = ax.transData.transform((2.0, 2.0))
+    r = ax.transData.transform((2.3, 2.0))[0] - x
+    assert box.y0 >= y + r - 1  # above the point, clear of its 0.3 m circle
+    assert abs((box.x0 + box.x1) / 2 - x) < 1 and box.y0 - (y + r) < 10
+
+
+def test_legend_takes_the_emptiest_place_or_goes_below_the_panel():
+    fig, ax = _panel()
+    xs, ys = np.meshgrid(np.linspace(-5, 5, 60), np.linspace(-5, 5, 60))
+    full = np.column_stack((xs.ravel(), ys.ravel()))
+    data = full[~((full[:, 0] < -1) & (full[:, 1] < -1))]  # everything but the lower left
+    ax.scatter(data[:, 0], data[:, 1], s=4, color="black", label="walls")
+    ax.plot([0, 1], [0, 1], color="red", label="trajectory")
+    fig.canvas.draw()
+    busy = busy_pixels(fig)
+    place_legend(ax, busy, {"fontsize": 9})
+    box = ax.get_legend().get_window_extent(fig.canvas.get_renderer())
+    assert busy.share(box) <= LEGEND_MAX_COVER
+    assert box.x1 < ax.bbox.x0 + ax.bbox.width / 2 and box.y1 < ax.bbox.y0 + ax.bbox.height / 2
+
+    fig, ax = _panel()
+    ax.imshow(np.random.default_rng(1).random((50, 50)), cmap="gray", extent=(-5, 5, -5, 5))
+    ax.plot([0, 1], [0, 1], color="red", label="trajectory")
+    ax.set_xlabel("x (m)")
+    fig.canvas.draw()
+    place_legend(ax, busy_pixels(fig), {"fontsize": 9})
+    renderer = fig.canvas.get_renderer()
+    box = ax.get_legend().get_window_extent(renderer)
+    assert box.y1 <= ax.xaxis.get_tightbbox(renderer).y0  # below the tick labels and the x label
+
+
+def test_a_sheet_places_labels_on_a_frozen_layout(tmp_path):
+    """Sheet.save lays out, then places: the labels it drew still sit clear of each other in the PNG."""
+    sheet = Sheet("timings")
+    ax = sheet.fig.subplots(1, 1)
+    ax.set_xlim(0, 10)
+    ax.set_ylim(0, 10)
+    for i in range(5):
+        ax.plot([5.0], [5.0 + 0.1 * i], marker="o", color="black")
+        sheet.label(ax, f"object {i}", (5.0, 5.0 + 0.1 * i), clear_m=0.2)
+    path = sheet.save(tmp_path / "labels.png")
+    assert png_size(path.read_bytes()) == SIZES["timings"]
+    fig = sheet.fig
+    fig.canvas.draw()
+    drawn = _text_boxes(ax)
+    assert len(drawn) == 5
+    for i, a in enumerate(drawn):
+        assert not any(_overlap(a, b) for b in drawn[i + 1:])
+
+
+def test_robust_hull_is_not_stretched_by_a_lone_outlier():
+    xs, ys = np.meshgrid(np.linspace(0, 1, 21), np.linspace(0, 1, 21))
+    square = np.column_stack((xs.ravel(), ys.ravel()))
+    hull = robust_hull(np.vstack((square, [[5.0, 5.0]])))
+    assert hull.max() <= 1.0 + 1e-9
+
+    def area(p):
+        x, y = p[:, 0], p[:, 1]
+        return 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
+
+    assert area(hull) > 0.9  # the dense square itself is kept
+    line = np.column_stack((np.linspace(0, 2, 30), np.linspace(0, 1, 30)))
+    ends = robust_hull(line)
+    assert len(ends) == 2 and np.ptp(ends[:, 0]) > 1.8
+    assert len(robust_hull(np.array([[0.0, 0.0], [1.0, 0.0]]))) == 2
+
+
+def test_neighbouring_clusters_never_share_a_colour():
+    centres = np.column_stack((np.arange(12) * 0.5, np.zeros(12)))
+    palette = [f"C{k}" for k in range(10)]
+    colours = distinct_colours(centres, palette, near=1.2)
+    for i in range(12):
+        for j in range(i + 1, 12):
+            if abs(centres[i, 0] - centres[j, 0]) < 1.2:
+                assert colours[i] != colours[j]
+    assert len(set(distinct_colours(np.zeros((14, 2)), palette, near=1.0))) == 10  # a crowd uses every colour
 
 
 def test_slam_figure_compares_with_the_truth_when_there_is_one(sim, tmp_path):
@@ -226,7 +396,9 @@ def test_report_holds_every_section_and_only_inline_data(report, real):
     for spec, src in zip(FIGURES, srcs, strict=True):
         assert src.startswith("data:image/png;base64,")
         data = base64.b64decode(src.split(",", 1)[1])
-        assert png_size(data) == SIZES[spec.name]
+        assert fits(spec.name, png_size(data))
+        w, h = png_size(data)
+        assert f'id="fig-{spec.name}"><img src="{src}" width="{w}" height="{h}"' in page  # drawn at its own size
         assert data == (figures / spec.filename).read_bytes()  # the kept PNGs are the embedded ones
     # Nothing is fetched: no external URL anywhere, links are in-page anchors.
     assert not re.search(r"(?:src|href)=\"(?:https?:|//|file:)", page)

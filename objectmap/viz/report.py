@@ -65,7 +65,7 @@ def _table(rows: list[tuple], header: tuple[str, ...]) -> str:
 
 def _figures(run: RunFolder, folder: Path) -> str:
     """Every figure as an inline PNG, or a line saying why it could not be drawn."""
-    from objectmap.viz.figures import FIGURES, SIZES
+    from objectmap.viz.figures import FIGURES
 
     parts = []
     for spec in FIGURES:
@@ -76,8 +76,10 @@ def _figures(run: RunFolder, folder: Path) -> str:
             parts.append(f'<figure id="fig-{spec.name}"><p class="missing">{_e(spec.title)} not drawn: {_e(exc)}</p>'
                          "</figure>")
             continue
-        data = base64.b64encode(png.read_bytes()).decode("ascii")
-        w, h = SIZES[spec.name]
+        raw = png.read_bytes()
+        data = base64.b64encode(raw).decode("ascii")
+        # The PNG's own size (IHDR): a grid of panels is as tall as its panels need.
+        w, h = int.from_bytes(raw[16:20], "big"), int.from_bytes(raw[20:24], "big")
         parts.append(
             f'<figure id="fig-{spec.name}"><img src="data:image/png;base64,{data}" width="{w}" height="{h}" '
             f'alt="{_e(spec.title)}"><figcaption><b>{_e(spec.title)}.</b> {_e(spec.caption)}</figcaption></figure>'
