@@ -291,6 +291,27 @@ def test_a_sheet_places_labels_on_a_frozen_layout(tmp_path):
         assert not any(_overlap(a, b) for b in drawn[i + 1:])
 
 
+def test_a_legend_below_its_panel_stays_on_the_canvas(tmp_path):
+    """A panel with no empty corner: its legend goes below, and the layout makes room for it."""
+    sheet = Sheet("scene")
+    ax_left, ax = sheet.fig.subplots(1, 2)
+    for a in (ax_left, ax):
+        a.imshow(np.random.default_rng(2).random((40, 40)), cmap="gray", extent=(0, 10, 0, 10))
+        a.set_aspect("equal")
+        a.set_title("a title")
+        a.set_xlabel("x (m)")
+    for k in range(5):
+        ax.plot([0, 10], [k, k], color=f"C{k}", label=f"line {k} with a long name")
+    sheet.legend(ax)
+    sheet.save(tmp_path / "below.png")
+    renderer = sheet.fig.canvas.get_renderer()
+    canvas = sheet.fig.bbox
+    legend = ax.get_legend().get_window_extent(renderer)
+    assert legend.y1 <= ax.xaxis.get_tightbbox(renderer).y0
+    assert legend.y0 >= canvas.y0 and legend.x0 >= canvas.x0 and legend.x1 <= canvas.x1
+    assert ax.title.get_window_extent(renderer).y1 <= canvas.y1  # the layout made room below, not above
+
+
 def test_robust_hull_is_not_stretched_by_a_lone_outlier():
     xs, ys = np.meshgrid(np.linspace(0, 1, 21), np.linspace(0, 1, 21))
     square = np.column_stack((xs.ravel(), ys.ravel()))

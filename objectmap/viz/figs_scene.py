@@ -1,10 +1,11 @@
 """Figure 5(d) of Modayil & Kuipers: the iconic world description — the
 permanent cells, the robot, movers with their trajectories, classified
-objects as their hull with their category, other still objects as their
-current snapshot."""
+objects as the hull of the densest 95 % of their shape model with their
+category, other still objects as their current snapshot."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ from objectmap.viz.canvas import (
     relative_time,
     robot,
 )
+from objectmap.viz.figs_shapes import HULL_KEEP, robust_hull
 from objectmap.viz.run_folder import RunFolder, SceneEntity
 
 SCENE_RADIUS_M = 12.0  # entities this far from the robot make up its surroundings
@@ -36,6 +38,14 @@ def _reach(e: SceneEntity) -> float:
     if not len(e.outline):
         return 0.05
     return float(np.hypot(*(e.outline - e.position).T).max())
+
+
+def _outline(e: SceneEntity, models: dict[int, np.ndarray]) -> np.ndarray:
+    """A classified object's hull: of the densest readings of its shape model
+    (:func:`~objectmap.viz.figs_shapes.robust_hull`) when objects.json holds
+    the model, else scene.json's hull of all of them."""
+    model = models.get(e.id)
+    return robust_hull(model) if model is not None and len(model) else e.outline
 
 
 def _draw_entity(sheet: Sheet, ax: Axes, e: SceneEntity) -> None:
@@ -61,8 +71,8 @@ def _draw_entity(sheet: Sheet, ax: Axes, e: SceneEntity) -> None:
 def fig_scene(run: RunFolder, path: str | Path) -> Path:
     """Figure 5(d): the iconic world description — permanent cells, the robot
     (▷), amorphous movers with their trajectories, classified objects as the
-    hull of their shape model with their category, other still objects as
-    their current snapshot. Left: the whole map; right: the robot's surroundings."""
+    hull of the densest readings of their shape model with their category,
+    other still objects as their current snapshot. Left: the whole map; right: the robot's surroundings."""
     sheet = Sheet("scene")
     ax_all, ax = sheet.fig.subplots(1, 2)
     scene = run.scene
@@ -82,7 +92,10 @@ def fig_scene(run: RunFolder, path: str | Path) -> Path:
     metres(ax_all, f"the whole map ({scene.static.n_cells} permanent cells); box: right panel")
 
     draw_permanent(ax, run, view, alpha=0.55)
+    models = {o.id: o.shape_model for o in run.objects} if run.has("objects.json") else {}
     for e in near:
+        if e.kind == "classified":
+            e = dataclasses.replace(e, outline=_outline(e, models))
         _draw_entity(sheet, ax, e)
     robot(ax, scene.robot, size=view.width / 35)
     view.apply(ax)
@@ -93,7 +106,8 @@ def fig_scene(run: RunFolder, path: str | Path) -> Path:
                label="robot"),
         Line2D([], [], color=DYNAMIC_COLOUR, marker="o", label=f"moving, amorphous ({kinds['moving']})"),
         Rectangle((0, 0), 1, 1, facecolor="#98df8a", edgecolor=CLASSIFIED_COLOUR,
-                  label=f"classified ({kinds['classified']}; dashed: out of sight)"),
+                  label=f"classified ({kinds['classified']}; hull of the densest {HULL_KEEP:.0%}; "
+                        "dashed: out of sight)"),
         Line2D([], [], ls="none", marker=".", color=OTHER_COLOUR, markersize=9,
                label=f"other objects ({kinds['other']})"),
     ])

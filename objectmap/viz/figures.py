@@ -81,8 +81,8 @@ FIGURES: tuple[FigureSpec, ...] = (
                fig_categories),
     FigureSpec("scene", "Figure 5(d) — world description",
                "Permanent cells, the robot (triangle), amorphous moving objects with their trajectories, "
-               "classified objects as the convex hull of their shape model with their category, other still "
-               "objects as their current snapshot.", fig_scene),
+               "classified objects as the convex hull of the densest 95 % of their shape model with their category, "
+               "other still objects as their current snapshot.", fig_scene),
     FigureSpec("slam", "SLAM", "The optimized trajectory with its loop closures, the pose graph (keyframes and "
                "factors), and the position error against a true trajectory when one is known.", fig_slam),
     FigureSpec("timings", "Time per stage", "Processing time per scan of each pipeline stage (run.json).",

@@ -113,7 +113,7 @@ def place_legend(ax: Axes, busy: BusyPixels, style: dict) -> None:
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -gap_px / shrunk), ncol=ncol, **style)
 
 
-@dataclass
+@dataclass(frozen=True)
 class Label:
     """A text to place near the data point ``xy`` of ``ax``, outside a circle
     of ``clear_m`` metres around it (the object it names)."""
