@@ -102,11 +102,12 @@ class Sheet:
         if self._legends:
             fig.canvas.draw()
             busy = placement.busy_pixels(fig)
-            for ax, style in self._legends:
-                placement.place_legend(ax, busy, style)
-            fig.canvas.draw()  # a legend below its panel takes one more pass of the layout to settle
-        fig.canvas.draw()
-        fig.set_layout_engine("none")  # the labels are placed in pixels: nothing may move after this
+            below = [placement.place_legend(ax, busy, style) for ax, style in self._legends]
+            if any(below):
+                fig.canvas.draw()  # a legend below its panel takes one more pass of the layout to settle
+        if self._labels or self.tight:
+            fig.canvas.draw()
+            fig.set_layout_engine("none")  # labels and the crop are in pixels: nothing may move after this
         if self._labels:
             placement.place_labels(self._labels, placement.busy_pixels(fig))
         buf = io.BytesIO()

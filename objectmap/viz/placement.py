@@ -85,20 +85,22 @@ def _box(bbox) -> Box:
     return Box(bbox.x0, bbox.y0, bbox.x1, bbox.y1)
 
 
-def place_legend(ax: Axes, busy: BusyPixels, style: dict) -> None:
+def place_legend(ax: Axes, busy: BusyPixels, style: dict) -> bool:
     """The legend in the place of ``ax`` where it covers the least data, or
-    below ``ax`` (clear of its tick labels) when every place covers data."""
+    below ``ax`` (clear of its tick labels) when every place covers data;
+    True when below."""
     renderer = ax.figure.canvas.get_renderer()
+    legend = ax.legend(loc=LEGEND_PLACES[0], **style)
     best: tuple[float, str] | None = None
     for loc in LEGEND_PLACES:
-        legend = ax.legend(loc=loc, **style)
+        legend.set_loc(loc)
         cover = busy.share(_box(legend.get_window_extent(renderer)))
-        legend.remove()
         if best is None or cover < best[0] - 1e-9:
             best = (cover, loc)
     if best is not None and best[0] <= LEGEND_MAX_COVER:
-        ax.legend(loc=best[1], **style)
-        return
+        legend.set_loc(best[1])
+        return False
+    legend.remove()
     # Below the panel, clear of its tick labels and x label. The panel shrinks to make room for the
     # legend once it is there, so the gap (pixels) is given as a share of the panel's height after that.
     gap_px = ax.bbox.y0 - ax.get_tightbbox(renderer).y0 + 4
@@ -111,6 +113,7 @@ def place_legend(ax: Axes, busy: BusyPixels, style: dict) -> None:
             break
     shrunk = max(ax.bbox.height - size.height, ax.bbox.height / 2)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -gap_px / shrunk), ncol=ncol, **style)
+    return True
 
 
 @dataclass(frozen=True)
