@@ -104,19 +104,7 @@ a broken gzip stream, or a file without laser messages raises
 from __future__ import annotations
 
 from objectmap.io.carmen.errors import CarmenFormatError, CarmenLineError
-from objectmap.io.carmen.messages import (
-    DEFAULT_MAX_RANGE_M,
-    KNOWN_MESSAGES,
-    MAX_LINE_BYTES,
-    MAX_MESSAGE_NAMES,
-    MAX_OFFSET_M,
-    MAX_PENDING_SCANS,
-    MAX_WARNINGS,
-    ODOM_HISTORY,
-    ODOM_WAIT_S,
-    STAMP_TOLERANCE_S,
-    guess_old_laser_geometry,
-)
+from objectmap.io.carmen.messages import DEFAULT_MAX_RANGE_M, ODOM_WAIT_S, STAMP_TOLERANCE_S, guess_old_laser_geometry
 from objectmap.io.carmen.reader import CarmenReader
 from objectmap.io.carmen.writer import CarmenWriter, write_carmen
 from objectmap.types import interpolate_pose  # callers import it from here too
