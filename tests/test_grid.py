@@ -368,7 +368,7 @@ def test_update_anchors_never_recasts_rays(monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("update_anchors re-cast a ray")
 
-    monkeypatch.setattr(grid_module, "traverse", forbidden)
+    monkeypatch.setattr(grid_module.occupancy, "traverse", forbidden)  # where insert casts its rays
     assert g.update_anchors(TRUE) is True
 
 

@@ -1,0 +1,197 @@
+"""Following the pose graph: submaps re-composed at their new anchors, at once or a band of rows at a time."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from objectmap.slam import kernels
+from objectmap.types import Pose
+from objectmap.slam.grid.cells import _MARGIN_CELLS, _moved
+from objectmap.slam.grid.records import _Recomposition, _Record
+
+
+class _FollowingTheGraph:
+    """The part of :class:`~objectmap.slam.grid.OccupancyGrid` that moves submaps when the pose graph moves
+    their anchors: no ray is re-cast, the submaps' records are replayed (see the package doc, "Following the
+    pose graph"). It works on the grid's arrays and records and has no state of its own."""
+
+    # ------------------------------------------------------- follow the graph
+    def update_anchors(self, anchors: dict[int, Pose]) -> bool:
+        """Move submaps to newly optimized anchor poses (submap id -> pose).
+
+        If any submap's anchor moved by more than MOVE_TOLERANCE_CELLS cells
+        or MOVE_TOLERANCE_DEG degrees from where it is placed, the whole grid
+        is re-composed from the submap records with the new anchors (submaps
+        missing from ``anchors`` keep their placement; ids without a record are
+        ignored) and True is returned; otherwise nothing changes and False is
+        returned. No ray is re-cast: cost is proportional to the records.
+        """
+        for sub, pose in anchors.items():
+            if not isinstance(pose, Pose):
+                raise TypeError(f"update_anchors: anchor of submap {sub!r} must be a Pose, got {type(pose).__name__}")
+        recs = [(sub, r) for sub, lst in self._records.items() for r in lst]
+        moved = any(sub in anchors and _moved(anchors[sub], r.placed, self.resolution) for sub, r in recs)
+        if not moved and self._job is None:  # a pending deferred one is finished here too
+            return False
+        for sub, r in recs:
+            if sub in anchors:
+                r.placed = anchors[sub]
+        self._recompose(sorted((r for _, r in recs), key=lambda r: r.seq))
+        return True
+
+    def _recompose(self, records: list[_Record]) -> None:
+        """Replay records in the order they were made: l ← clamp(l + Δ_record)."""
+        placements = [self._placement(rec) for rec in records if rec.n]
+        if not placements:
+            return
+        boxes = np.array([box for box, _ in placements])
+        self._ensure(
+            int(boxes[:, 0].min()) - _MARGIN_CELLS,
+            int(boxes[:, 1].max()) + _MARGIN_CELLS,
+            int(boxes[:, 2].min()) - _MARGIN_CELLS,
+            int(boxes[:, 3].max()) + _MARGIN_CELLS,
+        )
+        self._logodds[:] = 0
+        self._flags[:] = 0
+        raised = np.zeros(3, dtype=np.int64)
+        for box, rec in placements:
+            raised += self._replay(self._logodds, self._flags, self._offset, box, rec)
+        self._job = None  # whatever was pending is superseded
+        self._counts[:] = raised
+
+    def _replay(self, logodds: np.ndarray, flags: np.ndarray, offset, box, rec: _Record, prepared=None) -> np.ndarray:
+        """One record's contribution at its placement: l ← clamp(l + Δ), flags |= its flags.
+
+        Nearest-neighbour resampling of the record as an image: the nearest
+        record cell to a point is the one containing it, so each destination
+        cell reads the entry at floor(T⁻¹ p) from a dense raster of entry
+        indices (a compiled loop: the numpy version built five box-sized
+        temporaries per record). ``box`` may be any part of the record's
+        placement box: cells are independent, so a record can be replayed a
+        band of rows at a time (:meth:`advance`). Returns how many cells
+        gained OBSERVED, WAS_FREE and TRANSIENT (counts without a pass over
+        the grid)."""
+        raster, origin, t = prepared if prepared is not None else self._prepare_replay(rec)
+        return kernels.replay_record(
+            logodds, flags, raster, rec.delta, rec.flags, tuple(int(b) for b in box), (int(offset[0]), int(offset[1])),
+            origin, t, self._q_min, self._q_max,
+        )  # fmt: skip
+
+    def _prepare_replay(self, rec: _Record):
+        """The raster of entry indices (a one-cell border of -1), its origin and T⁻¹ for :meth:`_replay`."""
+        y0, y1, x0, x1 = rec.bounds()
+        sy0, sx0 = y0 - 1, x0 - 1
+        raster = np.full((y1 - sy0 + 2, x1 - sx0 + 2), -1, dtype=np.int64)
+        raster[rec.iy - sy0, rec.ix - sx0] = np.arange(rec.n)
+        inv = rec.ref.compose(rec.placed.inverse())  # T⁻¹
+        t = (math.cos(inv.theta), math.sin(inv.theta), inv.x / self.resolution, inv.y / self.resolution)
+        return raster, (sy0, sx0), t
+
+    # ------------------------------------------- follow the graph, a bit at a time
+    def request_recompose(self, anchors: dict[int, Pose]) -> bool:
+        """:meth:`update_anchors` without the stall: the new placements are
+        recorded now, and the grid is re-composed into a shadow buffer by
+        :meth:`advance`, a bounded number of cells per call, then swapped in.
+        Meanwhile readers see the grid as it was (and what was inserted
+        since). Returns True if anything moved."""
+        for sub, pose in anchors.items():
+            if not isinstance(pose, Pose):
+                raise TypeError(f"request_recompose: anchor of submap {sub!r} must be a Pose, got {type(pose).__name__}")
+        recs = [(sub, r) for sub, lst in self._records.items() for r in lst]
+        if not any(sub in anchors and _moved(anchors[sub], r.placed, self.resolution) for sub, r in recs):
+            return False
+        for sub, r in recs:
+            if sub in anchors:
+                r.placed = anchors[sub]
+        if self._job is None:
+            self._job = self._new_job()
+        else:
+            self._job.again = True  # placements changed under it: another pass follows the swap
+        return True
+
+    @property
+    def recomposing(self) -> bool:
+        """A deferred re-composition is under way (request_recompose, advance)."""
+        return self._job is not None
+
+    def _new_job(self) -> "_Recomposition":
+        # Every record but the one scans still merge into is final; replaying
+        # them in order first, and the changing ones at the swap, gives the
+        # same grid as update_anchors would at the swap.
+        final = sorted((r for lst in self._records.values() for r in lst if r.n and r is not self._slots.owner), key=lambda r: r.seq)
+        job = _Recomposition(final)
+        boxes = [self._placement(r)[0] for r in final]
+        h, w = self._logodds.shape
+        if h:
+            oy, ox = self._offset
+            boxes.append((oy + _MARGIN_CELLS, oy + h - 1 - _MARGIN_CELLS, ox + _MARGIN_CELLS, ox + w - 1 - _MARGIN_CELLS))
+        if boxes:
+            b = np.array(boxes)
+            job.canvas_cover((int(b[:, 0].min()), int(b[:, 1].max()), int(b[:, 2].min()), int(b[:, 3].max())))
+        return job
+
+    def advance(self, max_cells: int) -> bool:
+        """Replay pending records until about ``max_cells`` cells were
+        written (at least one record), and swap the shadow in once all are
+        done. Returns True on the call that swapped. The budget is a count,
+        so the same log re-composes at the same scans on every machine."""
+        job = self._job
+        if job is None:
+            return False
+        spent = 0
+        while job.next < len(job.records) and (spent == 0 or spent < max_cells):
+            rec = job.records[job.next]
+            if job.box is None:
+                job.box, _ = self._placement(rec)
+                job.row = job.box[0]
+                job.prepared = self._prepare_replay(rec)
+                job.canvas_cover(job.box)
+            y0, y1, x0, x1 = job.box
+            width = x1 - x0 + 1
+            # A record's box can be tens of millions of cells outdoors: a band
+            # of rows at a time keeps each call within the budget.
+            rows = max(1, (max_cells - spent) // width)
+            last = min(y1, job.row + rows - 1)
+            job.raised += self._replay(job.logodds, job.flags, job.offset, (job.row, last, x0, x1), rec, job.prepared)
+            spent += (last - job.row + 1) * width
+            job.row = last + 1
+            if job.row > y1:
+                job.next += 1
+                job.box, job.prepared = None, None
+        if job.next < len(job.records):
+            return False
+        done = {id(r) for r in job.records}
+        rest = sorted((r for lst in self._records.values() for r in lst if r.n and id(r) not in done), key=lambda r: r.seq)
+        final = [r for r in rest if r is not self._slots.owner]
+        if final:
+            # Records finished while this job ran (a long job outdoors sees
+            # several submaps end): replayed in bands like the others, not
+            # all at the swap. They are newer than every record in the job,
+            # so appending them keeps the replay in the order of creation.
+            job.records.extend(final)
+            return False
+        for rec in rest:  # the record scans still merge into: it is final only at the swap
+            box, _ = self._placement(rec)
+            job.canvas_cover(box)
+            job.raised += self._replay(job.logodds, job.flags, job.offset, box, rec)
+        h, w = self._logodds.shape
+        if h:
+            oy, ox = self._offset  # the grid never shrinks
+            job.canvas_cover((oy + _MARGIN_CELLS, oy + h - 1 - _MARGIN_CELLS, ox + _MARGIN_CELLS, ox + w - 1 - _MARGIN_CELLS))
+        self._logodds, self._flags, self._offset = job.logodds, job.flags, job.offset
+        self._counts[:] = job.raised  # the shadow started empty: every flag it holds was raised by a replay
+        self._job = self._new_job() if job.again else None
+        return True
+
+    def _placement(self, rec: _Record) -> tuple[tuple[int, int, int, int], _Record]:
+        """Destination box (iy0, iy1, ix0, ix1; absolute lattice, inclusive) of a
+        record moved by T = placed ∘ ref⁻¹."""
+        t = rec.placed.compose(rec.ref.inverse())
+        sy0, sy1, sx0, sx1 = rec.bounds()
+        sy1, sx1 = sy1 + 1, sx1 + 1
+        corners = t.transform(np.array([[sx0, sy0], [sx1, sy0], [sx0, sy1], [sx1, sy1]], float) * self.resolution)
+        lo = np.floor(corners.min(axis=0) / self.resolution).astype(int) - 1
+        hi = np.floor(corners.max(axis=0) / self.resolution).astype(int) + 1
+        return (int(lo[1]), int(hi[1]), int(lo[0]), int(hi[0])), rec
