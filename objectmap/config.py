@@ -58,8 +58,8 @@ def experimental(default: Any, **kwargs: Any) -> Any:
 
 # Limits of the stages that a configuration must respect; tests/test_config.py
 # holds them equal to the stages' own.
-RIM_MAX_CELLS = 2  # the occupancy grid's margin of cells (objectmap/slam/grid.py _MARGIN_CELLS)
-REFERENCE_MAX_CELLS = 64_000_000  # largest correlative reference raster (objectmap/slam/matching.py MAX_GRID_CELLS)
+RIM_MAX_CELLS = 2  # the occupancy grid's margin of cells (objectmap/slam/grid/cells.py _MARGIN_CELLS)
+REFERENCE_MAX_CELLS = 64_000_000  # largest correlative reference raster (objectmap/slam/matching/reference.py MAX_GRID_CELLS)
 
 
 # --------------------------------------------------------------------- sensor
@@ -526,7 +526,7 @@ class LimitsConfig(_Section):
 
 
 # Bytes per grid cell: log-odds (8), flags (1), scratch and slot indices (4 + 4).
-_GRID_CELL_BYTES = 3  # int16 log-odds + uint8 flags (objectmap/slam/grid.py)
+_GRID_CELL_BYTES = 3  # int16 log-odds + uint8 flags (objectmap/slam/grid/cells.py)
 # Bytes per (angle, point) of the correlative search's rotated scan: x and y as float64.
 _ROTATION_BYTES = 16
 # Points a scan may bring to the matcher after voxel thinning (a 1081-beam laser, generously).
