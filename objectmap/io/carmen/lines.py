@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from typing import IO
 
 from objectmap.io.carmen.errors import CarmenFormatError
-from objectmap.io.carmen.messages import MAX_LINE_BYTES, _HEAD_BYTES
+from objectmap.io.carmen.messages import _HEAD_BYTES, MAX_LINE_BYTES
 
 
 # ---------------------------------------------------------------- reading

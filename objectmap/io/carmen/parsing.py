@@ -11,9 +11,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from objectmap.types import Pose, Scan, interpolate_pose
 from objectmap.io.carmen.errors import CarmenFormatError, CarmenLineError
+from objectmap.io.carmen.lines import _first_words, _HashingRaw, _lines, _open_binary, _sniff
 from objectmap.io.carmen.messages import (
+    _LASER_MESSAGES,
+    _LISTED_UNKNOWN,
+    _NAME,
+    _NEW_HEADER,
+    _OLD_TRAILING,
+    _RAW_TRAILING,
+    _ROBOT_TRAILING,
     DEFAULT_MAX_RANGE_M,
     KNOWN_MESSAGES,
     MAX_LINE_BYTES,
@@ -24,20 +31,13 @@ from objectmap.io.carmen.messages import (
     ODOM_HISTORY,
     ODOM_WAIT_S,
     STAMP_TOLERANCE_S,
-    _LASER_MESSAGES,
-    _LISTED_UNKNOWN,
     _LaserParams,
     _LaserRecord,
-    _NAME,
-    _NEW_HEADER,
-    _OLD_TRAILING,
-    _RAW_TRAILING,
-    _ROBOT_TRAILING,
     _param_table,
     _wrap,
     guess_old_laser_geometry,
 )
-from objectmap.io.carmen.lines import _HashingRaw, _first_words, _lines, _open_binary, _sniff
+from objectmap.types import Pose, Scan, interpolate_pose
 
 if TYPE_CHECKING:  # the reader runs a pass; a pass reports to its reader
     from objectmap.io.carmen.reader import CarmenReader

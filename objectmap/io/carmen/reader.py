@@ -9,11 +9,11 @@ from collections.abc import Iterator
 from typing import IO, Self
 
 from objectmap.io.base import LogSummary
-from objectmap.types import Scan
 from objectmap.io.carmen.errors import CarmenFormatError
-from objectmap.io.carmen.messages import _LASER_MESSAGES, _LASER_WORD
 from objectmap.io.carmen.lines import _first_words
+from objectmap.io.carmen.messages import _LASER_MESSAGES, _LASER_WORD
 from objectmap.io.carmen.parsing import _Pass
+from objectmap.types import Scan
 
 
 class CarmenReader:

@@ -14,8 +14,8 @@ from typing import IO, Any, Self
 import numpy as np
 
 from objectmap.io.atomic import atomic_open
-from objectmap.types import Pose, Scan
 from objectmap.io.carmen.messages import STAMP_TOLERANCE_S
+from objectmap.types import Pose, Scan
 
 _PARAM_NAME = re.compile(r"[A-Za-z0-9_.\-]+\Z")
 

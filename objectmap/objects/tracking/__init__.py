@@ -124,10 +124,10 @@ fast target is followed past objects near its previous position.
 from __future__ import annotations
 
 from objectmap.config import ShapeConfig, TrackingConfig
-from objectmap.objects.tracking.succession import Succession, dS_matrix, d_S, unique_clear_successors
+from objectmap.objects.tracking.movers import MOTION_EVIDENCE, SEE_THROUGH_M, MoverModel
+from objectmap.objects.tracking.succession import Succession, d_S, dS_matrix, unique_clear_successors
+from objectmap.objects.tracking.trackers import TRACKERS, KalmanGatedTracking, UniqueClearSuccessorTracking
 from objectmap.objects.tracking.tracks import EndReason, FinishedTrack, Tracking
-from objectmap.objects.tracking.movers import MOTION_EVIDENCE, MoverModel, SEE_THROUGH_M
-from objectmap.objects.tracking.trackers import KalmanGatedTracking, TRACKERS, UniqueClearSuccessorTracking
 
 
 def make_tracking(cfg: TrackingConfig, shape: ShapeConfig | None = None) -> Tracking:

@@ -9,10 +9,10 @@ import numpy as np
 from objectmap.config import ShapeConfig, TrackingConfig
 from objectmap.objects.individuation import MIN_SURFACE
 from objectmap.objects.smoothing import ConstantVelocityFilter, rts_smooth
-from objectmap.types import Claim, Snapshot, TrackingStep, TrackObservation
-from objectmap.objects.tracking.succession import Succession, dS_matrix, unique_clear_successors
-from objectmap.objects.tracking.tracks import EndReason, FinishedTrack, _Tracker, _readonly
 from objectmap.objects.tracking.movers import MOTION_EVIDENCE, MoverModel, _features
+from objectmap.objects.tracking.succession import Succession, dS_matrix, unique_clear_successors
+from objectmap.objects.tracking.tracks import EndReason, FinishedTrack, _readonly, _Tracker
+from objectmap.types import Claim, Snapshot, TrackingStep, TrackObservation
 
 
 class _SuccessorTracking:

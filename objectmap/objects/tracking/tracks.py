@@ -12,8 +12,8 @@ import numpy as np
 
 from objectmap.objects.shape import d_D as shape_d_D
 from objectmap.objects.smoothing import ConstantVelocityFilter
-from objectmap.types import Claim, Snapshot, TrackingStep, TrackObservation
 from objectmap.objects.tracking.movers import _FEATURE_HISTORY
+from objectmap.types import Claim, Snapshot, TrackingStep, TrackObservation
 
 
 # ------------------------------------------------------------------- results

@@ -94,18 +94,18 @@ two of its scans, its later scans start a new record with the new reference.
 
 from __future__ import annotations
 
+from objectmap.slam.grid.beams import grazing_margins, traverse
 from objectmap.slam.grid.cells import (
-    GridStats,
-    MOVE_TOLERANCE_CELLS,
-    MOVE_TOLERANCE_DEG,
-    MapMetadata,
     _MARGIN_CELLS,
     _OBSERVED,
     _TRANSIENT,
     _WAS_FREE,
+    MOVE_TOLERANCE_CELLS,
+    MOVE_TOLERANCE_DEG,
+    GridStats,
+    MapMetadata,
     _logit,
 )
-from objectmap.slam.grid.beams import grazing_margins, traverse
 from objectmap.slam.grid.occupancy import OccupancyGrid
 
 __all__ = ["MOVE_TOLERANCE_CELLS", "MOVE_TOLERANCE_DEG", "GridStats", "MapMetadata", "OccupancyGrid", "traverse"]

@@ -8,10 +8,8 @@ import numpy as np
 
 from objectmap.config import GridConfig
 from objectmap.slam import kernels
-from objectmap.types import CellLabel, Pose, ReadingLabel
+from objectmap.slam.grid.beams import grazing_margins, traverse
 from objectmap.slam.grid.cells import (
-    GridStats,
-    MapMetadata,
     _GROW_MIN_CELLS,
     _HIT,
     _LOGODDS,
@@ -22,13 +20,15 @@ from objectmap.slam.grid.cells import (
     _OBSERVED,
     _TRANSIENT,
     _WAS_FREE,
+    GridStats,
+    MapMetadata,
     _logit,
     _moved,
     _points,
 )
-from objectmap.slam.grid.beams import grazing_margins, traverse
-from objectmap.slam.grid.records import _Recomposition, _Record, _SlotWindow, _grown, _regrown
 from objectmap.slam.grid.recompose import _FollowingTheGraph
+from objectmap.slam.grid.records import _grown, _Recomposition, _Record, _regrown, _SlotWindow
+from objectmap.types import CellLabel, Pose, ReadingLabel
 
 
 class OccupancyGrid(_FollowingTheGraph):

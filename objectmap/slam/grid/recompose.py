@@ -7,9 +7,9 @@ import math
 import numpy as np
 
 from objectmap.slam import kernels
-from objectmap.types import Pose
 from objectmap.slam.grid.cells import _MARGIN_CELLS, _moved
 from objectmap.slam.grid.records import _Recomposition, _Record
+from objectmap.types import Pose
 
 
 class _FollowingTheGraph:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from objectmap.types import Pose
 from objectmap.slam.grid.cells import _GROW_MIN_CELLS, _LOGODDS, _MARGIN_CELLS
+from objectmap.types import Pose
 
 
 def _grown(origin: tuple[int, int], shape: tuple[int, int], box: tuple[int, int, int, int], first_pad: int):

@@ -59,23 +59,23 @@ keyframes; ``match`` is O(N · nodes explored). Neither grows with the log.
 from __future__ import annotations
 
 from objectmap.config import MatcherConfig
-from objectmap.slam.matching.result import (
-    COVARIANCE_INFLATION,
-    CorrelativeSearch,
-    MIN_INFORMATION,
-    MIN_SCAN_POINTS,
-    MatchResult,
-)
+from objectmap.slam.matching.correlative import CorrelativeMatcher
+from objectmap.slam.matching.icp import IcpMatcher
 from objectmap.slam.matching.reference import (
-    CorrelativeReference,
     MAX_GRID_CELLS,
+    CorrelativeReference,
     ReferenceMap,
     _block_max,
     voxel_downsample,
 )
 from objectmap.slam.matching.refine import ScanMatcher
-from objectmap.slam.matching.icp import IcpMatcher
-from objectmap.slam.matching.correlative import CorrelativeMatcher
+from objectmap.slam.matching.result import (
+    COVARIANCE_INFLATION,
+    MIN_INFORMATION,
+    MIN_SCAN_POINTS,
+    CorrelativeSearch,
+    MatchResult,
+)
 
 __all__ = [
     "MATCHERS",

@@ -10,17 +10,17 @@ import numpy as np
 
 from objectmap.config import MatcherConfig
 from objectmap.slam import kernels
-from objectmap.types import Pose, wrap_angle
-from objectmap.slam.matching.result import CorrelativeSearch, MatchResult
 from objectmap.slam.matching.reference import (
+    _QUANT,
     CorrelativeReference,
     ReferenceMap,
-    _QUANT,
     _as_points,
     _top_level,
     voxel_downsample,
 )
 from objectmap.slam.matching.refine import _Fit, _MatcherBase, _Window
+from objectmap.slam.matching.result import CorrelativeSearch, MatchResult
+from objectmap.types import Pose, wrap_angle
 
 # A pose whose likelihood-field score is below this fraction of a perfect fit
 # (every point on a wall) is never a match: min_score needs far more.

@@ -6,10 +6,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from objectmap.types import Pose
-from objectmap.slam.matching.result import MatchResult
 from objectmap.slam.matching.reference import ReferenceMap, _as_points
 from objectmap.slam.matching.refine import _MatcherBase
+from objectmap.slam.matching.result import MatchResult
+from objectmap.types import Pose
 
 
 class IcpMatcher(_MatcherBase):

@@ -9,9 +9,9 @@ from typing import ClassVar, Protocol, runtime_checkable
 import numpy as np
 
 from objectmap.config import MatcherConfig
-from objectmap.types import Pose, wrap_angle
-from objectmap.slam.matching.result import MIN_INFORMATION, MIN_SCAN_POINTS, MatchResult
 from objectmap.slam.matching.reference import ReferenceMap, _as_points, _positive, voxel_downsample
+from objectmap.slam.matching.result import MIN_INFORMATION, MIN_SCAN_POINTS, MatchResult
+from objectmap.types import Pose, wrap_angle
 
 _HUBER_SIGMAS = 1.5
 _STEP_TOL = np.array([1e-4, 1e-4, 1e-5])  # ICP has converged when a step is below this (m, m, rad) …

@@ -41,11 +41,11 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 
-from objectmap.types import Scan
-from objectmap.io.sensors.emulate.faults import EmulatorCounts, EmulatorError, FaultPlan
 from objectmap.io.sensors.emulate.emulator import Emulator
-from objectmap.io.sensors.emulate.sick_lms import SickEmulator
+from objectmap.io.sensors.emulate.faults import EmulatorCounts, EmulatorError, FaultPlan
 from objectmap.io.sensors.emulate.hokuyo_scip import HokuyoEmulator
+from objectmap.io.sensors.emulate.sick_lms import SickEmulator
+from objectmap.types import Scan
 
 
 # ------------------------------------------------------------------- loading

@@ -20,8 +20,8 @@ from typing import Self
 
 import numpy as np
 
-from objectmap.types import Scan
 from objectmap.io.sensors.emulate.faults import EmulatorCounts, EmulatorError, FaultPlan
+from objectmap.types import Scan
 
 _CHUNK = 4096
 _MAX_BACKLOG = 1 << 18  # bytes queued for a host that does not read; beyond it real-rate scans are lost

@@ -8,9 +8,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from objectmap.io.sensors import hokuyo as scip
-from objectmap.types import Scan
-from objectmap.io.sensors.emulate.faults import EmulatorError
 from objectmap.io.sensors.emulate.emulator import Emulator, _Frame
+from objectmap.io.sensors.emulate.faults import EmulatorError
+from objectmap.types import Scan
 
 
 # --------------------------------------------------------------------- Hokuyo
