@@ -20,7 +20,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from objectmap.errors import InputError
-from objectmap.yamlfile import load_yaml_file, parse_yaml
+from objectmap.userfile import load_yaml_file, parse_yaml, refuse_bools_for_numbers
 
 
 class ConfigError(InputError, ValueError):
@@ -664,7 +664,7 @@ def _parse_value(text: str, source: str) -> Any:
     """An override value is read as YAML so numbers, booleans and null work;
     text that is not YAML stays a string (the schema then says what it wanted)."""
     try:
-        yaml.safe_load(text)
+        list(yaml.parse(text, Loader=yaml.SafeLoader))  # syntax only: the parser does not recurse
     except yaml.YAMLError:
         return text
     return parse_yaml(text, source, ConfigError)
@@ -725,6 +725,7 @@ def read_yaml(path: str | Path) -> dict:
 
 
 def validate(tree: dict, source: str = "config", overrides: list[tuple[str, str]] = ()) -> Config:
+    refuse_bools_for_numbers(tree, Config, source, ConfigError)
     try:
         return Config.model_validate(tree)
     except ValidationError as exc:

@@ -29,6 +29,7 @@ import uuid
 from pathlib import Path
 
 from objectmap.errors import InputError, check_output_folder
+from objectmap.userfile import ListOf, MapOf, Required, load_json_file
 
 #: What a run writes (README, "Outputs of a run").
 OUTPUTS = (
@@ -130,17 +131,56 @@ def manifest(out: Path, names: list[str]) -> dict[str, dict]:
     return files
 
 
+#: The types of ``run.json`` (written by :func:`objectmap.run.execute` and
+#: ``objectmap live``); readers rely on them, so a hand-edited file is refused
+#: field by field instead of failing in a division or a format string.
+_NUMBER = (int, float)
+RUN_JSON = {
+    "status": Required(str),
+    "run_id": str,
+    "versions": MapOf(str),
+    "config_hash": str,
+    "input": (None, {"path": str, "sha256": (str, None), "sensor": (str, None), "port": (str, None),
+                     "recording": (str, None)}),
+    "started": str,
+    "command": ListOf(str),
+    "error": str,
+    "counts": MapOf(_NUMBER),
+    "seconds": {"wall": (float, None), "data": (float, None)},
+    "stage_seconds": MapOf(float),
+    "realtime_factor": (float, None),
+    "memory": {"peak_rss_mb": (float, None), "grid_cells": int, "grid_record_entries": int},
+    "skipped_lines": int,
+    "warnings": ListOf(str),
+    "input_quality": dict,
+    "outputs": ListOf(str),
+    "files": MapOf({"bytes": Required(int), "mtime_ns": Required(int)}),
+    "live": dict,
+    "sensor": dict,
+    "sweep": dict,
+}
+
+
+def read_run_json(folder: str | Path) -> dict:
+    """``folder/run.json``, bounded and checked against :data:`RUN_JSON`
+    (a :class:`RunFolderError` naming the file and the field otherwise)."""
+    data = load_json_file(Path(folder) / "run.json", RunFolderError, "run record (run.json)", schema=RUN_JSON,
+                          max_bytes=RUN_JSON_MAX_BYTES)
+    return data  # type: ignore[return-value]
+
+
+#: run.json holds counts, times and at most 20 warnings: kilobytes.
+RUN_JSON_MAX_BYTES = 4 << 20
+
+
 def read_manifest(folder: Path) -> dict | None:
     """``run.json``'s record of the files its run wrote (None when the folder
     has no readable run.json or predates the record)."""
-    import json
-
     try:
-        info = json.loads((Path(folder) / "run.json").read_text())
-    except (OSError, UnicodeDecodeError, ValueError):
+        info = read_run_json(folder)
+    except RunFolderError:
         return None  # reported when run.json itself is read
-    files = info.get("files") if isinstance(info, dict) else None
-    return files if isinstance(files, dict) else None
+    return info.get("files")
 
 
 def checked_file(folder: Path, name: str, files: dict | None) -> Path:

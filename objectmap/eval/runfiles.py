@@ -28,6 +28,7 @@ import numpy as np
 from objectmap.eval.trajectory import ATEResult, absolute_trajectory_error
 from objectmap.geometry import readonly
 from objectmap.runfolder import RunFolderError, checked_file, read_manifest
+from objectmap.userfile import load_json_file
 from objectmap.types import TRACK_KINDS, Pose
 
 #: Tracker states from which the shape model is complete (paper §Image Description).
@@ -159,7 +160,7 @@ def read_tracks(path: str | Path) -> TrackRows:
                         raise ValueError(f"missed must be a count of scans (an integer >= 0), got {m!r}")
                     missed.append(-1 if m is None else m)
                     scan.append(s)
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError, RecursionError) as exc:
                 raise RunFileError(
                     f"{where}: expected {{\"stamp\", \"pose\": [x, y, θ], \"tracks\": [{{\"id\", \"x\", \"y\", "
                     f"\"moving\", \"state\", \"category\"}}]}} ({type(exc).__name__}: {exc})"
@@ -194,10 +195,7 @@ class ObjectRecord:
 
 
 def _read_json(path: Path) -> object:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RunFileError(f"{path}: not readable JSON: {exc}") from None
+    return load_json_file(path, RunFileError, "run's JSON output", max_bytes=64 << 20)
 
 
 def read_objects(path: str | Path) -> tuple[ObjectRecord, ...]:

@@ -32,7 +32,6 @@ a format name and version.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -44,6 +43,7 @@ from objectmap.config import CategorizationConfig
 from objectmap.errors import InputError
 from objectmap.io.atomic import write_json
 from objectmap.objects.image import StandardImage
+from objectmap.userfile import load_json_file
 from objectmap.objects.dissimilarity import PointGroups, d_D_table, d_D_to_union
 
 FORMAT_NAME = "objectmap-categories"
@@ -109,6 +109,17 @@ class LibraryFileError(InputError, ValueError):
     def __init__(self, path: str | Path, field: str, problem: str) -> None:
         self.path, self.field, self.problem = str(path), field, problem
         super().__init__(f"{path}: {field}: {problem}" if field else f"{path}: {problem}")
+
+
+def _LoadError(message: str) -> LibraryFileError:
+    """A :class:`LibraryFileError` from the safe loader's one-line message (it starts with the path)."""
+    path, _, problem = message.partition(": ")
+    return LibraryFileError(path, "", problem)
+
+
+#: A library holds tens of categories of a few snapshots of ~100 points: a few
+#: megabytes. Bounded, since JSON numbers take ~8x their text in memory.
+LIBRARY_MAX_BYTES = 16 << 20
 
 
 @dataclass(frozen=True, eq=False)
@@ -265,12 +276,7 @@ class CategoryLibrary:
              epsilon_m: float | None = None) -> CategoryLibrary:
         """Read a library written by :meth:`save`; ε defaults to the file's."""
         path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except OSError as exc:
-            raise LibraryFileError(path, "", f"cannot read: {exc.strerror or exc}") from None
-        except json.JSONDecodeError as exc:
-            raise LibraryFileError(path, f"line {exc.lineno}", f"not valid JSON: {exc.msg}") from None
+        data = load_json_file(path, _LoadError, "category library", max_bytes=LIBRARY_MAX_BYTES)
         return cls.from_json(data, path, cfg, epsilon_m)
 
     @classmethod

@@ -29,7 +29,6 @@ scan) and this module's two files:
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ import numpy as np
 
 from objectmap.errors import InputError
 from objectmap.io.atomic import atomic_open, write_json
+from objectmap.userfile import load_json_file
 
 FORMAT = "objectmap-sim-truth"
 VERSION = 1
@@ -147,10 +147,7 @@ def read_truth(folder: str | os.PathLike) -> Truth:
     for p in (meta_path, arrays_path):
         if not p.is_file():
             raise TruthError(f"{p}: no such file (expected a folder written by `objectmap simulate`)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TruthError(f"{meta_path}: not readable JSON: {exc}") from None
+    meta = load_json_file(meta_path, TruthError, "simulation truth", max_bytes=64 << 20)
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise TruthError(f"{meta_path}: 'format' must be {FORMAT!r}")
     if meta.get("version") != VERSION:

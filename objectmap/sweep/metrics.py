@@ -22,7 +22,6 @@ configuration and the data.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -44,7 +43,9 @@ def _finite(value: Any) -> float | int | None:
 
 def run_metrics(run_dir: Path) -> dict[str, float | int | None]:
     """``run.*`` counts and ``time.*`` costs from a run's ``run.json``."""
-    info = json.loads((run_dir / "run.json").read_text())
+    from objectmap.runfolder import read_run_json
+
+    info = read_run_json(run_dir)
     counts = info.get("counts", {})
     out: dict[str, float | int | None] = {f"run.{k}": _finite(v) for k, v in counts.items() if _finite(v) is not None}
     readings = sum(counts.get(k, 0) for k in ("readings_static", "readings_dynamic", "readings_unlabelled"))

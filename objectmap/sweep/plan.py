@@ -8,7 +8,6 @@ imports the other for them.
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -127,9 +126,11 @@ def is_done(run_dir: str | Path) -> bool:
 
 
 def _read_json(path: Path) -> dict | None:
+    from objectmap.userfile import load_json_file
+
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
+        return load_json_file(path, ValueError, "sweep record")
+    except ValueError:
         return None
 
 

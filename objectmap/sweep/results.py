@@ -18,7 +18,6 @@ from __future__ import annotations
 import csv
 import fnmatch
 import io
-import json
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
@@ -35,6 +34,7 @@ from objectmap.sweep.plan import (
     outcome_from_disk,
 )
 from objectmap.sweep.spec import SweepError
+from objectmap.userfile import load_json_file
 
 CSV = "results.csv"
 MARKDOWN = "results.md"
@@ -129,12 +129,9 @@ class Table:
     def from_folder(cls, out: str | Path) -> Table:
         """The table of a sweep folder as its runs left it (for the report)."""
         out = Path(out)
-        try:
-            plan = json.loads((out / PLAN).read_text())
-        except OSError:
-            raise SweepError(f"{out}: not a sweep folder ({PLAN} missing; run `objectmap sweep SPEC --out {out}` first)") from None
-        except ValueError as exc:
-            raise SweepError(f"{out / PLAN}: not valid JSON: {exc}") from None
+        if not (out / PLAN).is_file():
+            raise SweepError(f"{out}: not a sweep folder ({PLAN} missing; run `objectmap sweep SPEC --out {out}` first)")
+        plan = load_json_file(out / PLAN, SweepError, "sweep plan", max_bytes=256 << 20)
         if not isinstance(plan, dict) or plan.get("format") != PLAN_FORMAT:
             raise SweepError(f"{out / PLAN}: not a sweep plan (expected format {PLAN_FORMAT!r})")
         try:

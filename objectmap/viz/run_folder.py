@@ -27,11 +27,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from objectmap.geometry import as_points, readonly
 from objectmap.objects.scene import StaticEnvironment
-from objectmap.runfolder import RunFolderError, checked_file, file_checksum, read_labels, read_manifest
+from objectmap.runfolder import (RunFolderError, checked_file, file_checksum, read_labels, read_manifest,
+                                 read_run_json)
+from objectmap.userfile import load_json_file, load_yaml_file
 from objectmap.types import Pose, TrackStatus
 
 
@@ -210,6 +211,10 @@ class ScanReadings:
 
 
 # -------------------------------------------------------------- the folder
+#: A run's JSON outputs (scene, objects, categories) hold one entry per object: megabytes at most.
+RUN_FILE_MAX_BYTES = 64 << 20
+
+
 @dataclass(frozen=True, eq=False)
 class RunFolder:
     """Lazy, read-only access to one run folder (see module doc).
@@ -252,11 +257,7 @@ class RunFolder:
         return (self.path / name).is_file()
 
     def _json(self, name: str):
-        p = self.file(name)
-        try:
-            return json.loads(p.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise RunFolderError(f"{p}: not readable JSON ({exc})") from None
+        return load_json_file(self.file(name), RunFolderError, f"run's {name}", max_bytes=RUN_FILE_MAX_BYTES)
 
     def _object(self, name: str, *keys: str) -> dict:
         data = self._json(name)
@@ -271,7 +272,8 @@ class RunFolder:
     @functools.cached_property
     def info(self) -> dict:
         """``run.json`` as written (versions, input, counts, seconds, stage_seconds ...)."""
-        return self._object("run.json", "status")
+        self.file("run.json")
+        return read_run_json(self.path)
 
     @property
     def counts(self) -> dict[str, int]:
@@ -307,10 +309,7 @@ class RunFolder:
         from objectmap.io.mapfile import read_pgm
 
         yml = self.file("map.yaml")
-        try:
-            meta = yaml.safe_load(yml.read_text())
-        except yaml.YAMLError as exc:
-            raise RunFolderError(f"{yml}: not valid YAML ({exc})") from None
+        meta = load_yaml_file(yml, RunFolderError, "map description")
         if not isinstance(meta, dict):
             raise RunFolderError(f"{yml}: expected a mapping with image, resolution, origin")
         for k in ("image", "resolution", "origin", "occupied_thresh", "free_thresh"):
@@ -416,7 +415,7 @@ class RunFolder:
                         for t in rec["tracks"]
                     )
                     out.append(Frame(len(out), float(rec["stamp"]), pose, tracks))
-                except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+                except (json.JSONDecodeError, KeyError, TypeError, ValueError, RecursionError) as exc:
                     what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
                     raise RunFolderError(f"{p}:{lineno}: expected {{\"stamp\", \"pose\": [x, y, θ], \"tracks\": "
                                          f"[{{\"id\", \"x\", \"y\", \"radius\", \"moving\", \"state\", ...}}]}} ({what})") from None
