@@ -18,7 +18,9 @@ from objectmap.errors import (
     InputError,
     OutputError,
     check_output_file,
+    check_outputs_apart,
     describe_os_error,
+    tolerant_streams,
 )
 
 FORMATS = ("carmen", "rosbag")  # objectmap.io.FORMATS, without importing the readers for --help
@@ -157,9 +159,12 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
     from objectmap.runfolder import prepare_out
 
     cfg = load_config(args.config, args.set)
-    prepare_out(out, allow=allow, check_only=True)  # before the log is read, so a bad --out fails at once
+    prepare_out(out, allow=allow, check_only=True, reads=(("log", log_path),))  # before the log is read
     categories = None
     if getattr(args, "categories", None):
+        check_outputs_apart([("category library (--categories)", args.categories, "file")],
+                            [("log", log_path, "tree" if Path(log_path).is_dir() else "file"),
+                             ("--config file", args.config, "file")])
         categories = _load_categories(Path(args.categories), cfg)
     pipe = Pipeline(cfg, categories=categories)
 
@@ -179,7 +184,7 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
     try:
         with reader:
             summary = execute(pipe, reader, out, input_path=log_path, progress=bar, reader=reader, allow=allow,
-                              finish=save_categories)
+                              finish=save_categories, keep=(args.categories,) if categories is not None else ())
     finally:
         if bar is not None:
             bar.close()
@@ -368,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
+    tolerant_streams()
     try:
         return _main(argv)
     except KeyboardInterrupt:

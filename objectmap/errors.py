@@ -37,6 +37,47 @@ class OutputError(Exception):
         super().__init__(f"{self.path}: {cause}")
 
 
+def displayable(text: str) -> str:
+    """``text`` with the bytes of a file name that is not UTF-8 (which Python
+    carries as lone surrogates) shown as ``\\xff`` escapes: encodable as UTF-8."""
+    try:
+        text.encode("utf-8")
+        return text
+    except UnicodeEncodeError:
+        return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace").encode(
+            "utf-8", "backslashreplace").decode("utf-8")
+
+
+#: What our messages print that an ASCII terminal cannot show, spelled in ASCII.
+_ASCII = {"°": " deg", "×": "x", "…": "...", "≤": "<=", "≥": ">=", "→": "->", "←": "<-", "−": "-", "–": "-",
+          "—": "-", "±": "+/-", "²": "^2", "³": "^3", "µ": "u", "θ": "theta", "δ": "delta", "ε": "eps",
+          "σ": "sigma", "Σ": "sum", "·": "*", "’": "'", "‘": "'", "“": '"', "”": '"', "≈": "~"}
+
+
+def _spell(exc: UnicodeError):
+    if not isinstance(exc, UnicodeEncodeError):
+        raise exc
+    bad = exc.object[exc.start:exc.end]
+    return "".join(_ASCII.get(c) or (f"\\x{ord(c) - 0xDC00:02x}" if 0xDC80 <= ord(c) <= 0xDCFF else None)
+                   or c.encode("ascii", "backslashreplace").decode("ascii") for c in bad), exc.end
+
+
+def tolerant_streams() -> None:
+    """Make stdout and stderr write what their encoding cannot hold in ASCII
+    (``°`` as `` deg``, else a ``\\xb0`` escape) instead of failing:
+    ``LANG=C``, a pipe into an ASCII consumer, a file name that is not UTF-8.
+    A degree sign in a table must not cost the table."""
+    import codecs
+    import sys
+
+    codecs.register_error("objectmap.spell", _spell)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.reconfigure(errors="objectmap.spell")
+        except (AttributeError, ValueError, OSError):
+            pass  # replaced by a caller (pytest's capture, StringIO): not a terminal
+
+
 def describe_os_error(exc: OSError) -> str:
     """One line for an :class:`OSError`: the path(s) it names and its cause."""
     cause = exc.strerror or (errno.errorcode.get(exc.errno, "") if exc.errno else "") or str(exc)
@@ -89,3 +130,56 @@ def _existing_ancestor(path: Path) -> Path:
     while not p.exists() and p != p.parent:
         p = p.parent
     return p
+
+
+def _real(path: str | Path) -> Path:
+    # realpath follows symlinks, dangling ones included: an output written
+    # through a link lands where the link points
+    return Path(os.path.realpath(path))
+
+
+def _same(a: Path, b: Path) -> bool:
+    if a == b:
+        return True
+    try:
+        return os.path.samefile(a, b)  # hard links
+    except OSError:
+        return False
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return path != folder and folder in path.parents
+
+
+def check_outputs_apart(outputs, inputs, *, cleaned: tuple[str, ...] = ()) -> None:
+    """Refuse, before any work, an output that would write over a file the
+    command reads.
+
+    ``outputs`` and ``inputs`` are ``(what, path, kind)`` triples (a ``None``
+    path is skipped). An input's kind is ``"file"``; ``"tree"``, a folder read
+    whole (a ROS 2 bag, a simulation's truth), under which nothing may be
+    written; or ``"run"``, a run folder, whose files named ``cleaned`` (a
+    run's outputs) may not be written over. An output's kind is ``"file"``,
+    ``"tree"`` (a folder written into) or ``"folder"``, a run folder, which
+    is cleared of the files named ``cleaned`` before a run (so an input there
+    under such a name would be deleted). Raises
+    :class:`InputError` naming both paths."""
+    ins = [(what, Path(p), _real(p), kind) for what, p, kind in inputs if p is not None and str(p) != ""]
+    for o_what, o_path, o_kind in outputs:
+        if o_path is None or str(o_path) == "":
+            continue
+        out = _real(o_path)
+        for i_what, i_path, inp, i_kind in ins:
+            clash = None
+            if _same(out, inp):
+                clash = "is"
+            elif i_kind == "tree" and _inside(out, inp):
+                clash = "is inside"
+            elif i_kind == "run" and _inside(out, inp) and out.parent == inp and out.name in cleaned:
+                clash = "is a file of"
+            elif o_kind == "folder" and _inside(inp, out) and (inp.parent == out and inp.name in cleaned):
+                clash = "holds"
+            if clash:
+                raise InputError(
+                    f"{o_path}: the {o_what} {clash} the {i_what} {i_path}, which this command reads; writing it "
+                    "would destroy what it reads: give another path")

@@ -27,7 +27,8 @@ from objectmap.io.errors import FormatError
 from objectmap.io.mapfile import write_map
 from objectmap.io.tum import write_tum
 from objectmap.pipeline import Pipeline, StepResult
-from objectmap.runfolder import file_checksum, manifest, new_run_id, prepare_out, read_labels, remove_temp_files
+from objectmap.runfolder import (file_checksum, locked, manifest, new_run_id, prepare_out, read_labels,
+                                 remove_temp_files)
 
 __all__ = ["execute", "prepare_out", "file_checksum", "TracksWriter", "LabelsWriter", "read_labels", "write_outputs",
            "versions", "RunSummary"]
@@ -217,6 +218,7 @@ def execute(
     extra: dict | None = None,
     allow: tuple[str, ...] = (),
     finish=None,
+    keep: tuple[str | Path, ...] = (),
 ) -> RunSummary:
     """Run ``scans`` through ``pipe`` into ``out``; ``run.json`` records the
     outcome even when the run fails (then with status "error").
@@ -225,8 +227,18 @@ def execute(
     previous run's outputs there are removed, so that the folder never mixes
     two runs; ``allow`` names other entries that may stay. ``finish``, when
     given, runs after the outputs are written and before ``run.json`` says
-    "ok" (e.g. saving the category library), so its failure fails the run."""
-    out = prepare_out(out, allow=allow)
+    "ok" (e.g. saving the category library), so its failure fails the run;
+    ``keep`` names files in ``out`` the clean-up leaves (the library it loaded).
+
+    The folder is locked while the run writes it (:func:`objectmap.runfolder.locked`)."""
+    with locked(out):
+        return _execute(pipe, scans, out, input_path=input_path, progress=progress, reader=reader, extra=extra,
+                        allow=allow, finish=finish, keep=keep)
+
+
+def _execute(pipe: Pipeline, scans, out, *, input_path, progress, reader, extra, allow, finish, keep) -> RunSummary:
+    reads = () if input_path is None else (("log", input_path),)
+    out = prepare_out(out, allow=allow, reads=reads, keep=keep)
     cfg: Config = pipe.config
     run_id = new_run_id()
     write_text(out / "config.yaml", f"# run_id: {run_id}\n" + cfg.to_yaml())

@@ -20,15 +20,18 @@ so readers do not pull in the pipeline and GTSAM.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import platform
 import shutil
 import stat
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
-from objectmap.errors import InputError, check_output_folder
+from objectmap.errors import InputError, check_output_folder, check_outputs_apart
 from objectmap.userfile import ListOf, MapOf, Required, load_json_file
 
 #: What a run writes (README, "Outputs of a run").
@@ -68,6 +71,78 @@ def _is_temp(name: str) -> bool:
     return name.startswith(".") and name.endswith(".tmp")
 
 
+# ---------------------------------------------------------------- the lock
+#: Held (flock) by the process writing a run folder; it holds that process's id while it does.
+LOCK = ".objectmap.lock"
+_held: dict[str, int] = {}  # folders this process holds, by real path: nested holds are one
+
+
+@contextlib.contextmanager
+def locked(folder: str | Path, *, name: str = LOCK, what: str = "run", error: type[Exception] | None = None,
+           say=None) -> Iterator[None]:
+    """Hold ``folder``'s lock while the block runs: a second process that asks
+    for it is refused at once (``error``, a :class:`RunFolderError` unless
+    given, naming the folder and the holder). The lock is an ``flock`` on a
+    hidden file in the folder, so the system releases it when its holder dies;
+    a lock file that still names a process is a dead holder's, taken over with
+    a line saying so (``say``, default stderr)."""
+    import fcntl
+
+    folder = Path(folder)
+    key = os.path.realpath(folder / name)
+    if key in _held:  # this process holds it already (a run inside a command that locked)
+        _held[key] += 1
+        try:
+            yield
+        finally:
+            _held[key] -= 1
+        return
+    error = error or RunFolderError
+    created = not folder.exists()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "another process"
+            os.close(fd)
+            raise error(f"{folder}: another {what} ({holder}) is writing this folder; wait for it to end, "
+                        "or give another folder") from None
+        try:
+            if os.fstat(fd).st_ino == os.stat(path).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)  # its holder removed it as we opened it: lock the file that is there now
+    try:
+        stale = os.pread(fd, 200, 0).decode("utf-8", "replace").strip()
+        if stale:
+            (say or _stderr)(f"objectmap: {folder}: taking over the lock of {stale}, which is no longer running "
+                             "(it was killed or crashed)")
+        me = f"process {os.getpid()} on {platform.node() or 'this host'}, since {time.strftime('%Y-%m-%d %H:%M:%S')}"
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, me.encode(), 0)
+        _held[key] = 1
+        try:
+            yield
+        finally:
+            del _held[key]
+            with contextlib.suppress(OSError):
+                os.unlink(path)  # released cleanly (before the close): nothing to take over
+                if created and not os.listdir(folder):
+                    os.rmdir(folder)  # a command that failed before writing leaves no folder behind
+    finally:
+        os.close(fd)
+
+
+def _stderr(text: str) -> None:
+    import sys
+
+    print(text, file=sys.stderr, flush=True)
+
+
 def remove_temp_files(out: Path) -> None:
     """Remove the hidden temporary files of writers in ``out`` (a run that
     failed or was interrupted: nothing else writes there meanwhile)."""
@@ -81,25 +156,33 @@ def remove_temp_files(out: Path) -> None:
 
 def _ours(name: str, allow: tuple[str, ...]) -> bool:
     return (name in OUTPUTS or name in DERIVED or name in DERIVED_FOLDERS or name in allow or _is_temp(name)
-            or name.startswith(KEPT_PREFIXES))
+            or name == LOCK or name.startswith(KEPT_PREFIXES))
 
 
-def prepare_out(out: str | Path, *, allow: tuple[str, ...] = (), check_only: bool = False) -> Path:
+def prepare_out(out: str | Path, *, allow: tuple[str, ...] = (), check_only: bool = False,
+                reads: tuple[tuple[str, str | Path], ...] = (), keep: tuple[str | Path, ...] = ()) -> Path:
     """Make ``out`` ready for a new run and return it.
 
     Refuses an empty path, a path that cannot be a folder, and a non-empty
     folder that is not a run folder (entries named in ``allow`` excepted, e.g.
-    the demo's ``sim``) or, in a run folder, named like a run's files. Unless ``check_only``, it then creates the folder and
-    removes the previous run's outputs, what was derived from them, and stale
-    temporary files."""
+    the demo's ``sim``) or, in a run folder, named like a run's files; and an
+    ``out`` that would destroy one of the ``reads``, ``(what, path)`` of the
+    files the run reads (a log inside it under an output's name, or ``out``
+    inside a ROS 2 bag's folder). Unless ``check_only``, it then creates the
+    folder and removes the previous run's outputs, what was derived from them,
+    and stale temporary files; files in ``keep`` stay (a ``--categories``
+    library kept there, which only a finished run replaces)."""
     out = check_output_folder(out, "--out folder")
+    check_outputs_apart([("--out folder", out, "folder")],
+                        [(what, p, "tree" if Path(p).is_dir() else "file") for what, p in reads],
+                        cleaned=OUTPUTS + DERIVED)
     if out.is_dir():
         try:
             names = [p.name for p in out.iterdir()]
         except OSError as exc:
             raise RunFolderError(f"{out}: cannot list the --out folder: {exc.strerror or exc}") from None
         run = is_run_folder(out)
-        foreign = sorted(n for n in names if not (_ours(n, allow) if run else _is_temp(n) or n in allow))
+        foreign = sorted(n for n in names if not (_ours(n, allow) if run else _is_temp(n) or n in allow or n == LOCK))
         if foreign:
             shown = ", ".join(foreign[:5]) + (" ..." if len(foreign) > 5 else "")
             what = ("a run folder that also holds files no run writes" if run
@@ -110,8 +193,11 @@ def prepare_out(out: str | Path, *, allow: tuple[str, ...] = (), check_only: boo
     if check_only:
         return out
     out.mkdir(parents=True, exist_ok=True)
+    kept = {os.path.realpath(k) for k in keep}
     for name in os.listdir(out):
         p = out / name
+        if os.path.realpath(p) in kept:
+            continue
         if name in OUTPUTS or name in DERIVED or _is_temp(name):
             p.unlink(missing_ok=True) if not p.is_dir() or p.is_symlink() else None
         elif name in DERIVED_FOLDERS and p.is_dir() and not p.is_symlink():

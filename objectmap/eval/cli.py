@@ -126,11 +126,26 @@ def _trajectory(args) -> int:
 
 def _check_outputs(args) -> None:
     """--csv and --json are checked before any scoring, so a typo does not cost the whole evaluation."""
-    from objectmap.errors import check_output_file
+    from pathlib import Path
 
+    from objectmap.errors import check_output_file, check_outputs_apart
+    from objectmap.runfolder import OUTPUTS, is_run_folder
+
+    outputs = []
     for flag in ("csv", "json"):
         if getattr(args, flag, None) is not None:
             check_output_file(getattr(args, flag), f"--{flag} file")
+            outputs.append((f"--{flag} file", getattr(args, flag), "file"))
+    if args.metric == "all":
+        # eval all also writes eval.md, eval.csv and eval.json into the run folder
+        outputs += [(name, Path(args.run_dir) / name, "file") for name in ("eval.md", "eval.csv", "eval.json")]
+    inputs = [(what, getattr(args, name, None), kind) for name, what, kind in (
+        ("trajectory", "trajectory", "file"), ("reference", "reference", "file"), ("run_dir", "run folder", "run"),
+        ("truth_dir", "truth folder", "tree"), ("truth", "truth folder", "tree"), ("bag", "bag", "tree"))]
+    # a trajectory in a run folder: the run's other files are as much its record as the trajectory
+    inputs += [("run folder", Path(p).parent, "run") for what, p, _ in inputs[:2]
+               if p is not None and is_run_folder(Path(p).parent)]
+    check_outputs_apart(outputs, inputs, cleaned=OUTPUTS)
 
 
 def _protocol_note(protocol: str, sector, people: str, annotations: str = "all", frames: str = "all") -> str:

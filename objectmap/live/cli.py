@@ -77,14 +77,21 @@ def _check_live_args(args) -> None:
 
 def run_live(args) -> int:
     from objectmap.config import load_config
+    from objectmap.runfolder import locked, prepare_out
+
+    _check_live_args(args)
+    cfg = load_config(args.config, args.set)
+    prepare_out(args.out, check_only=True)  # a foreign or impossible --out fails before the port is opened
+    with locked(args.out, what="run"):  # before the port is opened: a second session must not disturb the first
+        return _run_live(args, cfg)
+
+
+def _run_live(args, cfg) -> int:
     from objectmap.io.sensors import SensorError, make_driver
     from objectmap.live.session import LiveSession
     from objectmap.pipeline import Pipeline
     from objectmap.runfolder import prepare_out
 
-    _check_live_args(args)
-    cfg = load_config(args.config, args.set)
-    prepare_out(args.out, check_only=True)  # a foreign or impossible --out fails before the port is opened
     live = cfg.live
     driver = make_driver(
         args.sensor,

@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from numba import njit
+from objectmap.compiled import njit_cached
 from scipy.spatial import cKDTree
 
 from objectmap.geometry import as_points, pca_normals
@@ -140,7 +140,7 @@ def d_D_to_each(new: np.ndarray, model: PointGroups, epsilon_m: float, new_tree:
     return best.mean(axis=0)
 
 
-@njit(cache=True, nogil=True)
+@njit_cached(nogil=True)
 def _scatter_min(best, rows, cols, values):
     """best[r, c] = min(best[r, c], v) over the pairs: ``np.minimum.at``,
     which a dense laser's snapshots (hundreds of pairs a point) made the

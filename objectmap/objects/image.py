@@ -40,7 +40,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from objectmap.compiled import njit_cached
 from scipy.spatial import ConvexHull, QhullError
 
 from objectmap.geometry import as_points, readonly
@@ -72,7 +72,7 @@ def projection_entropy(points: np.ndarray, angles: np.ndarray, bin_m: float) -> 
     return -terms.sum(axis=1)
 
 
-@njit(cache=True, nogil=True)
+@njit_cached(nogil=True)
 def _projection_counts(pts, cos_a, sin_a, bin_m):
     """The (angles × bins) linear-binned histograms of the projections.
 

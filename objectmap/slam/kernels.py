@@ -26,10 +26,10 @@ they replace, up to the last bit of a float32 exp in the field (tests/test_kerne
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from objectmap.compiled import njit_cached
 
 
-@njit(cache=True, nogil=True)
+@njit_cached(nogil=True)
 def score_fast(table: np.ndarray, flat0: np.ndarray, rot: np.ndarray, dx: np.ndarray, dy: np.ndarray, sx: int) -> np.ndarray:
     """``Σ_p table[flat0[rot, p] + dy·sx + dx]`` per node: every index is on
     the raster (the caller's zero rim guarantees it)."""
@@ -45,7 +45,7 @@ def score_fast(table: np.ndarray, flat0: np.ndarray, rot: np.ndarray, dx: np.nda
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit_cached(nogil=True)
 def score_clipped(
     table: np.ndarray, bx: np.ndarray, by: np.ndarray, rot: np.ndarray, dx: np.ndarray, dy: np.ndarray, sx: int, sy: int
 ) -> np.ndarray:
@@ -64,7 +64,7 @@ def score_clipped(
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit_cached(nogil=True)
 def stamp_max(table: np.ndarray, rel: np.ndarray, radius: int, sx: int, scale: float, cutoff_cells: float, quant: float) -> None:
     """``table[c] = max(table[c], round(quant · g(dx) g(dy)))`` over each
     point's (2·radius + 1)² patch, ``g(d) = exp(scale · d²)`` for ``d`` (cells,
@@ -97,7 +97,7 @@ def stamp_max(table: np.ndarray, rel: np.ndarray, radius: int, sx: int, scale: f
                     table[c] = v
 
 
-@njit(cache=True, nogil=True)
+@njit_cached(nogil=True)
 def replay_record(
     logodds: np.ndarray,
     flags: np.ndarray,
@@ -151,7 +151,7 @@ def replay_record(
     return raised
 
 
-@njit(cache=True, nogil=True)
+@njit_cached(nogil=True)
 def distinct_cells(cells: np.ndarray, flags: np.ndarray, mark: np.uint8) -> np.ndarray:
     """The distinct values of ``cells`` (flat indices into ``flags``), in the
     order of their first occurrence, in O(len(cells)): a cell is kept when

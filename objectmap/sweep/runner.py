@@ -553,22 +553,12 @@ class SweepSummary:
     seconds: float
 
 
-@contextlib.contextmanager
-def _locked(out: Path) -> Iterator[None]:
+def _locked(out: Path):
     """One sweep process per output folder: two would run the same runs
-    into the same folders."""
-    import fcntl
+    into the same folders (the run folder's lock, under the sweep's name)."""
+    from objectmap.runfolder import locked
 
-    out.mkdir(parents=True, exist_ok=True)
-    fh = open(out / LOCK, "a+")  # noqa: SIM115 - closed below
-    try:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise SweepError(f"{out}: another sweep is running into this folder") from None
-        yield
-    finally:
-        fh.close()
+    return locked(out, name=LOCK, what="sweep", error=SweepError)
 
 
 def run_sweep(

@@ -33,23 +33,30 @@ def register(command) -> dict:
 
 
 def report(args) -> int:
-    from objectmap.errors import check_output_file, check_output_folder
+    from objectmap.errors import check_output_file, check_output_folder, check_outputs_apart
+    from objectmap.runfolder import OUTPUTS
     from objectmap.viz.report import write_report
 
     check_output_file(args.out or f"{args.run_dir}/report.html", "report")
     if args.figures is not None:
         check_output_folder(args.figures, "--figures folder")
+    check_outputs_apart([("report", args.out or f"{args.run_dir}/report.html", "file"),
+                         ("--figures folder", args.figures, "tree")],
+                        [("run folder", args.run_dir, "run"), ("--truth file", args.truth, "file")], cleaned=OUTPUTS)
     path = write_report(args.run_dir, truth=args.truth, out=args.out, keep_figures=args.figures)
     print(path)
     return 0
 
 
 def export(args) -> int:
-    from objectmap.errors import check_output_file, check_output_folder
+    from objectmap.errors import check_output_file, check_output_folder, check_outputs_apart
+    from objectmap.runfolder import OUTPUTS
     from objectmap.viz.export import export_run
 
     if args.out is not None:
         (check_output_folder if args.format == "ros2" else check_output_file)(args.out, "export")
+        check_outputs_apart([("export", args.out, "tree" if args.format == "ros2" else "file")],
+                            [("run folder", args.run_dir, "run")], cleaned=OUTPUTS)
     result = export_run(args.run_dir, args.format, args.out)
     for note in result.notes:
         print(f"objectmap: note: {note}", file=sys.stderr)

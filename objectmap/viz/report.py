@@ -21,6 +21,7 @@ import json
 import tempfile
 from pathlib import Path
 
+from objectmap.errors import displayable
 from objectmap.io.atomic import write_text
 from objectmap.viz.run_folder import RunFolder, RunFolderError
 
@@ -180,5 +181,5 @@ def write_report(run_dir: str | Path, *, truth: str | Path | None = None, out: s
     else:
         with tempfile.TemporaryDirectory(prefix="objectmap-report-") as tmp:
             page = render_report(run, Path(tmp))
-    write_text(target, page)
+    write_text(target, displayable(page))
     return target
