@@ -442,6 +442,7 @@ class _DaskExecutor:
             )
             self._client = distributed.Client(self._cluster)
         else:
+            _probe_scheduler(scheduler, connect_timeout_s)
             try:
                 self._client = distributed.Client(scheduler, timeout=f"{connect_timeout_s}s")
             except (OSError, TimeoutError, ValueError) as exc:
@@ -463,6 +464,56 @@ class _DaskExecutor:
 
 
 Executor = _LocalExecutor | _DaskExecutor
+
+#: A scheduler sends its handshake as soon as a connection opens: milliseconds on a LAN.
+HANDSHAKE_TIMEOUT_S = 10.0
+
+
+def _probe_scheduler(address: str, timeout_s: float) -> None:
+    """Refuse a ``tcp://`` scheduler address that does not answer like a Dask
+    scheduler, within ``timeout_s`` to connect and :data:`HANDSHAKE_TIMEOUT_S`
+    for its handshake. Dask's own connect hangs for ever on a port that
+    accepts and never speaks, or speaks another protocol (HTTP, ssh ...)."""
+    scheme, _, rest = address.rpartition("://")
+    if scheme not in ("", "tcp"):
+        return  # tls://, ws://, ucx://: the client's own timeout is all there is
+    host, _, port_text = rest.rpartition(":")
+    host = host.strip("[]")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise SweepError(f"--scheduler {address}: expected tcp://HOST:PORT (Dask's default port is 8786)") from None
+    try:
+        sock = socket.create_connection((host or "127.0.0.1", port), timeout=timeout_s)
+    except TimeoutError:
+        raise SweepError(f"--scheduler {address}: no answer to a connection within {timeout_s:g} s "
+                         "(the wrong host, or a firewall?)") from None
+    except OSError as exc:
+        raise SweepError(f"--scheduler {address}: cannot connect: {exc.strerror or exc}") from None
+    data = b""
+    wait = min(timeout_s, HANDSHAKE_TIMEOUT_S)
+    deadline = time.monotonic() + wait
+    with sock:
+        while b"compression" not in data and len(data) < 4096:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            sock.settimeout(left)
+            try:
+                chunk = sock.recv(4096)
+            except (TimeoutError, OSError):
+                break
+            if not chunk:
+                break
+            data += chunk
+    if b"compression" in data:
+        return
+    said = ("closed the connection without a word" if not data and time.monotonic() < deadline
+            else f"sent nothing in {wait:g} s" if not data
+            else "speaks HTTP" if data.startswith(b"HTTP") or data.lstrip().startswith(b"<")
+            else f"sent something else ({data[:24]!r})")
+    raise SweepError(f"--scheduler {address}: accepts connections but {said}: not a Dask scheduler "
+                     "(its default port is 8786; 8787 is its dashboard, which speaks HTTP)")
 
 
 def make_executor(
