@@ -99,10 +99,13 @@ class TracksWriter:
                 left -= len(chunk)
 
     def commit(self) -> None:
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-        self._fh.close()
-        os.replace(self._tmp, self.path)
+        try:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._fh.close()
+            os.replace(self._tmp, self.path)
+        except OSError as exc:
+            raise _named(exc, self.path) from None
 
     def abort(self) -> None:
         _close_quietly(self._fh)
@@ -133,7 +136,10 @@ class LabelsWriter:
         self._stamps.append(loc.scan.stamp)
 
     def commit(self) -> None:
-        self._fh.close()
+        try:
+            self._fh.close()
+        except OSError as exc:
+            raise _named(exc, self.path) from None
         try:
             labels = np.fromfile(self._rows, dtype=np.int8)
             offsets = np.concatenate(([0], np.cumsum(self._counts, dtype=np.int64)))
@@ -169,6 +175,22 @@ def _frozen_clock_warning(input_path: str | None, repeated: int, scans: int) -> 
     return (f"{where}{repeated} of {scans - 1} scans carry the stamp of the scan before them (the log's timestamps "
             "are missing or too coarse): the object stages measure motion over time (objects.tracking.moving_window_s, "
             "walking speeds), so on this log which trackers move, and which are movers, means little")
+
+
+def _meaningless_data_warnings(input_path: str | None, counts, scans: int) -> list[str]:
+    """What a run that completes but means nothing says: no valid reading at
+    all, or most scan matches failed (the trajectory is then odometry)."""
+    where = f"{input_path}: " if input_path else ""
+    out = []
+    readings = counts.readings_static + counts.readings_dynamic + counts.readings_unlabelled
+    if scans and readings == 0:
+        out.append(f"{where}none of the {scans} scans holds a valid reading (every range is NaN, infinite, or outside "
+                   "sensor.min_range_m .. max_range_m): the map is empty, the trajectory is odometry alone and no "
+                   "object can be found")
+    elif scans > 2 and 2 * counts.matches_failed > scans - 1:
+        out.append(f"{where}{counts.matches_failed} of {scans - 1} scan matches failed: the trajectory is mostly "
+                   "odometry and the map is blurred (too few readings per scan? see slam.matcher)")
+    return out
 
 
 def write_outputs(pipe: Pipeline, out: Path) -> list[str]:
@@ -334,6 +356,7 @@ def _execute(pipe: Pipeline, scans, out, *, input_path, progress, reader, extra,
             info.setdefault("input_quality", {})["stamps_repeated"] = repeated
             if cfg.objects.enabled and 2 * repeated >= pipe.scans - 1:
                 summary.warnings.append(_frozen_clock_warning(input_path, repeated, pipe.scans))
+        summary.warnings += _meaningless_data_warnings(input_path, pipe.slam.counts, pipe.scans)
         info["warnings"] = [*info.get("warnings", []), *summary.warnings]
         if input_path is not None and not failed:
             info["input"]["sha256"] = _input_checksum(input_path, reader)

@@ -39,6 +39,12 @@ OUTPUTS = (
     "trajectory.tum", "map.pgm", "map.yaml", "graph.g2o", "tracks.jsonl", "scene.json", "objects.json",
     "categories.json", "labels.npz", "config.yaml", "run.json",
 )
+#: Outputs a configuration can turn off, and the key that does.
+SWITCHES = {
+    "map.pgm": "output.map", "map.yaml": "output.map", "graph.g2o": "output.graph",
+    "tracks.jsonl": "output.tracks", "labels.npz": "output.reading_labels",
+    "scene.json": "objects.enabled", "objects.json": "objects.enabled", "categories.json": "objects.enabled",
+}
 #: Made from a run's outputs afterwards (eval, report, export); stale once the run is replaced.
 DERIVED = ("eval.md", "eval.csv", "eval.json", "report.html", "export.mcap", "export.bag")
 DERIVED_FOLDERS = ("export_ros2",)
@@ -267,6 +273,36 @@ def read_manifest(folder: Path) -> dict | None:
     except RunFolderError:
         return None  # reported when run.json itself is read
     return info.get("files")
+
+
+def why_missing(folder: str | Path, name: str) -> str:
+    """Why the run of ``folder`` has no ``name``: its run failed, or its
+    configuration turned that output off (read from its config.yaml)."""
+    folder = Path(folder)
+    if not (folder / "run.json").is_file():
+        return (f"{folder} has no run.json either: not a folder written by `objectmap run`, or its run was killed "
+                "before it ended")
+    info = read_run_json(folder)
+    if info["status"] != "ok":
+        return f"its run ended with status {info['status']!r}" + (f" ({info['error']})" if info.get("error") else "")
+    switch = SWITCHES.get(name)
+    if switch is not None:
+        try:
+            node = _read_config_tree(folder / "config.yaml")
+            for part in switch.split("."):
+                node = node[part]
+        except (InputError, KeyError, TypeError):
+            node = None
+        if node is False:
+            return f"the run was made with {switch}=false, which turns it off; re-run with {switch}=true"
+    return "the run finished but did not write it: copied without it, or deleted since"
+
+
+def _read_config_tree(path: Path) -> dict:
+    from objectmap.userfile import load_yaml_file
+
+    data = load_yaml_file(path, RunFolderError, "run's configuration")
+    return data if isinstance(data, dict) else {}
 
 
 def checked_file(folder: Path, name: str, files: dict | None) -> Path:

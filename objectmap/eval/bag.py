@@ -91,8 +91,18 @@ FRAMES = ("all", "span")
 GENERAL_TRACKING_SECTOR_DEG = (-80.0, 12.0)
 
 
+#: Bytes an extracted bag may have, and how many times its compressed size.
+MAX_BAG_BYTES = 64 << 30
+MAX_ZIP_RATIO = 200
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+
+
 class BagEvalError(InputError):
     """A bag (or zip) that cannot be scored: unreadable, unsafe, or without annotations."""
+
+
+class SectorError(BagEvalError, ValueError):
+    """A ``--sector`` that is not MIN < MAX within ±180°."""
 
 
 @contextlib.contextmanager
@@ -120,12 +130,31 @@ def bag_file(path: str | os.PathLike) -> Iterator[Path]:
         if name.is_absolute() or ".." in name.parts or ":" in member.filename:
             raise BagEvalError(f"{path}: unsafe member name {member.filename!r} (absolute or leaving the folder)")
         out = Path(tmp) / name.name
+        inside = f"{path} (member {member.filename})"
+        if member.file_size > MAX_ZIP_RATIO * max(member.compress_size, 1) or member.file_size > MAX_BAG_BYTES:
+            raise BagEvalError(f"{inside}: {member.file_size:,} bytes from {member.compress_size:,} compressed; refusing "
+                               f"more than {MAX_BAG_BYTES:,} bytes or {MAX_ZIP_RATIO}x (a zip bomb?)")
         try:
             with zf.open(member) as src, open(out, "wb") as dst:
-                shutil.copyfileobj(src, dst, 1 << 20)
+                head = src.read(len(ROS1_MAGIC))
+                if head != ROS1_MAGIC:
+                    raise BagEvalError(f"{inside}: not a ROS 1 bag (it does not start with {ROS1_MAGIC!r})")
+                dst.write(head)
+                left = member.file_size - len(head)
+                while chunk := src.read(min(1 << 20, left + 1)):
+                    left -= len(chunk)
+                    if left < 0:
+                        raise BagEvalError(f"{inside}: longer than the {member.file_size:,} bytes the zip declares")
+                    dst.write(chunk)
         except (OSError, zipfile.BadZipFile, EOFError) as exc:
-            raise BagEvalError(f"{path}: cannot extract {member.filename}: {exc}") from None
-        yield out
+            raise BagEvalError(f"{inside}: cannot extract it: {exc}") from None
+        try:
+            yield out
+        except InputError as exc:
+            # the extracted copy is deleted on the way out: name the zip and its member instead
+            if str(out) not in str(exc):
+                raise
+            raise BagEvalError(str(exc).replace(str(out), inside)) from None
 
 
 def _annotations(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -188,9 +217,9 @@ def _check_sector(sector_deg) -> tuple[float, float] | None:
     try:
         lo, hi = (float(v) for v in sector_deg)
     except (TypeError, ValueError):
-        raise ValueError(f"sector must be two bearings (MIN MAX) in degrees, got {sector_deg!r}") from None
+        raise SectorError(f"--sector: expected two bearings (MIN MAX) in degrees, got {sector_deg!r}") from None
     if not (-180.0 <= lo < hi <= 180.0):
-        raise ValueError(f"sector must satisfy -180 <= MIN < MAX <= 180 degrees, got {lo:g} {hi:g}")
+        raise SectorError(f"--sector {lo:g} {hi:g}: expected -180 <= MIN < MAX <= 180 degrees")
     return np.radians(lo), np.radians(hi)
 
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from objectmap.eval.trajectory import ATEResult, absolute_trajectory_error
 from objectmap.geometry import readonly
-from objectmap.runfolder import RunFolderError, checked_file, read_manifest
+from objectmap.runfolder import RunFolderError, checked_file, read_manifest, read_run_json, why_missing
 from objectmap.userfile import load_json_file
 from objectmap.types import TRACK_KINDS, Pose
 
@@ -48,9 +48,11 @@ def run_file(run_dir: str | Path, name: str) -> Path:
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise RunFileError(f"{run_dir}: no such run folder (expected the --out folder of `objectmap run`)")
+    if (run_dir / "run.json").exists():
+        read_run_json(run_dir)  # a run.json that is not the record a run writes is refused, not scored
     path = checked_file(run_dir, name, read_manifest(run_dir))
     if not path.is_file():
-        raise RunFileError(f"{path}: no such file (expected a run folder written by `objectmap run`)")
+        raise RunFileError(f"{path}: no such file ({why_missing(run_dir, name)})")
     return path
 
 

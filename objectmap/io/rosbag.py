@@ -100,6 +100,7 @@ from rosbags.typesys import Stores, TypesysError, get_typestore
 from objectmap.io.base import LogSummary
 from objectmap.io.errors import FormatError, LineError
 from objectmap.types import Pose, Scan, wrap_angle
+from objectmap.userfile import ListOf, Required, load_yaml_file
 
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -213,6 +214,25 @@ def _bag_kind(path: Path) -> str:
     return {".bag": "rosbag1", ".db3": "rosbag2/sqlite3", ".mcap": "rosbag2/mcap"}[path.suffix]
 
 
+#: The part of a ROS 2 bag's metadata.yaml that rosbags needs to open it.
+_METADATA = {"rosbag2_bagfile_information": Required({
+    "version": Required(int), "storage_identifier": Required(str), "relative_file_paths": Required(ListOf(str)),
+    "duration": {"nanoseconds": int}, "starting_time": {"nanoseconds_since_epoch": int},
+    "message_count": int, "topics_with_message_count": ListOf(dict),
+})}
+
+
+def _metadata_error(message: str) -> BagFormatError:
+    source, _, problem = message.partition(": ")
+    return BagFormatError(source, problem)
+
+
+def _check_metadata(path: Path) -> None:
+    """A ROS 2 bag's metadata.yaml through the safe loader: one line naming
+    the field, not the YAML library's multi-line report."""
+    load_yaml_file(path, _metadata_error, "ROS 2 bag metadata", schema=_METADATA, max_bytes=16 << 20)
+
+
 def _open_any_reader(path: str | Path) -> tuple[Path, AnyReader]:
     """Check the path, open an AnyReader on it, and turn every failure into a
     :class:`BagFormatError`."""
@@ -223,6 +243,8 @@ def _open_any_reader(path: str | Path) -> tuple[Path, AnyReader]:
         raise BagFormatError(str(path), "no such file or directory")
     if p.is_dir() and not (p / "metadata.yaml").is_file():
         raise BagFormatError(str(path), "a directory, but not a ROS 2 bag (no metadata.yaml in it)")
+    if p.is_dir():
+        _check_metadata(p / "metadata.yaml")
     if p.is_file() and p.suffix not in _BAG_SUFFIXES:
         raise BagFormatError(
             str(path), f"unrecognised bag file suffix {p.suffix!r}; expected .bag, .db3, .mcap or a ROS 2 bag directory"

@@ -44,6 +44,10 @@ def _yaw_from_quaternion(qx: float, qy: float, qz: float, qw: float) -> float:
     return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
+#: Farther than any map (the Earth's circumference is 4e7 m); squares of larger values overflow.
+MAX_COORDINATE_M = 1e9
+
+
 def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a TUM trajectory file: one ``stamp tx ty tz qx qy qz qw`` per line.
 
@@ -56,7 +60,12 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     stamps: list[float] = []
     poses: list[tuple[float, float, float]] = []
     for lineno, (stamp, tx, ty, _tz, qx, qy, qz, qw) in number_rows(path, _TUM_FIELDS, "TUM trajectory"):
+        if not (abs(tx) <= MAX_COORDINATE_M and abs(ty) <= MAX_COORDINATE_M):
+            raise LineError(path, f"position ({tx:g}, {ty:g}) beyond ±{MAX_COORDINATE_M:g} m: not a robot's "
+                            "trajectory (errors of such poses overflow)", where=str(lineno))
         norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if not math.isfinite(norm) or norm > 1e150:
+            raise LineError(path, "quaternion (qx qy qz qw) is not finite", where=str(lineno))
         if norm < 1e-9:
             raise LineError(path, "quaternion (qx qy qz qw) has zero norm", where=str(lineno))
         qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm

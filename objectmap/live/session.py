@@ -170,6 +170,7 @@ class LiveSession:
         self.duration_s = duration_s
         self.on_result = on_result
         self.log = log or (lambda text: print(text, file=sys.stderr, flush=True))
+        driver.on_link = lambda text: self.log(f"live: {text}")  # the moment it happens, not only in run.json
         self.stats = LiveStats()
         self.last_result: StepResult | None = None
         self._queue: queue.Queue[tuple[Reading, Scan]] = queue.Queue(maxsize=self.cfg.queue_scans)

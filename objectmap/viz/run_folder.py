@@ -30,7 +30,7 @@ import numpy as np
 
 from objectmap.geometry import as_points, readonly
 from objectmap.objects.scene import StaticEnvironment
-from objectmap.runfolder import (RunFolderError, checked_file, file_checksum, read_labels, read_manifest,
+from objectmap.runfolder import (SWITCHES, RunFolderError, checked_file, file_checksum, read_labels, read_manifest,
                                  read_run_json)
 from objectmap.userfile import load_json_file, load_yaml_file
 from objectmap.types import Pose, TrackStatus
@@ -46,12 +46,7 @@ def _points(value, where: str) -> np.ndarray:
         raise RunFolderError(f"{where}: expected a list of [x, y] pairs ({exc})") from None
 
 
-# Outputs a configuration can turn off, and the key that does.
-_SWITCHES = {
-    "map.pgm": "output.map", "map.yaml": "output.map", "graph.g2o": "output.graph",
-    "tracks.jsonl": "output.tracks", "labels.npz": "output.reading_labels",
-    "scene.json": "objects.enabled", "objects.json": "objects.enabled", "categories.json": "objects.enabled",
-}
+_SWITCHES = SWITCHES
 
 
 # ------------------------------------------------------------------ values

@@ -250,6 +250,9 @@ class SerialDriver(abc.ABC):
         self._factory = serial_factory
         self.stats = SensorStats()
         self.info: dict[str, Any] = {}  # what the sensor said about itself
+        #: Called (from the reading thread) with one line when the link drops and when it is back.
+        self.on_link: Callable[[str], None] | None = None
+        self._dropped_at: float | None = None
         self.clock = ClockOffset(self.clock_wrap_s)
         self._port: Any = None
         self._opened_once = False
@@ -475,6 +478,15 @@ class SerialDriver(abc.ABC):
         self.stats.disconnects += 1
         self._backoff = _BACKOFF_START_S
         self._next_attempt = time.monotonic() + self._backoff
+        self._dropped_at = time.monotonic()
+        self._tell(f"{self.port_name}: disconnected ({type(exc).__name__}: {exc}); reconnecting")
+
+    def _tell(self, text: str) -> None:
+        if self.on_link is not None:
+            try:
+                self.on_link(text)
+            except Exception:  # noqa: BLE001 - a message must not stop the link
+                pass
 
     def _try_reconnect(self) -> None:
         if self._path_exists():
@@ -486,6 +498,8 @@ class SerialDriver(abc.ABC):
                 self.stats.reconnects += 1
                 self.clock.reset()
                 self._backoff = _BACKOFF_START_S
+                gone = "" if self._dropped_at is None else f" after {time.monotonic() - self._dropped_at:.1f} s"
+                self._tell(f"{self.port_name}: reconnected{gone}")
                 return
         self._backoff = min(self.reconnect_max_s, self._backoff * 2.0)
         self._next_attempt = time.monotonic() + self._backoff
