@@ -115,6 +115,9 @@ def check_output_folder(path: str | Path, what: str = "output folder") -> Path:
     if str(path) == "":
         raise InputError(f"the {what} path is empty (an unset variable?); give --out DIR")
     path = Path(path)
+    if path.is_symlink() and not path.exists():
+        raise OutputError(path, f"is a symbolic link to {os.readlink(path)}, which does not exist; create that "
+                                f"folder or give another {what}")
     if path.exists() and not path.is_dir():
         raise OutputError(path, f"exists and is not a folder; the {what} must be a folder")
     anc = _existing_ancestor(path)

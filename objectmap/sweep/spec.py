@@ -44,8 +44,8 @@ file and the key. Relative paths resolve against the sweep file's folder.
 
 from __future__ import annotations
 
-import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -170,18 +170,63 @@ class Sweep:
     base_overrides: tuple[str, ...]
     datasets: tuple[Dataset, ...]
     parameters: tuple[str, ...]  # varied keys: the grid's, then the zip's
-    points: tuple[Point, ...]
+    points: Points
     seeds: tuple[int, ...]
     metrics: tuple[str, ...]
-    configs: dict[tuple[int, int], Config] = field(compare=False, repr=False)  # (dataset, point) -> validated
+    # validated configurations by their overrides: every one for a sweep of at most
+    # MAX_CONFIGURATIONS, else the latest (a million are validated as they are used)
+    configs: dict[tuple[str, ...], Config] = field(compare=False, repr=False, default_factory=dict)
 
     @property
     def missing(self) -> tuple[str, ...]:
         return tuple(m for d in self.datasets for m in d.missing)
 
     def config(self, dataset: Dataset, point: Point) -> Config:
-        """The effective configuration of ``point`` on ``dataset``."""
-        return self.configs[(dataset.index, point.index)]
+        """The effective configuration of ``point`` on ``dataset`` (base overrides, the dataset's, the point's)."""
+        overrides = self.base_overrides + dataset.overrides + point.overrides
+        cfg = self.configs.get(overrides)
+        if cfg is None:
+            shown = ", ".join(f"{k}={v!r}" for k, v in point.values) or "the base"
+            where = f"configuration {point.index} ({shown})" + (
+                f" on datasets[{dataset.index}] ({dataset.name})" if dataset.overrides else "")
+            cfg = _config(self.path, where, self.base_config, list(overrides))
+            if len(self.configs) >= MAX_CONFIGURATIONS:
+                self.configs.pop(next(iter(self.configs)))
+            self.configs[overrides] = cfg
+        return cfg
+
+
+@dataclass(frozen=True)
+class Points(Sequence):
+    """The sweep's configurations, made on demand from their index (grid
+    combinations in ``itertools.product`` order, each with every zip row):
+    a sweep of 10^6 configurations holds its value lists, not 10^6 points."""
+
+    parameters: tuple[str, ...]
+    grid: tuple[tuple[Any, ...], ...]  # the values of each grid key
+    rows: tuple[tuple[Any, ...], ...]  # the zip's rows (one empty row without a zip)
+
+    def __len__(self) -> int:
+        return math.prod(len(v) for v in self.grid) * len(self.rows)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        n = len(self)
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(f"configuration {i} of {n}")
+        combo, row = divmod(i, len(self.rows))
+        values = []
+        for options in reversed(self.grid):  # the last key varies fastest
+            combo, k = divmod(combo, len(options))
+            values.append(options[k])
+        pairs = tuple(zip(self.parameters, tuple(reversed(values)) + self.rows[row]))
+        return Point(index=i, values=pairs, overrides=tuple(override_text(k, v) for k, v in pairs))
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
 
 
 def override_text(key: str, value: Any) -> str:
@@ -320,31 +365,22 @@ def _points(path: Path, spec: SweepSpec, base: Path | None,
             for i, v in enumerate(values):
                 _config(path, f"{section}.{key}[{i}] = {v!r}", base, base_overrides + [override_text(key, v)])
     parameters = tuple(spec.grid) + tuple(spec.zip)
-    combos = list(itertools.product(*spec.grid.values())) if spec.grid else [()]
-    rows = list(zip(*spec.zip.values())) if spec.zip else [()]
-    points = []
-    for values in itertools.product(combos, rows):
-        pairs = tuple(zip(parameters, values[0] + values[1]))
-        points.append(Point(index=len(points), values=pairs, overrides=tuple(override_text(k, v) for k, v in pairs)))
-    return parameters, tuple(points)
+    rows = tuple(zip(*spec.zip.values())) if spec.zip else ((),)
+    return parameters, Points(parameters, tuple(tuple(v) for v in spec.grid.values()), rows)
 
 
-def _configs(path: Path, spec: SweepSpec, base: Path | None, points: tuple[Point, ...]) -> dict[tuple[int, int], Config]:
-    """Every (dataset, configuration) through load_config: base overrides,
-    then the dataset's, then the point's (so the grid wins)."""
-    out: dict[tuple[int, int], Config] = {}
-    shared: dict[tuple[str, ...], Config] = {}  # datasets without overrides share configs
+def _check_configs(path: Path, spec: SweepSpec, base: Path | None, sweep: Sweep) -> None:
+    """Each dataset's overrides, then (for a sweep of at most
+    MAX_CONFIGURATIONS) every (dataset, configuration) through load_config, so
+    a conflict is found before any run; a larger sweep's configurations are
+    validated as the plan reaches them, each value alone having been checked."""
     for i, d in enumerate(spec.datasets):
         if d.overrides:
             _config(path, f"datasets[{i}] ({d.name}).overrides", base, list(spec.base.overrides) + list(d.overrides))
-        for p in points:
-            overrides = tuple(spec.base.overrides) + tuple(d.overrides) + p.overrides
-            if overrides not in shared:
-                shown = ", ".join(f"{k}={v!r}" for k, v in p.values) or "the base"
-                where = f"configuration {p.index} ({shown})" + (f" on datasets[{i}] ({d.name})" if d.overrides else "")
-                shared[overrides] = _config(path, where, base, list(overrides))
-            out[(i, p.index)] = shared[overrides]
-    return out
+    if len(sweep.points) * max(1, len(sweep.datasets)) <= MAX_CONFIGURATIONS:
+        for d in sweep.datasets:
+            for p in sweep.points:
+                sweep.config(d, p)
 
 
 def load_sweep(path: str | Path, *, allow_missing: bool = False, max_configurations: int = MAX_CONFIGURATIONS) -> Sweep:
@@ -365,8 +401,7 @@ def load_sweep(path: str | Path, *, allow_missing: bool = False, max_configurati
         if not base.is_file():
             raise SweepError(f"{path}: base.config: {base} does not exist")
     parameters, points = _points(path, spec, base, max_configurations)
-    configs = _configs(path, spec, base, points)
-    return Sweep(
+    sweep = Sweep(
         path=path,
         base_config=base,
         base_overrides=tuple(spec.base.overrides),
@@ -375,5 +410,6 @@ def load_sweep(path: str | Path, *, allow_missing: bool = False, max_configurati
         points=points,
         seeds=tuple(spec.seeds),
         metrics=tuple(spec.metrics),
-        configs=configs,
     )
+    _check_configs(path, spec, base, sweep)
+    return sweep
