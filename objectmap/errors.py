@@ -168,10 +168,14 @@ def check_outputs_apart(outputs, inputs, *, cleaned: tuple[str, ...] = ()) -> No
     under such a name would be deleted). Raises
     :class:`InputError` naming both paths."""
     ins = [(what, Path(p), _real(p), kind) for what, p, kind in inputs if p is not None and str(p) != ""]
+    seen: dict[Path, str] = {}
     for o_what, o_path, o_kind in outputs:
         if o_path is None or str(o_path) == "":
             continue
         out = _real(o_path)
+        if out in seen:
+            raise InputError(f"{o_path}: given as both the {seen[out]} and the {o_what}; one would overwrite the other")
+        seen[out] = o_what
         for i_what, i_path, inp, i_kind in ins:
             clash = None
             if _same(out, inp):

@@ -4,7 +4,6 @@ that runs but means nothing. One test (or a few) per class of the issue."""
 
 from __future__ import annotations
 
-import gzip
 import json
 import os
 import socket
@@ -21,6 +20,7 @@ from objectmap.config import ConfigError, load_config
 from objectmap.errors import EXIT_BAD_INPUT, EXIT_ENVIRONMENT, InputError, check_outputs_apart
 from objectmap.runfolder import LOCK, RunFolderError, locked, read_run_json
 from objectmap.userfile import MAX_DEPTH, ListOf, MapOf, Required, check, load_json_file, parse_json, parse_yaml
+from test_hardening import log  # noqa: F401 - the fixture: the first 15 scans of the MIT CSAIL excerpt
 
 DATA = Path(__file__).parent / "data"
 ROOT = Path(__file__).parent.parent
@@ -31,22 +31,6 @@ def _env(**extra) -> dict:
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.update(extra)
     return env
-
-
-@pytest.fixture(scope="module")
-def log(tmp_path_factory) -> Path:
-    """The first 12 scans of the vendored MIT CSAIL excerpt."""
-    lines, n = [], 0
-    with gzip.open(DATA / "mit-csail-head.clf.gz", "rt") as fh:
-        for line in fh:
-            if line.startswith("FLASER"):
-                n += 1
-                if n > 12:
-                    break
-            lines.append(line)
-    path = tmp_path_factory.mktemp("log") / "log.clf"
-    path.write_text("".join(lines))
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -354,7 +338,7 @@ def test_all_readings_invalid_warns(tmp_path, log, capsys):
     nan = tmp_path / "nan.clf"
     nan.write_text("".join(lines))
     assert main(["run", str(nan), "--out", str(tmp_path / "r"), "--quiet"]) == 0
-    assert "none of the 12 scans holds a valid reading" in capsys.readouterr().err
+    assert "none of the 15 scans holds a valid reading" in capsys.readouterr().err
     assert any("valid reading" in w for w in json.loads((tmp_path / "r" / "run.json").read_text())["warnings"])
 
 
