@@ -486,10 +486,11 @@ def _probe_scheduler(address: str, timeout_s: float) -> None:
     try:
         sock = socket.create_connection((host or "127.0.0.1", port), timeout=timeout_s)
     except TimeoutError:
-        raise SweepError(f"--scheduler {address}: no answer to a connection within {timeout_s:g} s "
-                         "(the wrong host, or a firewall?)") from None
+        raise SweepError(f"--scheduler {address}: cannot connect to a Dask scheduler there: no answer within "
+                         f"{timeout_s:g} s (the wrong host, or a firewall?)") from None
     except OSError as exc:
-        raise SweepError(f"--scheduler {address}: cannot connect: {exc.strerror or exc}") from None
+        raise SweepError(f"--scheduler {address}: cannot connect to a Dask scheduler there: "
+                         f"{exc.strerror or exc}") from None
     data = b""
     wait = min(timeout_s, HANDSHAKE_TIMEOUT_S)
     deadline = time.monotonic() + wait
