@@ -18,7 +18,9 @@ from objectmap.errors import (
     InputError,
     OutputError,
     check_output_file,
+    check_outputs_apart,
     describe_os_error,
+    tolerant_streams,
 )
 
 FORMATS = ("carmen", "rosbag")  # objectmap.io.FORMATS, without importing the readers for --help
@@ -206,10 +208,15 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
     from objectmap.runfolder import prepare_out
 
     cfg = load_config(args.config, args.set)
-    prepare_out(out, allow=allow, check_only=True)  # before the log is read, so a bad --out fails at once
+    # Before the log is read, so a bad --out fails at once; the --from run is read whole, so --out may not lie in it.
+    reads = (("log", log_path),) + ((("--from", args.prior),) if getattr(args, "prior", None) else ())
+    prepare_out(out, allow=allow, check_only=True, reads=reads)
     prior = open_prior_option(args, out, cfg)
     categories = None
     if getattr(args, "categories", None):
+        check_outputs_apart([("category library (--categories)", args.categories, "file")],
+                            [("log", log_path, "tree" if Path(log_path).is_dir() else "file"),
+                             ("--config file", args.config, "file")])
         categories = _load_categories(Path(args.categories), cfg)
     elif prior is not None:
         categories = prior_categories(prior, cfg)
@@ -232,7 +239,8 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
         with reader:
             bar = _progress(args.quiet or not cfg.output.progress, reader)
             summary = execute(pipe, reader, out, input_path=log_path, progress=bar, reader=reader, allow=allow,
-                              finish=save_categories, extra=None if prior is None else {"from": prior.info})
+                              finish=save_categories, extra=None if prior is None else {"from": prior.info},
+                              keep=(args.categories,) if getattr(args, "categories", None) else ())
             if bar is not None:
                 bar.total = bar.n  # the count was an estimate (a skipped line, a scan without odometry)
                 bar.refresh()
@@ -461,6 +469,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
+    tolerant_streams()
     try:
         return _main(argv)
     except KeyboardInterrupt:

@@ -34,7 +34,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
 
 from objectmap.errors import InputError
-from objectmap.yamlfile import load_yaml_file, parse_yaml
+from objectmap.userfile import load_yaml_file, parse_yaml, refuse_bools_for_numbers
 
 
 class ConfigError(InputError, ValueError):
@@ -875,7 +875,7 @@ def _parse_value(text: str, source: str) -> Any:
     """An override value is read as YAML so numbers, booleans and null work;
     text that is not YAML stays a string (the schema then says what it wanted)."""
     try:
-        yaml.safe_load(text)
+        list(yaml.parse(text, Loader=yaml.SafeLoader))  # syntax only: the parser does not recurse
     except yaml.YAMLError:
         return text
     return parse_yaml(text, source, ConfigError)
@@ -938,6 +938,10 @@ def read_yaml(path: str | Path) -> dict:
 def validate(tree: dict, source: str = "config", overrides: list[tuple[str, str]] = (), *,
              migrate: bool = False) -> Config:
     """A tree in the file layout as a :class:`Config`; ``migrate``: see :func:`from_layout`."""
+    # The experimental section has the sections' own layout: it is checked against the same model.
+    refuse_bools_for_numbers({k: v for k, v in tree.items() if k != EXPERIMENTAL}, Config, source, ConfigError)
+    if isinstance(tree.get(EXPERIMENTAL), dict):
+        refuse_bools_for_numbers(tree[EXPERIMENTAL], Config, f"{source}: {EXPERIMENTAL}", ConfigError)
     try:
         return Config.model_validate(tree, context={"migrate": migrate})
     except ValidationError as exc:

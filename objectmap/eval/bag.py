@@ -92,6 +92,10 @@ class BagEvalError(InputError):
     """A bag (or zip) that cannot be scored: unreadable, unsafe, or without annotations."""
 
 
+class SectorError(BagEvalError, ValueError):
+    """A ``--sector`` that is not MIN < MAX within ±180°."""
+
+
 @contextlib.contextmanager
 def bag_file(path: str | os.PathLike) -> Iterator[Path]:
     """``path`` itself, or for a ``.zip`` its one ``.bag`` member extracted
@@ -165,9 +169,9 @@ def _check_sector(sector_deg) -> tuple[float, float] | None:
     try:
         lo, hi = (float(v) for v in sector_deg)
     except (TypeError, ValueError):
-        raise ValueError(f"sector must be two bearings (MIN MAX) in degrees, got {sector_deg!r}") from None
+        raise SectorError(f"--sector: expected two bearings (MIN MAX) in degrees, got {sector_deg!r}") from None
     if not (-180.0 <= lo < hi <= 180.0):
-        raise ValueError(f"sector must satisfy -180 <= MIN < MAX <= 180 degrees, got {lo:g} {hi:g}")
+        raise SectorError(f"--sector {lo:g} {hi:g}: expected -180 <= MIN < MAX <= 180 degrees")
     return np.radians(lo), np.radians(hi)
 
 
