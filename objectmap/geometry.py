@@ -20,8 +20,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from scipy.spatial import cKDTree
+
+from objectmap.compiled import njit_cached
 
 # interpolate_pose lives with Pose, so that reading a log needs neither SciPy nor numba
 from objectmap.types import Pose, interpolate_pose, wrap_angle  # noqa: F401 - part of this module's interface
@@ -189,7 +190,7 @@ def icp_point_to_line(source: np.ndarray, target: np.ndarray, epsilon_m: float,
     return IcpResult(corr, n, near_fraction, rms, c, cov)
 
 
-@njit(cache=True, nogil=True)
+@njit_cached(nogil=True)
 def _icp_pairs(src, tgt, nrm_ext, usable, offset, R, t, gate):
     """Move the source by (R, t), pair each point with its nearest target
     point if nearer than ``gate`` and keep the pairs whose target is
@@ -244,7 +245,7 @@ def _icp_pairs(src, tgt, nrm_ext, usable, offset, R, t, gate):
     return J, r, c, near / n if n else 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit_cached(nogil=True)
 def _icp_iterate(src, tgt, nrm_ext, usable, offset, gate_wide, gate_narrow, iterations, conv_rad, conv_m):
     """The iterations of :func:`icp_point_to_line`: Gauss–Newton steps about
     the pairs' centroid, the wide gate until a step converges (or half the

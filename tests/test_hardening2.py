@@ -273,6 +273,15 @@ def test_numba_without_a_writable_cache_compiles_in_memory(tmp_path):
     assert code.stderr.count("numba cannot cache") == 1  # one line, not one per kernel
 
 
+def test_every_kernel_of_the_package_compiles_through_njit_cached():
+    # A kernel decorated with numba's own cache=True would still fail where nothing is writable.
+    root = Path(__file__).resolve().parents[1] / "objectmap"
+    direct = [str(p.relative_to(root)) for p in root.rglob("*.py")
+              if p.name != "compiled.py" and ("cache=True" in p.read_text(encoding="utf-8").replace("``cache=True``", "")
+                                              or "from numba import njit" in p.read_text(encoding="utf-8"))]
+    assert direct == []
+
+
 # --------------------------------------------------------------- network
 @pytest.mark.parametrize("speaks", [b"", b"HTTP/1.1 400 Bad Request\r\n\r\n"])
 def test_a_scheduler_port_that_does_not_speak_dask_is_refused_in_time(speaks):

@@ -329,7 +329,7 @@ def test_cli_refuses_out_equal_to_from_and_options_without_from(tmp_path, capsys
     before = _tree(tmp_path / "A")
     capsys.readouterr()
     assert main(["run", str(a), "--out", str(tmp_path / "A"), "--from", str(tmp_path / "A")]) == EXIT_BAD_INPUT
-    assert "never modified" in capsys.readouterr().err
+    assert "is the --from" in capsys.readouterr().err  # the one check of every output against every input
     assert _tree(tmp_path / "A") == before
     assert main(["run", str(a), "--out", str(tmp_path / "X"), "--localize"]) == EXIT_BAD_INPUT
     assert "--from" in capsys.readouterr().err
