@@ -10,13 +10,18 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shutil
 import tempfile
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path, PurePosixPath
 
+from objectmap.errors import InputError
 from objectmap.io.errors import FormatError
+
+#: Bytes an extracted bag may have, and how many times its compressed size.
+MAX_BAG_BYTES = 64 << 30
+MAX_ZIP_RATIO = 200
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
 
 
 class BagZipError(FormatError):
@@ -50,9 +55,28 @@ def extracted_bag(path: str | os.PathLike) -> Iterator[Path]:
         if name.is_absolute() or ".." in name.parts or ":" in member.filename:
             raise BagZipError(str(path), f"unsafe member name {member.filename!r} (absolute or leaving the folder)")
         out = Path(tmp) / name.name
+        inside = f"{path} (member {member.filename})"
+        if member.file_size > MAX_ZIP_RATIO * max(member.compress_size, 1) or member.file_size > MAX_BAG_BYTES:
+            raise BagZipError(inside, f"{member.file_size:,} bytes from {member.compress_size:,} compressed; refusing "
+                                      f"more than {MAX_BAG_BYTES:,} bytes or {MAX_ZIP_RATIO}x (a zip bomb?)")
         try:
             with zf.open(member) as src, open(out, "wb") as dst:
-                shutil.copyfileobj(src, dst, 1 << 20)
+                head = src.read(len(ROS1_MAGIC))
+                if head != ROS1_MAGIC:
+                    raise BagZipError(inside, f"not a ROS 1 bag (it does not start with {ROS1_MAGIC!r})")
+                dst.write(head)
+                left = member.file_size - len(head)
+                while chunk := src.read(min(1 << 20, left + 1)):
+                    left -= len(chunk)
+                    if left < 0:
+                        raise BagZipError(inside, f"longer than the {member.file_size:,} bytes the zip declares")
+                    dst.write(chunk)
         except (OSError, zipfile.BadZipFile, EOFError) as exc:
-            raise BagZipError(str(path), f"cannot extract {member.filename}: {exc}") from None
-        yield out
+            raise BagZipError(inside, f"cannot extract it: {exc}") from None
+        try:
+            yield out
+        except InputError as exc:
+            # The extracted copy is deleted on the way out: name the zip and its member instead.
+            if str(out) not in str(exc):
+                raise
+            raise BagZipError(inside, str(exc).replace(str(out) + ": ", "").replace(str(out), inside)) from None
