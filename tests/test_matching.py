@@ -397,3 +397,21 @@ def test_block_max_is_the_max_over_the_block(shape, count, stride):
     got = _block_max(flat, shape, count, stride)
     assert got.dtype == np.uint8 and got[-1] == 0 and not got.flags.writeable
     assert np.array_equal(got, _block_max_reference(flat, shape, count, stride))
+
+
+def test_pyramid_skips_only_tiles_that_hold_zeros():
+    """Every level of a reference's pyramid, computed over the tiles its
+    points reach, equals the level computed over every cell."""
+    from objectmap.slam.matching import CorrelativeReference, _block_max
+
+    rng = np.random.default_rng(11)
+    # two walls 30 m apart and a few clutter points: most tiles of the raster stay empty
+    wall = np.column_stack((np.linspace(0, 12, 400), np.zeros(400)))
+    pts = np.concatenate((wall, wall + (3.0, 30.0), rng.uniform(0, 30, size=(20, 2))))
+    ref = CorrelativeReference(pts, 0.05, 0.025, 0.1, 0.05, 1.0)
+    for level in range(1, 6):
+        table, block = ref.table(level)
+        below, _ = ref.table(level - 1)
+        count, stride = (ref.coarse_cells, 1) if level == 1 else (2, block // 2)
+        assert np.array_equal(table, _block_max(below, ref.shape, count, stride))
+    assert np.count_nonzero(ref._tiles[1]) < 0.5 * ref._tiles[1].size

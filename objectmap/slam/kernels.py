@@ -1,6 +1,6 @@
 """Compiled inner loops of SLAM (numba): the correlative matcher's and the grid's.
 
-Three loops numpy cannot express without paying for temporaries it then
+Four loops numpy cannot express without paying for temporaries it then
 throws away:
 
 - **Scoring branch-and-bound nodes.** A node's score is a sum of table
@@ -12,6 +12,11 @@ throws away:
   maximum of its Gaussian and what is there into a 9 × 9 patch:
   ``np.maximum.at``, numpy's scatter-max, runs element by element at about
   20× the cost of a compiled loop.
+- **The pyramid's block maxima over the cells that can be non-zero.** A
+  local map of long-range scans is a raster of millions of cells of which
+  well under 1 % lie near a wall; numpy's separable maximum passes over all
+  of them, several times. Here only the tiles that can hold a non-zero
+  maximum are visited (the others stay the zeros they were allocated as).
 - **Re-composing the grid.** After a loop closure each submap's record is
   resampled at its new placement: per destination cell an inverse
   transform, a floor, a clip and a lookup, five box-sized temporaries in
@@ -26,6 +31,8 @@ they replace, up to the last bit of a float32 exp in the field (tests/test_kerne
 from __future__ import annotations
 
 import numpy as np
+from numba import uint64
+
 from objectmap.compiled import njit_cached
 
 
@@ -95,6 +102,53 @@ def stamp_max(table: np.ndarray, rel: np.ndarray, radius: int, sx: int, scale: f
                 c = base + b
                 if v > table[c]:
                     table[c] = v
+
+
+@njit_cached(nogil=True)
+def block_max_tiles(src: np.ndarray, sy: int, sx: int, count: int, stride: int, active: np.ndarray, tile: int, out: np.ndarray) -> None:
+    """``out(c) = max over i, j < count of src(c + stride·(i, j))`` (cells beyond
+    the ``sy × sx`` raster count as zero), written only in the ``tile × tile``
+    tiles that ``active`` marks; ``out`` holds zeros elsewhere. Separable per
+    tile: the row maxima of the tile's rows and the ``(count − 1)·stride``
+    rows below it, then their column maxima.
+
+    Indices are unsigned so that LLVM, freed from numba's negative-index
+    wraparound, vectorises the inner loops (about 5× here)."""
+    reach = (count - 1) * stride
+    nty, ntx = active.shape
+    buf = np.empty((tile + reach) * tile, dtype=np.uint8)
+    for ty in range(nty):
+        y0 = ty * tile
+        y1 = min(y0 + tile, sy)
+        ye = min(y1 + reach, sy)
+        for tx in range(ntx):
+            if not active[ty, tx]:
+                continue
+            x0 = tx * tile
+            w = uint64(min(x0 + tile, sx) - x0)
+            for y in range(y0, ye):
+                b = uint64((y - y0) * tile)
+                base = uint64(y * sx + x0)
+                for x in range(w):
+                    buf[b + x] = src[base + x]
+                for i in range(1, count):
+                    k = i * stride
+                    lim = uint64(max(0, min(int(w), sx - x0 - k)))
+                    shifted = base + uint64(k)
+                    for x in range(lim):
+                        buf[b + x] = max(buf[b + x], src[shifted + x])
+            for y in range(y0, y1):
+                b = uint64((y - y0) * tile)
+                o = uint64(y * sx + x0)
+                for x in range(w):
+                    out[o + x] = buf[b + x]
+                for i in range(1, count):
+                    k = i * stride
+                    if y + k >= sy:
+                        break
+                    bk = b + uint64(k * tile)
+                    for x in range(w):
+                        out[o + x] = max(out[o + x], buf[bk + x])
 
 
 @njit_cached(nogil=True)

@@ -21,6 +21,7 @@ _PLANAR_EIGEN_RATIO = 0.15  # λ_min/λ_max below this: the neighbourhood is a l
 _FILL_MAX_HALF_M = 0.5  # the field is filled along a wall at most this far from a return (a 1 m gap)
 
 _TOP_BLOCKS_PER_AXIS = 4  # the branch-and-bound starts from ≤ 4×4 blocks per rotation
+_TILE = 64  # cells per side of the tiles the pyramid skips when they can only hold zeros
 
 
 # ------------------------------------------------------------- utilities
@@ -127,30 +128,55 @@ class ReferenceMap:
         return f"{type(self).__name__}({self.size} points, voxel {self.voxel_m} m)"
 
 
-def _block_max(flat: np.ndarray, shape: tuple[int, int], count: int, stride: int = 1) -> np.ndarray:
+def _block_max(flat: np.ndarray, shape: tuple[int, int], count: int, stride: int = 1,
+               active: np.ndarray | None = None) -> np.ndarray:
     """``out(c) = max over i, j < count of t(c + stride·(i, j))`` for a flat
     raster ``t`` of ``shape`` (plus its trailing zero cell); cells beyond the
     raster count as zero. With ``stride = 1`` this is the max over the
-    ``count × count`` block starting at ``c``. Separable: rows, then columns,
-    the columns straight into the result (a level of an outdoor local map is
-    tens of millions of cells: no copy more than needed)."""
+    ``count × count`` block starting at ``c``.
+
+    ``active`` (:data:`_TILE`-cell tiles, from :func:`_reach_tiles`) marks
+    the tiles of the result that can be non-zero; the rest are left the
+    zeros they are allocated as, untouched (a page never written costs no
+    memory). Without it every tile is computed."""
     sy, sx = shape
-    t = flat[:-1].reshape(sy, sx)
-    rows = t.copy()
-    for i in range(1, count):
-        k = i * stride
-        if k < sx:
-            np.maximum(rows[:, :-k], t[:, k:], out=rows[:, :-k])
-    res = np.empty(sy * sx + 1, dtype=flat.dtype)
-    res[-1] = 0
-    out = res[:-1].reshape(sy, sx)
-    out[:] = rows
-    for i in range(1, count):
-        k = i * stride
-        if k < sy:
-            np.maximum(out[:-k, :], rows[k:, :], out=out[:-k, :])
+    if active is None:
+        active = np.ones((-(-sy // _TILE), -(-sx // _TILE)), dtype=np.bool_)
+    res = np.zeros(sy * sx + 1, dtype=np.uint8)
+    if sy and sx:
+        kernels.block_max_tiles(flat, sy, sx, count, stride, active, _TILE, res)
     res.flags.writeable = False
     return res
+
+
+def _point_tiles(rel: np.ndarray, radius: int, shape: tuple[int, int]) -> np.ndarray:
+    """The :data:`_TILE`-cell tiles that the stamps of points at ``rel``
+    (in cells) reach: a patch of ``2·radius + 1`` cells around each point's cell."""
+    sy, sx = shape
+    active = np.zeros((-(-sy // _TILE), -(-sx // _TILE)), dtype=np.bool_)
+    if len(rel) == 0:
+        return active
+    cell = np.floor(rel).astype(np.int64)
+    lo = np.clip((cell - radius) // _TILE, 0, None)
+    hi = np.minimum((cell + radius) // _TILE, [active.shape[1] - 1, active.shape[0] - 1])
+    for dy in range(int((hi[:, 1] - lo[:, 1]).max()) + 1):
+        ty = np.minimum(lo[:, 1] + dy, hi[:, 1])
+        for dx in range(int((hi[:, 0] - lo[:, 0]).max()) + 1):
+            active[ty, np.minimum(lo[:, 0] + dx, hi[:, 0])] = True
+    return active
+
+
+def _reach_tiles(active: np.ndarray, reach: int) -> np.ndarray:
+    """The tiles whose block maximum reaches a tile of ``active`` (the block at
+    ``c`` spans ``c … c + reach`` cells on each axis)."""
+    k = -(-reach // _TILE)
+    out = active.copy()
+    for i in range(1, k + 1):
+        out[:-i, :] |= active[i:, :]
+    rows = out.copy()
+    for i in range(1, k + 1):
+        out[:, :-i] |= rows[:, i:]
+    return out
 
 
 def _fill_along_walls(points: np.ndarray, normals: np.ndarray, planar: np.ndarray, spacing: np.ndarray, step_m: float) -> np.ndarray:
@@ -225,6 +251,7 @@ class CorrelativeReference(ReferenceMap):
         self.shape = (0, 0)
         self.origin = np.zeros(2)
         self._tables: list[np.ndarray] = []
+        self._tiles: list[np.ndarray] = []
         self._blocks: list[int] = []
         w = math.ceil(fast_window_m / self.resolution_m - 1e-9)
         top = self.coarse_cells << (_top_level(2 * w + 1, self.coarse_cells) - 1)
@@ -251,11 +278,13 @@ class CorrelativeReference(ReferenceMap):
             )
         self.origin = lo * res
         self.shape = (sy, sx)
-        fine = self._stamp(field_pts, cutoff)
-        self._tables = [fine, _block_max(fine, self.shape, self.coarse_cells)]
+        fine, tiles = self._stamp(field_pts, cutoff)
+        tiles1 = _reach_tiles(tiles, self.coarse_cells - 1)
+        self._tables = [fine, _block_max(fine, self.shape, self.coarse_cells, active=tiles1)]
+        self._tiles = [tiles, tiles1]  # where each table can be non-zero
         self._blocks = [1, self.coarse_cells]
 
-    def _stamp(self, pts: np.ndarray, cutoff: float) -> np.ndarray:
+    def _stamp(self, pts: np.ndarray, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
         """Rasterise ``L(c) = max over points of exp(−d²/2σ²)``, ``d`` the distance
         from the point to the centre of cell ``c``.
 
@@ -265,21 +294,23 @@ class CorrelativeReference(ReferenceMap):
         (:func:`objectmap.slam.kernels.stamp_max`). Each point writes only
         its own neighbourhood at its exact sub-cell position, so this is O(M);
         a distance transform of the rasterised points would be O(area) and
-        snap every point to its cell's centre."""
+        snap every point to its cell's centre. Also the tiles the stamps reach."""
         res, (sy, sx) = self.resolution_m, self.shape
         table = np.zeros(sx * sy + 1, dtype=np.uint8)  # + one never-written zero cell
         rel = np.ascontiguousarray((pts - self.origin) / res, dtype=np.float32)  # in cells
         scale = -0.5 * (res / self.sigma_m) ** 2
         kernels.stamp_max(table, rel, self._radius, sx, scale, cutoff / res, float(_QUANT))
         table.flags.writeable = False
-        return table
+        return table, _point_tiles(rel, self._radius, self.shape)
 
     def table(self, level: int) -> tuple[np.ndarray, int]:
         """The flat uint8 table of pyramid ``level`` and its block size in cells."""
         while len(self._tables) <= level:
             b = self._blocks[-1]
             # max over a 2b block = max over the 2×2 b-blocks at offsets {0, b}²
-            self._tables.append(_block_max(self._tables[-1], self.shape, 2, stride=b))
+            tiles = _reach_tiles(self._tiles[-1], b)
+            self._tables.append(_block_max(self._tables[-1], self.shape, 2, stride=b, active=tiles))
+            self._tiles.append(tiles)
             self._blocks.append(2 * b)
         return self._tables[level], self._blocks[level]
 
