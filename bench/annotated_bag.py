@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from objectmap.eval.bag import read_annotations, read_scan_stamps, bag_file, scan_before
-from objectmap.eval.runfiles import run_file
 from objectmap.io.tum import read_tum
+from objectmap.runfolder.reader import run_file
 from objectmap.types import Pose
 
 

@@ -43,7 +43,8 @@ import numpy as np
 from bench.annotated_bag import arguments, load
 from objectmap.eval.bag import in_sector
 from objectmap.eval.mot import GATE_M, MOTFrame, clear_mot
-from objectmap.eval.runfiles import read_tracks, run_file
+from objectmap.eval.runfiles import read_tracks
+from objectmap.runfolder.reader import run_file
 
 
 def _frames(scans: int, hyps: dict[int, list[tuple[int, np.ndarray]]], gt, sector):

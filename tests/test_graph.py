@@ -284,12 +284,11 @@ def test_g2o_export_reads_back(tmp_path):
     g.finalize()
     assert [c.active for c in g.closures()] == [True, False]
     path = tmp_path / "graph.g2o"
-    g.write_g2o(path)
+    path.write_text(g.to_g2o())
     graph, values = gtsam.readG2o(str(path), False)
     assert values.size() == g.num_keyframes == len(world.truth)
     assert graph.size() == g.num_factors - 1  # every active factor but the prior (written as FIX)
     assert graph.size() == len(world.odometry) + 1
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["graph.g2o"]  # no temp file left behind
     est = g.poses()
     for k in (0, 17, last):
         p = values.atPose2(k)

@@ -129,7 +129,7 @@ def test_disk_full_mid_stream_exits_1_and_leaves_no_temp_file(log, tmp_path, cap
 
 
 def test_tracks_writer_abort_after_a_failed_flush_removes_its_temp_file(tmp_path):
-    from objectmap.run import TracksWriter
+    from objectmap.runfolder.writer import TracksWriter
 
     w = TracksWriter(tmp_path / "tracks.jsonl")
 
@@ -213,7 +213,7 @@ def test_fifo_and_devices_are_refused_without_reading(tmp_path, capsys):
 
 
 def test_unreadable_log_is_reported_by_the_reader(tmp_path, capsys, monkeypatch):
-    import objectmap.runfolder as rf
+    import objectmap.io.inputs as rf
 
     log = tmp_path / "x.clf"
     log.write_text("FLASER 1 1.0 0 0 0 0 0 0 1.0 host 1.0\n")
@@ -387,7 +387,8 @@ def test_a_rerun_replaces_every_output_of_the_previous_run(log, tmp_path):
 def test_readers_refuse_a_file_of_another_run(log, run_dir, tmp_path, capsys):
     import shutil
 
-    from objectmap.eval.runfiles import read_tracks, run_file
+    from objectmap.eval.runfiles import read_tracks
+    from objectmap.runfolder.reader import run_file
     from objectmap.viz.run_folder import RunFolder, RunFolderError
 
     other = tmp_path / "other"

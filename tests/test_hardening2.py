@@ -437,7 +437,7 @@ def test_out_a_dangling_symlink_says_so(tmp_path, log, capsys):
 
 
 def test_a_full_disk_while_committing_names_the_file(tmp_path):
-    from objectmap.run import TracksWriter
+    from objectmap.runfolder.writer import TracksWriter
 
     w = TracksWriter(tmp_path / "tracks.jsonl")
     w._fh.close()

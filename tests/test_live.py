@@ -207,6 +207,45 @@ def test_an_old_recording_is_kept(tmp_path, scans):
     assert len(kept) == 1 and kept[0].read_text() == "# an earlier session\n"
 
 
+def test_a_live_folder_is_a_run_folder_that_readers_check(tmp_path, scans):
+    """Live writes through the run's writer: a run id in config.yaml and
+    run.json, and the manifest by which a file of another run is refused,
+    in every snapshot (inline here, so the callback sees a whole one) and at the end."""
+    from objectmap.eval.runfiles import read_tracks
+    from objectmap.runfolder import RunFolderError, is_run_folder
+    from objectmap.runfolder.reader import run_file
+    from objectmap.viz.run_folder import RunFolder
+
+    run = tmp_path / "run.json"
+    mid = []
+
+    def look(reading, result):
+        info = json.loads(run.read_text()) if run.exists() else {}
+        if info.get("status") == "running":
+            mid.append((info["run_id"], len(read_tracks(run_file(tmp_path, "tracks.jsonl")).stamps)))
+        time.sleep(0.01)  # 12 scans outlast the snapshot period however fast the machine
+
+    cfg = config("experimental.live.snapshot_in_child=false", "live.snapshot_period_s=0.05")
+    with SickEmulator(scans[:12], speed=0) as emu:
+        _, summary = run_session(emu, "sick", tmp_path, cfg, max_scans=12, on_result=look,
+                                 log=lambda m: None)
+    assert summary.status == "ok" and mid
+    info = json.loads(run.read_text())
+    run_id = info["run_id"]
+    assert run_id and {i for i, _ in mid} == {run_id} and max(n for _, n in mid) <= 12
+    assert (tmp_path / "config.yaml").read_text().startswith(f"# run_id: {run_id}\n") and is_run_folder(tmp_path)
+    assert "recording.clf" in info["outputs"] and "recording.clf" not in info["files"]  # it grows while live runs
+    assert {"tracks.jsonl", "trajectory.tum", "scene.json", "config.yaml"} <= set(info["files"])
+    assert len(read_tracks(run_file(tmp_path, "tracks.jsonl")).stamps) == 12
+    assert len(RunFolder(tmp_path).frames) == 12
+    tracks = tmp_path / "tracks.jsonl"
+    tracks.write_text(tracks.read_text() + tracks.read_text().splitlines()[-1] + "\n")  # as if from another run
+    with pytest.raises(RunFolderError, match="refusing to mix runs"):
+        run_file(tmp_path, "tracks.jsonl")
+    with pytest.raises(RunFolderError, match="refusing to mix runs"):
+        RunFolder(tmp_path)
+
+
 def _wait_for(predicate, timeout, what):
     end = time.monotonic() + timeout
     while time.monotonic() < end:

@@ -89,7 +89,6 @@ from objectmap.eval.runfiles import (
     read_category_count,
     read_objects,
     read_tracks,
-    run_file,
 )
 from objectmap.eval.trajectory import (
     ATEResult,
@@ -99,6 +98,7 @@ from objectmap.eval.trajectory import (
 )
 from objectmap.io.atomic import write_json, write_text
 from objectmap.io.tum import read_tum
+from objectmap.runfolder.reader import run_file
 from objectmap.sim.truth import Truth, TruthError, read_truth
 from objectmap.types import Pose
 

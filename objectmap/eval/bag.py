@@ -72,10 +72,11 @@ import numpy as np
 
 from objectmap.errors import InputError
 from objectmap.eval.mot import GATE_M, MOTFrame, MOTResult, clear_mot
-from objectmap.eval.runfiles import RunFileError, read_tracks, run_file
+from objectmap.eval.runfiles import RunFileError, read_tracks
 from objectmap.eval.trajectory import associate, nearest_stamps
 from objectmap.io.bagzip import extracted_bag
 from objectmap.io.tum import read_tum
+from objectmap.runfolder.reader import run_file
 from objectmap.types import Pose
 
 ANNOTATION_TOPIC = "/ground_truth_people_tracks"

@@ -32,8 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from objectmap.eval.runfiles import RunFileError, run_file
+from objectmap.eval.runfiles import RunFileError
 from objectmap.eval.trajectory import associate
+from objectmap.runfolder.reader import run_file
 from objectmap.sim.truth import Truth
 from objectmap.types import ReadingLabel
 

@@ -18,8 +18,6 @@ uses), so run positions can be compared with true positions.
 
 from __future__ import annotations
 
-import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,9 +25,10 @@ import numpy as np
 
 from objectmap.eval.trajectory import ATEResult, absolute_trajectory_error
 from objectmap.geometry import readonly
-from objectmap.runfolder import RunFolderError, checked_file, read_manifest, read_run_json, why_missing
+from objectmap.runfolder import RunFolderError
+from objectmap.runfolder.reader import read_track_log
 from objectmap.userfile import load_json_file
-from objectmap.types import TRACK_KINDS, Pose
+from objectmap.types import Pose
 
 #: Tracker states from which the shape model is complete (paper §Image Description).
 COMPLETE_STATES = ("complete", "classified", "uncertain")
@@ -41,19 +40,6 @@ RunFileError = RunFolderError
 
 def _frozen(a: np.ndarray) -> np.ndarray:
     return readonly(a, None, copy=False)  # freshly built here: freeze in place
-
-
-def run_file(run_dir: str | Path, name: str) -> Path:
-    """``run_dir/name``, or a :class:`RunFileError` saying what is missing."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise RunFileError(f"{run_dir}: no such run folder (expected the --out folder of `objectmap run`)")
-    if (run_dir / "run.json").exists():
-        read_run_json(run_dir)  # a run.json that is not the record a run writes is refused, not scored
-    path = checked_file(run_dir, name, read_manifest(run_dir))
-    if not path.is_file():
-        raise RunFileError(f"{path}: no such file ({why_missing(run_dir, name)})")
-    return path
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,74 +101,23 @@ class TrackRows:
 
 
 def read_tracks(path: str | Path) -> TrackRows:
-    """Parse ``tracks.jsonl``; a malformed line raises :class:`RunFileError` naming ``file:line``."""
-    path = Path(path)
-    stamps: list[float] = []
-    poses: list[list[float]] = []
-    scan: list[int] = []
-    ids: list[int] = []
-    xy: list[tuple[float, float]] = []
-    moving: list[bool] = []
-    state: list[str] = []
-    category: list[int] = []
-    kind: list[str] = []
-    missed: list[int] = []  # -1 where a row does not say
-    try:
-        fh = path.open()
-    except OSError as exc:
-        raise RunFileError(f"{path}: cannot read: {exc}") from None
-    with fh:
-        for lineno, line in enumerate(fh, 1):
-            if not line.strip():
-                continue
-            where = f"{path}:{lineno}"
-            try:
-                rec = json.loads(line)
-                stamp = float(rec["stamp"])
-                pose = [float(v) for v in rec["pose"]]
-                tracks = rec["tracks"]
-                if len(pose) != 3 or not isinstance(tracks, list):
-                    raise ValueError("pose must be [x, y, theta] and tracks a list")
-                s = len(stamps)
-                for t in tracks:
-                    cat = t.get("category")
-                    row = (int(t["id"]), float(t["x"]), float(t["y"]), bool(t["moving"]), str(t["state"]),
-                           -1 if cat is None else int(cat))
-                    ids.append(row[0])
-                    xy.append((row[1], row[2]))
-                    moving.append(row[3])
-                    state.append(row[4])
-                    category.append(row[5])
-                    k = t.get("kind", "")
-                    if k not in TRACK_KINDS and k != "":
-                        raise ValueError(f"kind must be one of {TRACK_KINDS}, got {k!r}")
-                    kind.append(k)
-                    m = t.get("missed")
-                    if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 0):
-                        raise ValueError(f"missed must be a count of scans (an integer >= 0), got {m!r}")
-                    missed.append(-1 if m is None else m)
-                    scan.append(s)
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError, RecursionError) as exc:
-                raise RunFileError(
-                    f"{where}: expected {{\"stamp\", \"pose\": [x, y, θ], \"tracks\": [{{\"id\", \"x\", \"y\", "
-                    f"\"moving\", \"state\", \"category\"}}]}} ({type(exc).__name__}: {exc})"
-                ) from None
-            if not (math.isfinite(stamp) and all(map(math.isfinite, pose))):
-                raise RunFileError(f"{where}: stamp and pose must be finite numbers")
-            stamps.append(stamp)
-            poses.append(pose)
+    """``tracks.jsonl`` as rows (read by :func:`objectmap.runfolder.reader.read_track_log`); a
+    malformed line raises :class:`RunFileError` naming ``file:line``."""
+    log = read_track_log(path)
+    tracks = [(f.index, t) for f in log.frames for t in f.tracks]
     return TrackRows(
-        stamps=_frozen(np.array(stamps, dtype=np.float64)),
-        poses=_frozen(np.array(poses, dtype=np.float64).reshape(-1, 3)),
-        scan=_frozen(np.array(scan, dtype=np.int64)),
-        track_id=_frozen(np.array(ids, dtype=np.int64)),
-        xy=_frozen(np.array(xy, dtype=np.float64).reshape(-1, 2)),
-        moving=_frozen(np.array(moving, dtype=bool)),
-        state=_frozen(np.array(state, dtype=str)),
-        category=_frozen(np.array(category, dtype=np.int64)),
+        stamps=_frozen(np.array([f.stamp for f in log.frames], dtype=np.float64)),
+        poses=_frozen(np.array([(f.pose.x, f.pose.y, f.pose.theta) for f in log.frames],
+                               dtype=np.float64).reshape(-1, 3)),
+        scan=_frozen(np.array([s for s, _ in tracks], dtype=np.int64)),
+        track_id=_frozen(np.array([t.id for _, t in tracks], dtype=np.int64)),
+        xy=_frozen(np.array([(t.x, t.y) for _, t in tracks], dtype=np.float64).reshape(-1, 2)),
+        moving=_frozen(np.array([t.moving for _, t in tracks], dtype=bool)),
+        state=_frozen(np.array([t.state for _, t in tracks], dtype=str)),
+        category=_frozen(np.array([-1 if t.category is None else t.category for _, t in tracks], dtype=np.int64)),
         # A run with no track at all has every field, trivially: only rows can lack one.
-        kind=None if kind and not any(kind) else _frozen(np.array(kind, dtype=str)),
-        missed=None if missed and min(missed) < 0 else _frozen(np.array(missed, dtype=np.int64)),
+        kind=_frozen(np.array([t.kind for _, t in tracks], dtype=str)) if log.has_kind else None,
+        missed=_frozen(np.array([t.missed for _, t in tracks], dtype=np.int64)) if log.has_missed else None,
     )
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from objectmap.io.base import LogReader, LogSummary
 from objectmap.io.errors import FormatError, LineError, LogError
+from objectmap.io.inputs import check_input_file
 
 FORMATS = ("carmen", "rosbag")
 
@@ -73,8 +74,6 @@ def open_log(
     readings beyond ``physical_max_range`` and detected "no return" sentinel
     values (unless ``detect_sentinels`` is false) are no-returns; a scan of
     more than ``max_beams`` beams is a :class:`FormatError`."""
-    from objectmap.runfolder import check_input_file
-
     check_input_file(path)
     fmt = format or guess_format(path)
     if fmt == "carmen":

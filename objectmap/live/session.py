@@ -17,7 +17,7 @@ Two threads, one rule: *recording never waits for processing*.
   scans; when processing catches up another line says so. Every
   ``live.snapshot_period_s`` the current trajectory, map, graph, scene,
   objects, categories and tracks are written atomically
-  (:func:`objectmap.run.write_outputs`, which only reads the pipeline, so it
+  (:func:`objectmap.runfolder.writer.write_outputs`, which only reads the pipeline, so it
   is safe between two steps; ``Pipeline.finish`` is not called mid-run), and
   ``run.json`` with status ``running``. By default a forked child process
   writes them (``live.snapshot_in_child``), so the next scans do not wait.
@@ -63,12 +63,12 @@ from typing import Any
 import numpy as np
 
 from objectmap.config import LiveConfig
-from objectmap.io.atomic import write_json, write_text
 from objectmap.io.carmen import CarmenWriter
 from objectmap.io.sensors.base import Reading, SerialDriver
 from objectmap.pipeline import Pipeline, StepResult
-from objectmap.run import LabelsWriter, TracksWriter, memory_report, startup_objects_frozen, versions, write_outputs
+from objectmap.run import memory_report, startup_objects_frozen, versions
 from objectmap.runfolder import remove_temp_files
+from objectmap.runfolder.writer import LabelsWriter, TracksWriter, begin, write_outputs, write_record
 from objectmap.types import Pose, Scan
 
 RECORDING = "recording.clf"
@@ -190,6 +190,7 @@ class LiveSession:
         self._child: int | None = None  # the process writing a snapshot
         self._killed_child = False
         self._fork_failed = False
+        self._run_id = ""  # set when the session starts writing (runfolder.writer.begin)
 
     # ------------------------------------------------------------ control
     def request_stop(self, reason: str = "") -> None:
@@ -294,7 +295,7 @@ class LiveSession:
         moved = _set_aside(out / RECORDING)
         if moved is not None:
             self.log(f"live: an earlier recording was moved to {moved}")
-        write_text(out / "config.yaml", cfg.to_yaml())
+        self._run_id = begin(out, cfg)
         self._writer = CarmenWriter(out / RECORDING, params={"objectmap_live_sensor": self.driver.protocol.replace(" ", "_")})
         tracks = TracksWriter(out / "tracks.jsonl") if cfg.output.tracks else None
         labels = LabelsWriter(out / "labels.npz") if cfg.output.reading_labels else None
@@ -488,6 +489,7 @@ class LiveSession:
         cfg = pipe.config
         driver = self.driver
         info: dict[str, Any] = {
+            "run_id": self._run_id,
             "versions": versions(),
             "config_hash": cfg.digest(),
             "input": {"sensor": driver.protocol, "port": driver.port_name, "baud": driver.baud, "recording": RECORDING},
@@ -514,8 +516,7 @@ class LiveSession:
         if report is not None:  # a session started from an earlier one (objectmap.lifelong)
             info["localization"] = report
         info.update(self.extra)
-        info["outputs"] = files + [RECORDING, "config.yaml", "run.json"]
-        write_json(self.out / "run.json", info)
+        write_record(self.out, info, files, kept=(RECORDING,))
 
 
 def _jsonable(value: Any) -> Any:

@@ -67,9 +67,7 @@ what the map already knows.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import gtsam
@@ -78,7 +76,6 @@ from gtsam.symbol_shorthand import X
 from scipy.special import gammaincinv
 
 from objectmap.config import GraphConfig, LoopClosureConfig
-from objectmap.io.atomic import write_text
 from objectmap.types import Pose
 
 FactorKind = Literal["prior", "odometry", "match", "loop"]
@@ -734,15 +731,13 @@ class PoseGraph:
             for f in self._loops
         ]
 
-    def write_g2o(self, path: str | os.PathLike) -> None:
-        """Write the graph in g2o format: ``VERTEX_SE2 id x y θ`` per keyframe
+    def to_g2o(self) -> str:
+        """The graph in g2o format: ``VERTEX_SE2 id x y θ`` per keyframe
         (current estimate), ``EDGE_SE2 i j dx dy dθ I11 I12 I13 I22 I23 I33``
         (the upper triangle of Σ⁻¹) per active odometry/match/closure factor,
         rejected closures left out, and ``FIX id`` for each prior — after the
         edges, since GTSAM's readG2o stops at the first line it does not
-        know. Written to a temporary file and renamed, so a reader never
-        sees half a file."""
-        path = Path(path)
+        know. The run folder writes it (:mod:`objectmap.runfolder.writer`)."""
         lines = [f"VERTEX_SE2 {k} {p.x:.9g} {p.y:.9g} {p.theta:.9g}" for k, p in self.poses().items()]
         fixed = []
         for f in self._factors:
@@ -755,7 +750,7 @@ class PoseGraph:
                 numbers = " ".join(f"{v:.9g}" for v in (z.x, z.y, z.theta, *tri))
                 lines.append(f"EDGE_SE2 {f.i} {f.j} {numbers}")
         lines.extend(fixed)
-        write_text(path, "\n".join(lines) + "\n")
+        return "\n".join(lines) + "\n"
 
     @property
     def num_keyframes(self) -> int:

@@ -136,8 +136,10 @@ def collect(
     (a broken ground-truth file, a bug) propagates and fails the run, since a
     silently missing column would read as if nobody had asked for it."""
     from objectmap.errors import InputError
+    from objectmap.runfolder.reader import run_file
 
-    trajectory = run_dir / "trajectory.tum"
+    # checked against run.json's manifest, as eval reads a run folder
+    trajectory = run_file(run_dir, "trajectory.tum") if relations is not None or reference is not None else None
     metrics = run_metrics(run_dir)
     errors: dict[str, str] = {}
     steps: list[tuple[str, Callable[[], dict]]] = []

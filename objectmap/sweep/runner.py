@@ -72,7 +72,7 @@ def _sha(obj: Any) -> str:
 
 
 def _checksum(path: Path | None) -> str | None:
-    from objectmap.run import file_checksum
+    from objectmap.runfolder import file_checksum
 
     return None if path is None else file_checksum(path)
 

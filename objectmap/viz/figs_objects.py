@@ -182,19 +182,24 @@ def _frames_of(run: RunFolder) -> tuple[Frame, ...]:
 
 
 def _moving_tracker(run: RunFolder) -> int | None:
-    """The tracker flagged moving in the most frames."""
+    """The mover (``kind == "mover"``, as eval scores it) in the most frames; for
+    a run of an older objectmap, whose tracks carry no kind, the tracker flagged
+    moving in the most frames."""
+    frames = _frames_of(run)
+    by_kind = bool(frames) and run.track_log.has_kind
     counts: dict[int, int] = {}
-    for f in _frames_of(run):
+    for f in frames:
         for t in f.tracks:
-            if t.moving:
+            if (t.kind == "mover") if by_kind else t.moving:
                 counts[t.id] = counts.get(t.id, 0) + 1
     return max(counts, key=lambda k: (counts[k], -k)) if counts else None
 
 
 def _still_object(run: RunFolder, exclude: int | None = None) -> ObjectView | None:
-    """The best-modelled still object: classified first, then the most model
-    snapshots, then the longest life."""
-    cands = [o for o in run.objects if o.id != exclude and not o.moving]
+    """The best-modelled still object (not a mover, as eval counts movers, nor
+    moving at its end): classified first, then the most model snapshots, then
+    the longest life."""
+    cands = [o for o in run.objects if o.id != exclude and o.kind != "mover" and not o.moving]
     if not cands:
         return None
     return max(cands, key=lambda o: (o.category is not None, len(o.shape_snapshots), len(o.shape_model),

@@ -20,7 +20,6 @@ says and has the same sha256 as when the run read it; otherwise
 from __future__ import annotations
 
 import functools
-import json
 import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -32,8 +31,9 @@ from objectmap.geometry import as_points, readonly
 from objectmap.objects.scene import StaticEnvironment
 from objectmap.runfolder import (SWITCHES, RunFolderError, checked_file, file_checksum, read_labels, read_manifest,
                                  read_run_json)
+from objectmap.runfolder.reader import Frame, TrackLog, read_track_log
 from objectmap.userfile import load_json_file, load_yaml_file
-from objectmap.types import Pose, TrackStatus
+from objectmap.types import TRACK_KINDS, Pose, TrackStatus
 
 
 
@@ -108,15 +108,10 @@ class PoseGraph:
         return self.edges[np.abs(self.edges[:, 0] - self.edges[:, 1]) <= 1] if len(self.edges) else self.edges
 
 
-@dataclass(frozen=True, eq=False)
-class Frame:
-    """One line of ``tracks.jsonl``: a scan's stamp, the sensor pose SLAM
-    gave it then (map frame), and the live trackers after it."""
-
-    index: int
-    stamp: float
-    pose: Pose
-    tracks: tuple[TrackStatus, ...]
+def _kind(value) -> str | None:
+    if value is not None and value not in TRACK_KINDS:
+        raise ValueError(f"kind must be one of {TRACK_KINDS}, got {value!r}")
+    return value
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,7 +119,8 @@ class ObjectView:
     """One tracker of ``objects.json``. ``trajectory`` rows are (stamp, x, y);
     ``shape_snapshots`` the shape model split into its snapshots in the order
     they joined it (empty when the run predates ``shape_snapshot_sizes`` or
-    the tracker has no model)."""
+    the tracker has no model). ``kind`` is the tracker's last kind
+    (:data:`objectmap.types.TRACK_KINDS`; None for a run that predates it)."""
 
     id: int
     first_stamp: float
@@ -136,6 +132,7 @@ class ObjectView:
     trajectory: np.ndarray
     shape_model: np.ndarray  # (n, 2), possibly empty
     shape_snapshots: tuple[np.ndarray, ...] = ()
+    kind: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -389,32 +386,14 @@ class RunFolder:
 
     # ----------------------------------------------------------- objects
     @functools.cached_property
+    def track_log(self) -> TrackLog:
+        """``tracks.jsonl`` (:func:`objectmap.runfolder.reader.read_track_log`, as eval reads it)."""
+        return read_track_log(self.file("tracks.jsonl"))
+
+    @property
     def frames(self) -> tuple[Frame, ...]:
         """``tracks.jsonl``, one :class:`Frame` per scan."""
-        p = self.file("tracks.jsonl")
-        out = []
-        with p.open() as fh:
-            for lineno, line in enumerate(fh, 1):
-                if not line.strip():
-                    continue
-                try:
-                    rec = json.loads(line)
-                    pose = Pose(*(float(v) for v in rec["pose"]))
-                    tracks = tuple(
-                        TrackStatus(
-                            id=int(t["id"]), x=float(t["x"]), y=float(t["y"]), radius=float(t["radius"]),
-                            moving=bool(t["moving"]), state=str(t["state"]),
-                            category=None if t.get("category") is None else int(t["category"]),
-                            vx=t.get("vx"), vy=t.get("vy"),
-                        )
-                        for t in rec["tracks"]
-                    )
-                    out.append(Frame(len(out), float(rec["stamp"]), pose, tracks))
-                except (json.JSONDecodeError, KeyError, TypeError, ValueError, RecursionError) as exc:
-                    what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
-                    raise RunFolderError(f"{p}:{lineno}: expected {{\"stamp\", \"pose\": [x, y, θ], \"tracks\": "
-                                         f"[{{\"id\", \"x\", \"y\", \"radius\", \"moving\", \"state\", ...}}]}} ({what})") from None
-        return tuple(out)
+        return self.track_log.frames
 
     @functools.cached_property
     def objects(self) -> tuple[ObjectView, ...]:
@@ -437,7 +416,7 @@ class RunFolder:
                     id=int(o["id"]), first_stamp=float(o["first_stamp"]), last_stamp=float(o["last_stamp"]),
                     state=str(o["state"]), last_state=str(o.get("last_state", o["state"])), moving=bool(o["moving"]),
                     category=None if o.get("category") is None else int(o["category"]),
-                    trajectory=readonly(traj), shape_model=model, shape_snapshots=snaps,
+                    trajectory=readonly(traj), shape_model=model, shape_snapshots=snaps, kind=_kind(o.get("kind")),
                 ))
             except KeyError as exc:
                 raise RunFolderError(f"{where}: missing key {exc}") from None

@@ -1,10 +1,10 @@
 """The run folder: which files it holds, and the checks that keep two runs apart.
 
 ``objectmap run``, ``live`` and ``sweep`` write a run folder (through
-:func:`prepare_out` and :func:`objectmap.run.execute`); ``eval``, ``report``
-and ``export`` read it (through :func:`checked_file`, used by
-:mod:`objectmap.eval.runfiles` and :mod:`objectmap.viz.run_folder`). Every
-problem with a folder is one :class:`RunFolderError`.
+:func:`prepare_out` and :mod:`objectmap.runfolder.writer`, the one writer);
+``eval``, ``report``, ``export`` and ``sweep`` read it (through
+:mod:`objectmap.runfolder.reader`, the one reader, and :func:`checked_file`).
+Every problem with a folder is one :class:`RunFolderError`.
 
 Two runs never mix. Before a run writes, :func:`prepare_out` refuses a
 non-empty folder that is not a run folder, removes the outputs of the run
@@ -15,7 +15,8 @@ a reader refuses a file that does not match (copied in from another run,
 or rewritten since).
 
 This module imports only the standard library (numpy when reading labels),
-so readers do not pull in the pipeline and GTSAM.
+and :mod:`~objectmap.runfolder.reader` not much more, so readers do not pull
+in the pipeline and GTSAM.
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ import hashlib
 import os
 import platform
 import shutil
-import stat
 import time
 import uuid
 from collections.abc import Iterator
@@ -223,8 +223,8 @@ def manifest(out: Path, names: list[str]) -> dict[str, dict]:
     return files
 
 
-#: The types of ``run.json`` (written by :func:`objectmap.run.execute` and
-#: ``objectmap live``); readers rely on them, so a hand-edited file is refused
+#: The types of ``run.json`` (written by :func:`objectmap.runfolder.writer.write_record`
+#: for ``objectmap run`` and ``objectmap live``); readers rely on them, so a hand-edited file is refused
 #: field by field instead of failing in a division or a format string.
 _NUMBER = (int, float)
 RUN_JSON = {
@@ -323,30 +323,6 @@ def checked_file(folder: Path, name: str, files: dict | None) -> Path:
     return path
 
 
-def check_input_file(path: str | Path) -> Path:
-    """A log to read must be a regular file or a folder (ROS 2 bag): a FIFO,
-    a device (``/dev/zero``) or a socket would hang the checksum or drain it."""
-    from objectmap.io.errors import FormatError
-
-    path = Path(path)
-    try:
-        mode = path.stat().st_mode
-    except FileNotFoundError:
-        raise FormatError(str(path), "no such file") from None
-    except OSError as exc:
-        raise FormatError(str(path), f"cannot read: {exc.strerror or exc}") from None
-    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
-        kind = ("a FIFO" if stat.S_ISFIFO(mode) else "a character device" if stat.S_ISCHR(mode)
-                else "a block device" if stat.S_ISBLK(mode) else "a socket" if stat.S_ISSOCK(mode) else "not a file")
-        raise FormatError(str(path), f"is {kind}, not a log file; save the stream to a file first")
-    if stat.S_ISREG(mode):
-        try:
-            open(path, "rb").close()  # noqa: SIM115 - only asks whether it can be opened
-        except OSError as exc:
-            raise FormatError(str(path), f"cannot read: {exc.strerror or exc}") from None
-    return path
-
-
 def file_checksum(path: str | Path) -> str:
     """sha256 of a file, or of a folder's files in name order (ROS 2 bags)."""
     path = Path(path)
@@ -361,7 +337,7 @@ def file_checksum(path: str | Path) -> str:
 
 def read_labels(path: str | Path):
     """``(stamps, [labels of scan i])`` from a run's ``labels.npz`` (see
-    :class:`objectmap.run.LabelsWriter`)."""
+    :class:`objectmap.runfolder.writer.LabelsWriter`)."""
     import numpy as np
 
     with np.load(path, allow_pickle=False) as z:
