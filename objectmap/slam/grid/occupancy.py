@@ -140,6 +140,8 @@ class OccupancyGrid(_FollowingTheGraph):
         in O(cells it touched), with no sorting, through the cell -> entry
         window (:class:`_SlotWindow`), rebuilt only when a new record starts."""
         if self._slots.owner is not rec:
+            if self._slots.owner is not None:
+                self._slots.owner.trim()
             self._slots.bind(rec)
 
     def _distinct(self, cells: np.ndarray) -> np.ndarray:

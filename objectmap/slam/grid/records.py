@@ -110,6 +110,14 @@ class _Record:
         self.n += k
         return idx
 
+    def trim(self) -> None:
+        """Give back the capacity beyond ``n``: a record that scans stopped
+        merging into keeps what it holds for the rest of the run (up to half
+        its arrays would be the doubling's slack)."""
+        if len(self._dy) > self.n:
+            for name in ("_dy", "_dx", "_delta", "_flags"):
+                setattr(self, name, getattr(self, name)[: self.n].copy())
+
     def accumulate(self, entry: np.ndarray, delta: np.ndarray, flags: np.ndarray) -> None:
         """Add one scan's changes to distinct entries."""
         self._delta[entry] += delta
