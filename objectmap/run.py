@@ -134,10 +134,7 @@ def _execute(pipe: Pipeline, scans, out, *, input_path, progress, reader, extra,
     info.update(extra or {})
     tracks = labels = None
     t0 = time.perf_counter()
-    first = last = None
-    repeated = 0  # scans stamped no later than the scan before them
-    # Reading (parsing, the reader's own work) and writing outputs are timed
-    # here, around the pipeline, so run.json accounts for the whole wall time.
+    seen = _Seen()
     io_seconds = {"read": 0.0, "outputs": 0.0}
     failed = False
     try:
@@ -145,26 +142,8 @@ def _execute(pipe: Pipeline, scans, out, *, input_path, progress, reader, extra,
         # must still remove the first one's temporary file.
         tracks = TracksWriter(out / "tracks.jsonl") if cfg.output.tracks else None
         labels = LabelsWriter(out / "labels.npz") if cfg.output.reading_labels else None
-        it = iter(scans)
         with startup_objects_frozen():
-            while True:
-                t_read = time.perf_counter()
-                scan = next(it, None)
-                io_seconds["read"] += time.perf_counter() - t_read
-                if scan is None:
-                    break
-                result = pipe.step(scan)
-                repeated += last is not None and scan.stamp <= last
-                first = scan.stamp if first is None else first
-                last = scan.stamp
-                t_out = time.perf_counter()
-                if tracks is not None:
-                    _stream(tracks, result)
-                if labels is not None:
-                    _stream(labels, result)
-                io_seconds["outputs"] += time.perf_counter() - t_out
-                if progress is not None:
-                    progress.update(1)
+            _step_all(pipe, scans, (tracks, labels), progress, io_seconds, seen)
         if pipe.scans == 0:
             raise _no_scans(input_path, reader)
         pipe.finish()
@@ -191,35 +170,7 @@ def _execute(pipe: Pipeline, scans, out, *, input_path, progress, reader, extra,
         raise
     finally:
         summary.seconds = time.perf_counter() - t0
-        summary.scans = pipe.scans
-        summary.data_seconds = (last - first) if first is not None else 0.0
-        info["counts"] = {"scans": pipe.scans, **pipe.slam.counts.__dict__, **(pipe.objects.counts() if pipe.objects else {})}
-        info["seconds"] = {"wall": round(summary.seconds, 4), "data": round(summary.data_seconds, 4)}
-        summary.stage_seconds = {**io_seconds, **pipe.timings()}
-        info["stage_seconds"] = {k: round(v, 4) for k, v in summary.stage_seconds.items()}
-        info["realtime_factor"] = round(summary.realtime_factor, 2) if summary.seconds > 0 else None
-        info["memory"] = memory_report(pipe)
-        report = pipe.slam.report() if hasattr(pipe.slam, "report") else None
-        if report is not None:  # a session started from an earlier one (objectmap.lifelong)
-            info["localization"] = report
-        if reader is not None:
-            info["skipped_lines"] = reader.skipped
-            info["warnings"] = list(reader.warnings)[:20]
-            info["input_quality"] = dict(getattr(reader, "quality", None) or {})
-            unknown = getattr(reader, "unknown_messages", None)
-            if unknown:
-                info["input_quality"]["unknown_messages"] = {k: {"lines": n, "first_line": first}
-                                                             for k, (n, first) in unknown.items()}
-            if getattr(reader, "stamps_clamped", 0):
-                info["input_quality"]["stamps_clamped"] = reader.stamps_clamped
-        if repeated:
-            info.setdefault("input_quality", {})["stamps_repeated"] = repeated
-            if cfg.objects.enabled and 2 * repeated >= pipe.scans - 1:
-                summary.warnings.append(_frozen_clock_warning(input_path, repeated, pipe.scans))
-        summary.warnings += _meaningless_data_warnings(input_path, pipe.slam.counts, pipe.scans)
-        info["warnings"] = [*info.get("warnings", []), *summary.warnings]
-        if input_path is not None and not failed:
-            info["input"]["sha256"] = _input_checksum(input_path, reader)
+        _account(info, summary, pipe, reader, io_seconds, seen, input_path, failed)
         try:
             write_record(out, info, summary.files)
         except OSError:
@@ -227,6 +178,75 @@ def _execute(pipe: Pipeline, scans, out, *, input_path, progress, reader, extra,
                 raise
             # e.g. a full disk: the error already on its way is the one to tell
     return summary
+
+
+@dataclass
+class _Seen:
+    """The stamps a run has seen: the first, the last, and how many scans were
+    stamped no later than the scan before them."""
+
+    first: float | None = None
+    last: float | None = None
+    repeated: int = 0
+
+
+def _step_all(pipe: Pipeline, scans, streams, progress, io_seconds: dict, seen: _Seen) -> None:
+    """Every scan through the pipeline, its results streamed out. Reading (the
+    reader's own work) and writing are timed apart from the pipeline, so
+    run.json accounts for the whole wall time; ``seen`` is kept up to date
+    scan by scan, for the record of a run that fails half-way."""
+    it = iter(scans)
+    while True:
+        t_read = time.perf_counter()
+        scan = next(it, None)
+        io_seconds["read"] += time.perf_counter() - t_read
+        if scan is None:
+            return
+        result = pipe.step(scan)
+        seen.repeated += seen.last is not None and scan.stamp <= seen.last
+        seen.first = scan.stamp if seen.first is None else seen.first
+        seen.last = scan.stamp
+        t_out = time.perf_counter()
+        for stream in streams:
+            if stream is not None:
+                _stream(stream, result)
+        io_seconds["outputs"] += time.perf_counter() - t_out
+        if progress is not None:
+            progress.update(1)
+
+
+def _account(info: dict, summary: RunSummary, pipe: Pipeline, reader, io_seconds: dict, seen: _Seen, input_path,
+             failed: bool) -> None:
+    """run.json's counts, times, memory and input quality, and the run's warnings."""
+    summary.scans = pipe.scans
+    summary.data_seconds = (seen.last - seen.first) if seen.first is not None else 0.0
+    info["counts"] = {"scans": pipe.scans, **pipe.slam.counts.__dict__, **(pipe.objects.counts() if pipe.objects else {})}
+    info["seconds"] = {"wall": round(summary.seconds, 4), "data": round(summary.data_seconds, 4)}
+    summary.stage_seconds = {**io_seconds, **pipe.timings()}
+    info["stage_seconds"] = {k: round(v, 4) for k, v in summary.stage_seconds.items()}
+    info["realtime_factor"] = round(summary.realtime_factor, 2) if summary.seconds > 0 else None
+    info["memory"] = memory_report(pipe)
+    report = pipe.slam.report() if hasattr(pipe.slam, "report") else None
+    if report is not None:  # a session started from an earlier one (objectmap.lifelong)
+        info["localization"] = report
+    if reader is not None:
+        info["skipped_lines"] = reader.skipped
+        info["warnings"] = list(reader.warnings)[:20]
+        info["input_quality"] = dict(getattr(reader, "quality", None) or {})
+        unknown = getattr(reader, "unknown_messages", None)
+        if unknown:
+            info["input_quality"]["unknown_messages"] = {k: {"lines": n, "first_line": first}
+                                                         for k, (n, first) in unknown.items()}
+        if getattr(reader, "stamps_clamped", 0):
+            info["input_quality"]["stamps_clamped"] = reader.stamps_clamped
+    if seen.repeated:
+        info.setdefault("input_quality", {})["stamps_repeated"] = seen.repeated
+        if pipe.config.objects.enabled and 2 * seen.repeated >= pipe.scans - 1:
+            summary.warnings.append(_frozen_clock_warning(input_path, seen.repeated, pipe.scans))
+    summary.warnings += _meaningless_data_warnings(input_path, pipe.slam.counts, pipe.scans)
+    info["warnings"] = [*info.get("warnings", []), *summary.warnings]
+    if input_path is not None and not failed:
+        info["input"]["sha256"] = _input_checksum(input_path, reader)
 
 
 @contextlib.contextmanager

@@ -196,16 +196,11 @@ def evaluate_bag_mot(
     earlier ``protocol`` (module docstring). With ``seen_only`` a track is one of
     the tracker's people only at scans that saw it (a snapshot of it in that
     scan), as the annotators marked only people with returns in the scan."""
-    if pose_source not in POSE_SOURCES:
-        raise ValueError(f"pose_source must be one of {POSE_SOURCES}, got {pose_source!r}")
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
-    if people not in PEOPLE:
-        raise ValueError(f"people must be one of {PEOPLE}, got {people!r}")
-    if annotations not in ANNOTATIONS:
-        raise ValueError(f"annotations must be one of {ANNOTATIONS}, got {annotations!r}")
-    if frames not in FRAMES:
-        raise ValueError(f"frames must be one of {FRAMES}, got {frames!r}")
+    for name, value, allowed in (("pose_source", pose_source, POSE_SOURCES), ("protocol", protocol, PROTOCOLS),
+                                 ("people", people, PEOPLE), ("annotations", annotations, ANNOTATIONS),
+                                 ("frames", frames, FRAMES)):
+        if value not in allowed:
+            raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
     sector = _check_sector(sector_deg)
     tracks = read_tracks(run_file(run_dir, "tracks.jsonl"))
     if pose_source == "trajectory":
@@ -233,12 +228,7 @@ def evaluate_bag_mot(
         framed = np.unique(a_scan)  # in time order: scan stamps of a bag increase
 
     # Bag scan -> tracks.jsonl record and pose row, by stamp.
-    ib, it = associate(scan_stamps, tracks.stamps, tolerance_s)
-    scan_to_rec = np.full(len(scan_stamps), -1, dtype=np.int64)
-    scan_to_rec[ib] = it
-    ib, ip = associate(scan_stamps, pose_stamps, tolerance_s)
-    scan_to_pose = np.full(len(scan_stamps), -1, dtype=np.int64)
-    scan_to_pose[ib] = ip
+    scan_to_rec, scan_to_pose = (_rows_of(scan_stamps, stamps, tolerance_s) for stamps in (tracks.stamps, pose_stamps))
     if not ((scan_to_rec[framed] >= 0) & (scan_to_pose[framed] >= 0)).any():
         raise RunFileError(f"{run_dir}: no scan of the run lies within {tolerance_s} s of a scan of "
                            f"{bag_path} (is it a run of this bag?)")
@@ -261,6 +251,27 @@ def evaluate_bag_mot(
         extra["span first scan"], extra["span last scan"] = first, last
 
     candidates = tracks.people(people, f"{run_dir}/tracks.jsonl", seen_only=seen_only)
+    mot_frames, not_in_run = _mot_frames(framed, (a_scan, a_id, a_xy, scored), tracks, candidates,
+                                         (scan_to_rec, scan_to_pose, scan_stamps), poses, flipped, sector)
+    extra["scans missing from the run" if protocol == "benchmark" else "annotated scans missing from the run"] = not_in_run
+    return clear_mot(mot_frames, gate_m=gate_m, extra=extra, rules=protocol)
+
+
+def _rows_of(scan_stamps: np.ndarray, stamps: np.ndarray, tolerance_s: float) -> np.ndarray:
+    """Per bag scan, the row of ``stamps`` within ``tolerance_s`` of it (-1: none)."""
+    ib, ir = associate(scan_stamps, stamps, tolerance_s)
+    rows = np.full(len(scan_stamps), -1, dtype=np.int64)
+    rows[ib] = ir
+    return rows
+
+
+def _mot_frames(framed, annotated, tracks, candidates, scans, poses, flipped: bool, sector):
+    """One :class:`MOTFrame` per framed scan: its scored annotations, the
+    run's candidate people taken into that scan's laser frame (mirrored
+    where the laser is mounted upside down) and inside the sector, and the
+    don't-care annotations; and how many framed scans the run lacks."""
+    a_scan, a_id, a_xy, scored = annotated
+    scan_to_rec, scan_to_pose, scan_stamps = scans
     row_scan = tracks.scan[candidates]
     order = np.argsort(a_scan, kind="stable")
     a_scan, a_id, a_xy, scored = a_scan[order], a_id[order], a_xy[order], scored[order]
@@ -283,8 +294,7 @@ def evaluate_bag_mot(
         here = scored[lo:hi]
         mot_frames.append(MOTFrame(a_id[lo:hi][here], a_xy[lo:hi][here], hyp_ids, hyp_xy, float(scan_stamps[s]),
                                    dc_xy=a_xy[lo:hi][~here]))
-    extra["scans missing from the run" if protocol == "benchmark" else "annotated scans missing from the run"] = not_in_run
-    return clear_mot(mot_frames, gate_m=gate_m, extra=extra, rules=protocol)
+    return mot_frames, not_in_run
 
 
 def _walkers(a_scan, a_id, a_xy, scan_to_pose, poses, flipped: bool, spread_m: float) -> np.ndarray:
