@@ -19,6 +19,7 @@ that names the file and the dotted keys.
 
 from __future__ import annotations
 
+import copy
 import difflib
 import hashlib
 import json
@@ -635,6 +636,7 @@ def user_keys() -> tuple[str, ...]:
     return tuple(p for p, exp in leaves if not exp) + tuple(f"{EXPERIMENTAL}.{p}" for p, exp in leaves if exp)
 
 
+@cache
 def key(path: str) -> str:
     """The key as a file writes it, for a dotted path of the loaded :class:`Config` (in messages)."""
     parts = path.split(".")
@@ -955,13 +957,34 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
     ``migrate``: an experimental key written where it was before the
     ``experimental`` section existed is moved there, not refused (for reading
     the ``config.yaml`` of an old run folder)."""
-    tree = read_yaml(path) if path is not None else {}
-    source = str(path) if path is not None else "defaults"
-    validate(tree, source, migrate=migrate)  # report file errors against the file, before overrides mix in
-    if overrides:
-        tree = _merge(tree, parse_overrides(overrides))
-        return validate(tree, f"{source} + --set", _override_keys(overrides), migrate=migrate)
-    return validate(tree, source, migrate=migrate)
+    return ConfigLoader(path, migrate=migrate)(overrides)
+
+
+class ConfigLoader:
+    """:func:`load_config` of one file under many lists of overrides: the file
+    is read and checked once and each distinct override's value parsed once
+    (a sweep validates up to 10^6 configurations, and parsing the values as
+    YAML was most of the time)."""
+
+    def __init__(self, path: str | Path | None = None, *, migrate: bool = False) -> None:
+        self._tree = read_yaml(path) if path is not None else {}
+        self._source = str(path) if path is not None else "defaults"
+        self._migrate = migrate
+        self._values: dict[str, Any] = {}  # override text -> its parsed value
+        # report file errors against the file, before overrides mix in
+        self._plain = validate(self._tree, self._source, migrate=migrate)
+
+    def __call__(self, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+        if not overrides:
+            return self._plain
+        keys = _override_keys(overrides)
+        tree: dict = {}
+        for item, dotted in keys:  # as parse_overrides, each value parsed once
+            where = f"--set {_short(item)}"
+            if item not in self._values:
+                self._values[item] = _parse_value(item.partition("=")[2], where)
+            _set_dotted(tree, dotted, copy.deepcopy(self._values[item]), where)
+        return validate(_merge(self._tree, tree), f"{self._source} + --set", keys, migrate=self._migrate)
 
 
 # ------------------------------------------------------- generated files

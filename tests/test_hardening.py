@@ -488,6 +488,7 @@ def test_absurd_stamps_print_short_durations(tmp_path, capsys):
 
 def test_a_sweep_hands_out_runs_only_as_workers_free_up_and_none_after_ctrl_c(tmp_path):
     """SIGINT to the sweep's parent: nothing more starts; only the runs already running finish."""
+    import array
     import concurrent.futures
     from types import SimpleNamespace
 
@@ -518,13 +519,18 @@ def test_a_sweep_hands_out_runs_only_as_workers_free_up_and_none_after_ctrl_c(tm
             self.in_flight -= 1
             return done
 
-    runs = [SimpleNamespace(run_id=f"r{i}", prepare=None, task=SimpleNamespace(run_id=f"r{i}", run_dir=str(tmp_path / f"r{i}")))
-            for i in range(8)]
-    table = SimpleNamespace(set=lambda *a: None, write=lambda *a: None)
+    class Runs(list):  # a plan's runs: made when indexed; none needs a dataset prepared
+        def locate(self, i):
+            return SimpleNamespace(prepared=False), i, None, ""
+
+    runs = Runs(SimpleNamespace(run_id=f"r{i}", task=SimpleNamespace(run_id=f"r{i}", run_dir=str(tmp_path / f"r{i}")))
+                for i in range(8))
+    the_plan = SimpleNamespace(runs=runs, out=tmp_path)
+    table = SimpleNamespace(set=lambda *a: None, write=lambda *a, **k: None)
     report = SimpleNamespace(update=lambda *a: None)
     ex = Executor()
     with pytest.raises(KeyboardInterrupt):
-        runner._dispatch(ex, runs, table, tmp_path, report)
+        runner._dispatch(ex, the_plan, array.array("q", range(8)), table, tmp_path, report)
     assert ex.max_in_flight == 2
     assert len(ex.submitted) == 4  # 2 at the start, one per finished run, none after the interrupt
 

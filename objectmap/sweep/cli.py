@@ -97,12 +97,13 @@ def _dry_run(sweep, the_plan, have_out: bool, is_done) -> int:
         print(f"missing (its runs are left out): {message}", file=sys.stderr)
     head = ["run_id", "dataset", "seed", *sweep.parameters] + (["state"] if have_out else [])
     print("\t".join(head))
-    for r in the_plan.runs:
-        params = dict(r.params)
-        row = [r.run_id, r.dataset.name, "-" if r.seed is None else str(r.seed)]
+    for i in range(len(the_plan.runs)):  # a row at a time: no run's task is made
+        rid, name, seed, values = the_plan.runs.brief(i)
+        params = dict(values)
+        row = [rid, name, "-" if seed is None else str(seed)]
         row += [format_value(params[p]) for p in sweep.parameters]
         if have_out:
-            row.append("done" if is_done(r.task.run_dir) else "to run")
+            row.append("done" if is_done(the_plan.run_dir(rid)) else "to run")
         print("\t".join(row))
     return 0
 

@@ -7,12 +7,18 @@ imports the other for them.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 import objectmap
+from objectmap.io.atomic import atomic_open
 from objectmap.sweep.spec import Dataset, Point, Sweep
 
 DONE = "done"
@@ -97,28 +103,80 @@ class PlannedRun:
         return self.point.values
 
 
+class Runs(Sequence):
+    """A plan's runs, each made from its index when asked for: a sweep of 10^6
+    runs holds their ids (8 bytes each), not 10^6 tasks with a configuration's
+    text in each. :meth:`run_id`, :meth:`brief` and :meth:`locate` answer
+    without making the configuration."""
+
+    def __init__(self, blocks: Sequence[Any], ids: np.ndarray, points: Sequence[Point], make: Any) -> None:
+        # blocks: (dataset, seeds, first index, dataset checksum), in table order
+        self._blocks = tuple(blocks)
+        self._starts = [b[2] for b in self._blocks]
+        self._ids = ids
+        self._points = points
+        self._make = make  # (index, dataset, configuration index, seed, checksum) -> PlannedRun
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def locate(self, i: int) -> tuple[Dataset, int, int | None, str]:
+        """(dataset, configuration index, seed, dataset checksum) of run ``i``."""
+        if not 0 <= i < len(self._ids):
+            raise IndexError(f"run {i} of {len(self._ids)}")
+        d, seeds, start, checksum = self._blocks[bisect.bisect_right(self._starts, i) - 1]
+        point, k = divmod(i - start, len(seeds))
+        return d, point, seeds[k], checksum
+
+    def run_id(self, i: int) -> str:
+        return f"{int(self._ids[i]):012x}"
+
+    def brief(self, i: int) -> tuple[str, str, int | None, tuple[tuple[str, Any], ...]]:
+        """(run id, dataset name, seed, varied values): a row of the table."""
+        d, point, seed, _ = self.locate(i)
+        return self.run_id(i), d.name, seed, self._points[point].values
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        if i < 0:
+            i += len(self)
+        d, point, seed, checksum = self.locate(i)
+        return self._make(i, d, point, seed, checksum)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+
 @dataclass(frozen=True)
 class Plan:
     sweep: Sweep
     out: Path
-    runs: tuple[PlannedRun, ...]
+    runs: Runs
     skipped_datasets: tuple[str, ...]  # missing files (dry runs only)
 
-    def describe(self) -> dict:
-        """The plan as JSON (``DIR/sweep.json``), enough for the tables and the report."""
-        return {
+    def run_dir(self, run_id: str) -> Path:
+        return self.out / "runs" / run_id
+
+    def write(self, path: str | Path) -> None:
+        """The plan as JSON (``DIR/sweep.json``), enough for the tables and the
+        report; written a run at a time, atomically."""
+        head = {
             "format": PLAN_FORMAT,
             "version": 1,
             "spec": str(self.sweep.path),
             "objectmap": objectmap.__version__,
             "parameters": list(self.sweep.parameters),
             "metrics": list(self.sweep.metrics),
-            "runs": [
-                {"run_id": r.run_id, "dataset": r.dataset.name, "seed": r.seed, "params": [[k, v] for k, v in r.params]}
-                for r in self.runs
-            ],
         }
-
+        with atomic_open(path, "w") as fh:
+            fh.write(json.dumps(head, allow_nan=False)[:-1] + ', "runs": [')
+            for i in range(len(self.runs)):
+                rid, name, seed, params = self.runs.brief(i)
+                fh.write(("\n" if i == 0 else ",\n") + json.dumps(
+                    {"run_id": rid, "dataset": name, "seed": seed, "params": [[k, v] for k, v in params]},
+                    allow_nan=False))
+            fh.write("\n]}\n")
 
 
 def is_done(run_dir: str | Path) -> bool:

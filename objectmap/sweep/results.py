@@ -19,10 +19,11 @@ import csv
 import fnmatch
 import io
 import math
-from collections.abc import Iterable, Sequence
+import time
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from objectmap.io.atomic import atomic_open, write_text
 from objectmap.sweep.metrics import TIMING_PREFIX
@@ -110,20 +111,41 @@ def _one_line(text: str | None) -> str:
     return "" if text is None else " ".join(text.split())
 
 
+class _PlanRows(Sequence):
+    """A plan's rows made from its runs' indices, none held (pending rows carry nothing)."""
+
+    def __init__(self, plan: Plan) -> None:
+        self._runs = plan.runs
+
+    def __len__(self) -> int:
+        return len(self._runs)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        return Row(*self._runs.brief(i))
+
+
 class Table:
-    """The rows of a sweep, in plan order, updated as runs finish."""
+    """The rows of a sweep, in plan order, updated as runs finish. Only the
+    outcomes are held; the rows come from the plan as they are written."""
+
+    #: With ``throttle``, the tables are rewritten only once this many times
+    #: their last rewrite's duration has passed: a table of 10^6 rows is not
+    #: rewritten after every run (each run's own folder has its outcome already).
+    THROTTLE = 20.0
 
     def __init__(self, spec: str, parameters: Sequence[str], patterns: Sequence[str], rows: Sequence[Row]) -> None:
         self.spec = spec
         self.parameters = tuple(parameters)
         self.patterns = tuple(patterns)
-        self._rows = {r.run_id: r for r in rows}
-        self._order = [r.run_id for r in rows]
+        self._base = rows
+        self._outcomes: dict[str, RunOutcome] = {}
+        self._next_write = 0.0
 
     @classmethod
     def from_plan(cls, plan: Plan) -> Table:
-        rows = [Row(r.run_id, r.dataset.name, r.seed, r.params) for r in plan.runs]
-        return cls(str(plan.sweep.path), plan.sweep.parameters, plan.sweep.metrics, rows)
+        return cls(str(plan.sweep.path), plan.sweep.parameters, plan.sweep.metrics, _PlanRows(plan))
 
     @classmethod
     def from_folder(cls, out: str | Path) -> Table:
@@ -149,38 +171,42 @@ class Table:
         return table
 
     def set(self, run_id: str, outcome: RunOutcome) -> None:
-        self._rows[run_id] = replace(
-            self._rows[run_id],
-            status=outcome.status,
-            metrics=dict(outcome.metrics),
-            wall_s=outcome.wall_s,
-            error=outcome.error,
-            metric_errors=dict(outcome.metric_errors),
-        )
+        self._outcomes[run_id] = outcome
 
     def status(self, run_id: str) -> str:
-        return self._rows[run_id].status
+        outcome = self._outcomes.get(run_id)
+        return "pending" if outcome is None else outcome.status
+
+    def _row(self, base: Row) -> Row:
+        o = self._outcomes.get(base.run_id)
+        if o is None:
+            return base
+        return replace(base, status=o.status, metrics=dict(o.metrics), wall_s=o.wall_s, error=o.error,
+                       metric_errors=dict(o.metric_errors))
+
+    def iter_rows(self) -> Iterator[Row]:
+        return (self._row(self._base[i]) for i in range(len(self._base)))
 
     def rows(self) -> list[Row]:
-        return [self._rows[i] for i in self._order]
+        return list(self.iter_rows())
 
     def metric_columns(self) -> list[str]:
-        names = {k for r in self._rows.values() for k in r.metrics}
+        names = {k for o in self._outcomes.values() for k in o.metrics}
         return select_metrics(names, self.patterns)
 
     def counts(self) -> dict[str, int]:
         out = {"ok": 0, "failed": 0, "pending": 0}
-        for r in self._rows.values():
-            out[r.status] = out.get(r.status, 0) + 1
+        for o in self._outcomes.values():
+            out[o.status] = out.get(o.status, 0) + 1
+        out["pending"] = len(self._base) - sum(out.values())
         return out
 
     # ----------------------------------------------------------- writing
-    def to_csv(self) -> str:
+    def write_csv(self, fh: IO[str]) -> None:
         metrics = self.metric_columns()
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
+        w = csv.writer(fh, lineterminator="\n")
         w.writerow([*FIXED_BEFORE, *self.parameters, *metrics, *FIXED_AFTER])
-        for r in self.rows():
+        for r in self.iter_rows():
             params = dict(r.params)
             w.writerow(
                 [r.run_id, r.dataset, "" if r.seed is None else r.seed]
@@ -188,21 +214,20 @@ class Table:
                 + [_csv_number(r.metrics.get(m)) for m in metrics]
                 + [_csv_number(r.wall_s), r.status, _one_line(r.error)]
             )
-        return buf.getvalue()
 
-    def to_markdown(self) -> str:
+    def write_markdown(self, fh: IO[str]) -> None:
         metrics = self.metric_columns()
         c = self.counts()
         head = [*FIXED_BEFORE, *self.parameters, *metrics, "wall_s", "status"]
-        lines = [
+        fh.write("\n".join([
             "# Sweep results",
             "",
-            f"Sweep file `{self.spec}`: {len(self._order)} runs — {c['ok']} ok, {c['failed']} failed, {c['pending']} pending.",
+            f"Sweep file `{self.spec}`: {len(self._base)} runs — {c['ok']} ok, {c['failed']} failed, {c['pending']} pending.",
             "",
             "| " + " | ".join(head) + " |",
             "| " + " | ".join("---" for _ in head) + " |",
-        ]
-        for r in self.rows():
+        ]) + "\n")
+        for r in self.iter_rows():
             params = dict(r.params)
             status = r.status if r.error is None else f"{r.status}: {r.error}"
             cells = (
@@ -211,13 +236,29 @@ class Table:
                 + [_md_number(r.metrics.get(m)) for m in metrics]
                 + [_md_number(r.wall_s), status]
             )
-            lines.append("| " + " | ".join(_md_cell(x) for x in cells) + " |")
-        return "\n".join(lines) + "\n"
+            fh.write("| " + " | ".join(_md_cell(x) for x in cells) + " |\n")
 
-    def write(self, out: str | Path) -> None:
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        self.write_csv(buf)
+        return buf.getvalue()
+
+    def to_markdown(self) -> str:
+        buf = io.StringIO()
+        self.write_markdown(buf)
+        return buf.getvalue()
+
+    def write(self, out: str | Path, *, throttle: bool = False) -> None:
+        """Rewrite ``results.csv`` and ``results.md``, a row at a time, atomically."""
+        if throttle and time.monotonic() < self._next_write:
+            return
+        t0 = time.monotonic()
         out = Path(out)
-        write_text(out / CSV, self.to_csv())
-        write_text(out / MARKDOWN, self.to_markdown())
+        with atomic_open(out / CSV, "w") as fh:
+            self.write_csv(fh)
+        with atomic_open(out / MARKDOWN, "w") as fh:
+            self.write_markdown(fh)
+        self._next_write = time.monotonic() + self.THROTTLE * (time.monotonic() - t0)
 
 
 # ------------------------------------------------------------------ report

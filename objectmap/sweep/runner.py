@@ -21,31 +21,22 @@ checksum of what made them; runs that need one start when it is ready.
 
 from __future__ import annotations
 
+import array
 import collections
-import concurrent.futures
-import concurrent.futures.process
-import contextlib
-import hashlib
-import json
-import logging
-import multiprocessing
 import os
 import shutil
-import signal
 import socket
 import sys
-import threading
 import time
 import traceback
-import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import objectmap
 from objectmap.io.atomic import write_json
-from objectmap.sweep.spec import Dataset, Point, Sweep, SweepError
+from objectmap.sweep.spec import SweepError
 
 from objectmap.sweep.plan import (  # noqa: F401 - the plan's types are part of this module's interface
     DONE,
@@ -60,160 +51,22 @@ from objectmap.sweep.plan import (  # noqa: F401 - the plan's types are part of 
     PrepareOutcome,
     PrepareTask,
     RunOutcome,
+    Runs,
     RunTask,
     _read_json,
     is_done,
     outcome_from_disk,
 )
-
-# -------------------------------------------------------------- planning
-def _sha(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-
-
-def _checksum(path: Path | None) -> str | None:
-    from objectmap.run import file_checksum
-
-    return None if path is None else file_checksum(path)
-
-
-def run_id(config_digest: str, dataset_checksum: str, version: str, seed: int | None) -> str:
-    """The deterministic id of a run (12 hex digits: collisions need ~10⁷ runs)."""
-    return _sha({"config": config_digest, "dataset": dataset_checksum, "version": version, "seed": seed})[:12]
-
-
-def _scenario_source(ref: str) -> str:
-    """A checksum of a scenario: its file (a built-in one's is package data)."""
-    if not os.path.isabs(ref):
-        from objectmap import sim
-
-        builtins = sim.builtin_scenarios()
-        if ref not in builtins:  # load_sweep checked; the package changed since?
-            raise SweepError(f"scenario {ref!r}: not a built-in scenario (built-in: {', '.join(builtins) or 'none'})")
-        ref = str(builtins[ref])
-    return _checksum(Path(ref)) or ""
-
-
-class _Checksums:
-    """Checksums computed once per sweep (a log can be tens of MB)."""
-
-    def __init__(self) -> None:
-        self._cache: dict[Any, str] = {}
-
-    def get(self, key: Any, make: Callable[[], str]) -> str:
-        if key not in self._cache:
-            self._cache[key] = make()
-        return self._cache[key]
-
-
-def _dataset_checksum(d: Dataset, sums: _Checksums) -> str:
-    """What a run's result depends on besides config and seed: the log and the
-    ground truth its metrics come from (``metrics.json`` is part of the run)."""
-    if d.scenario is not None:
-        return sums.get(("scenario", d.scenario, d.duration_s), lambda: _sha(
-            {"scenario": _scenario_source(d.scenario), "duration_s": d.duration_s}
-        ))
-
-    def make() -> str:
-        files = {k: _checksum(getattr(d, k)) for k in ("log", "relations", "reference", "truth", "bag_annotations")}
-        if not any(files[k] for k in files if k != "log") and not d.perturb_odometry:
-            return files["log"]  # a plain log: its file checksum, as in run.json
-        return _sha({"files": files, "perturb_odometry": d.perturb_odometry, "format": d.format,
-                     "reader": sorted(_reader_options(d).items())})
-
-    return sums.get(("log", d.name), make)
-
-
-def _prepare_task(d: Dataset, seed: int, out: Path, checksum: str) -> PrepareTask:
-    key = _sha({"dataset": checksum, "seed": seed, "version": objectmap.__version__})[:16]
-    folder = out / "datasets" / f"{d.name}-{seed}"
-    return PrepareTask(
-        key=key,
-        dataset=d.name,
-        seed=seed,
-        folder=str(folder),
-        version=objectmap.__version__,
-        scenario=d.scenario,
-        duration_s=d.duration_s,
-        log=None if d.log is None else str(d.log),
-        format=d.format,
-        reader_options=tuple(sorted(_reader_options(d).items())),
-    )
-
-
-def _reader_options(d: Dataset) -> dict[str, Any]:
-    opts: dict[str, Any] = dict(d.reader_options())
-    if d.skip_bad_lines:
-        opts["skip_bad_lines"] = True
-    return opts
-
-
-def _str(p: Path | None) -> str | None:
-    return None if p is None else str(p)
-
-
-def plan(sweep: Sweep, out: str | Path) -> Plan:
-    """Every run of ``sweep`` with its id, in table order. Datasets with
-    missing files (allowed only in a dry run) are left out and named."""
-    out = Path(out).expanduser().resolve()
-    sums = _Checksums()
-    texts: dict[str, str] = {}  # config digest -> YAML: configurations repeat across datasets, and dumping is slow
-    runs: list[PlannedRun] = []
-    skipped = []
-    for d in sweep.datasets:
-        if d.missing:
-            skipped.extend(d.missing)
-            continue
-        checksum = _dataset_checksum(d, sums)
-        seeds: tuple[int | None, ...] = sweep.seeds if d.prepared else (None,)
-        for point in sweep.points:
-            cfg = sweep.config(d, point)
-            digest = cfg.digest()
-            if digest not in texts:
-                texts[digest] = cfg.to_yaml()
-            for seed in seeds:
-                rid = run_id(digest, checksum, objectmap.__version__, seed)
-                prep = _prepare_task(d, seed, out, checksum) if d.prepared and seed is not None else None
-                folder = Path(prep.folder) if prep is not None else None
-                if d.scenario is not None:
-                    log, fmt, reference, truth = folder / "log.clf", "carmen", None, folder
-                elif d.perturb_odometry:
-                    log, fmt, reference, truth = folder / "log.clf", "carmen", folder / "reference.tum", d.truth
-                else:
-                    log, fmt, reference, truth = d.log, d.format, d.reference, d.truth
-                info = (
-                    ("run_id", rid),
-                    ("spec", str(sweep.path)),
-                    ("dataset", d.name),
-                    ("seed", seed),
-                    ("params", [[k, v] for k, v in point.values]),
-                )
-                task = RunTask(
-                    run_id=rid,
-                    run_dir=str(out / "runs" / rid),
-                    config_yaml=texts[digest],
-                    config_digest=digest,
-                    version=objectmap.__version__,
-                    log=str(log),
-                    format=fmt,
-                    reader_options=() if d.prepared else tuple(sorted(_reader_options(d).items())),
-                    relations=_str(d.relations),
-                    reference=_str(reference),
-                    truth=_str(truth),
-                    bag_annotations=_str(d.bag_annotations),
-                    info=info,
-                )
-                runs.append(PlannedRun(rid, len(runs), d, point, seed, task, prep))
-    ids = [r.run_id for r in runs]
-    if len(set(ids)) != len(ids):
-        dup = next(i for i in ids if ids.count(i) > 1)
-        same = [r for r in runs if r.run_id == dup]
-        raise SweepError(
-            f"{sweep.path}: two runs are the same computation (run {dup}: dataset {same[0].dataset.name}, "
-            f"configurations {same[0].point.index} and {same[1].point.index} give the same effective config); "
-            "drop the duplicate values"
-        )
-    return Plan(sweep=sweep, out=out, runs=tuple(runs), skipped_datasets=tuple(skipped))
+from objectmap.sweep.planning import plan, prepare_task  # noqa: F401 - part of this module's interface
+from objectmap.sweep.executors import (  # noqa: F401 - part of this module's interface
+    DASK_EXTRA,
+    HANDSHAKE_TIMEOUT_S,
+    Executor,
+    _DaskExecutor,
+    _LocalExecutor,
+    _probe_scheduler,
+    make_executor,
+)
 
 
 # ------------------------------------------------------ worker functions
@@ -344,191 +197,6 @@ def _perturbed_log(task: PrepareTask, folder: Path) -> None:
     write_tum(folder / "reference.tum", np.array([s.stamp for s in scans]), truth)
 
 
-# -------------------------------------------------------------- executors
-def _exit_on_interrupt(signum: int, frame: Any) -> None:
-    os._exit(130)
-
-
-def _quiet_interrupt() -> None:
-    """Ctrl-C reaches the whole process group. A worker then just exits: its
-    run has no ``done`` marker (and every file it wrote is whole, written
-    atomically), so the next invocation redoes it; the client reports the
-    interruption once instead of every worker printing a traceback."""
-    signal.signal(signal.SIGINT, _exit_on_interrupt)
-
-
-@contextlib.contextmanager
-def _children_ignore_interrupts() -> Iterator[None]:
-    """Processes started in here begin with SIGINT ignored (an ignored signal
-    stays ignored across exec), so a Ctrl-C while a worker is still importing
-    cannot print its traceback; :func:`_quiet_interrupt` then takes over."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-class _LocalExecutor:
-    """A process pool on this machine. Spawned, not forked: the client may
-    hold threads (progress bar, a Dask client in the same program) that a fork
-    would copy in a broken state."""
-
-    name = "local"
-
-    def __init__(self, workers: int) -> None:
-        self.workers = workers
-        self._pool = self._new_pool()
-
-    def _new_pool(self) -> concurrent.futures.ProcessPoolExecutor:
-        return concurrent.futures.ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_quiet_interrupt
-        )
-
-    def submit(self, fn: Callable, arg: Any, key: str):
-        with _children_ignore_interrupts():  # the pool starts its processes in submit
-            try:
-                return self._pool.submit(fn, arg)
-            except concurrent.futures.process.BrokenProcessPool:
-                # A worker died (killed, out of memory): the runs it took down are
-                # recorded as failed; the rest continue in a fresh pool.
-                self._pool.shutdown(wait=False, cancel_futures=True)
-                self._pool = self._new_pool()
-                return self._pool.submit(fn, arg)
-
-    def wait(self, pending: set) -> set:
-        done, _ = concurrent.futures.wait(pending, return_when=concurrent.futures.FIRST_COMPLETED)
-        return done
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
-
-
-DASK_EXTRA = "pip install 'objectmap[distributed]'"
-
-
-class _DaskExecutor:
-    """Dask distributed: a LocalCluster on 127.0.0.1 (never every interface:
-    a Dask scheduler runs whatever code it is sent), or an existing cluster."""
-
-    name = "dask"
-
-    def __init__(self, workers: int, scheduler: str | None, connect_timeout_s: float = 20.0) -> None:
-        try:
-            import distributed
-        except ImportError as exc:
-            raise SweepError(
-                f"--executor dask needs Dask distributed, which is not installed ({exc}); install the optional extra: {DASK_EXTRA}"
-            ) from None
-        self._distributed = distributed
-        self._cluster = None
-        if scheduler is None:
-            self._cluster = distributed.LocalCluster(
-                n_workers=workers,
-                threads_per_worker=1,  # one run per process: runs are CPU-bound Python
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address=None,
-                silence_logs=logging.ERROR,
-            )
-            self._client = distributed.Client(self._cluster)
-        else:
-            _probe_scheduler(scheduler, connect_timeout_s)
-            try:
-                self._client = distributed.Client(scheduler, timeout=f"{connect_timeout_s}s")
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise SweepError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there: {exc}") from None
-        self._session = uuid.uuid4().hex[:8]
-
-    def submit(self, fn: Callable, arg: Any, key: str):
-        # A readable key per session: a long-lived scheduler may still know an older one.
-        return self._client.submit(fn, arg, key=f"objectmap-{key}-{self._session}", pure=False, retries=0)
-
-    def wait(self, pending: set) -> set:
-        done, _ = self._distributed.wait(list(pending), return_when="FIRST_COMPLETED")
-        return set(done)
-
-    def close(self) -> None:
-        self._client.close()
-        if self._cluster is not None:
-            self._cluster.close()
-
-
-Executor = _LocalExecutor | _DaskExecutor
-
-#: A scheduler sends its handshake as soon as a connection opens: milliseconds on a LAN.
-HANDSHAKE_TIMEOUT_S = 10.0
-
-
-def _probe_scheduler(address: str, timeout_s: float) -> None:
-    """Refuse a ``tcp://`` scheduler address that does not answer like a Dask
-    scheduler, within ``timeout_s`` to connect and :data:`HANDSHAKE_TIMEOUT_S`
-    for its handshake. Dask's own connect hangs for ever on a port that
-    accepts and never speaks, or speaks another protocol (HTTP, ssh ...)."""
-    scheme, _, rest = address.rpartition("://")
-    if scheme not in ("", "tcp"):
-        return  # tls://, ws://, ucx://: the client's own timeout is all there is
-    host, _, port_text = rest.rpartition(":")
-    host = host.strip("[]")
-    try:
-        port = int(port_text)
-    except ValueError:
-        raise SweepError(f"--scheduler {address}: expected tcp://HOST:PORT (Dask's default port is 8786)") from None
-    try:
-        sock = socket.create_connection((host or "127.0.0.1", port), timeout=timeout_s)
-    except TimeoutError:
-        raise SweepError(f"--scheduler {address}: cannot connect to a Dask scheduler there: no answer within "
-                         f"{timeout_s:g} s (the wrong host, or a firewall?)") from None
-    except OSError as exc:
-        raise SweepError(f"--scheduler {address}: cannot connect to a Dask scheduler there: "
-                         f"{exc.strerror or exc}") from None
-    data = b""
-    wait = min(timeout_s, HANDSHAKE_TIMEOUT_S)
-    deadline = time.monotonic() + wait
-    with sock:
-        while b"compression" not in data and len(data) < 4096:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                break
-            sock.settimeout(left)
-            try:
-                chunk = sock.recv(4096)
-            except (TimeoutError, OSError):
-                break
-            if not chunk:
-                break
-            data += chunk
-    if b"compression" in data:
-        return
-    said = ("closed the connection without a word" if not data and time.monotonic() < deadline
-            else f"sent nothing in {wait:g} s" if not data
-            else "speaks HTTP" if data.startswith(b"HTTP") or data.lstrip().startswith(b"<")
-            else f"sent something else ({data[:24]!r})")
-    raise SweepError(f"--scheduler {address}: accepts connections but {said}: not a Dask scheduler "
-                     "(its default port is 8786; 8787 is its dashboard, which speaks HTTP)")
-
-
-def make_executor(
-    kind: str, workers: int | None = None, scheduler: str | None = None, *, connect_timeout_s: float = 20.0
-) -> Executor:
-    """``local`` or ``dask`` with ``workers`` processes (default: CPU count;
-    ignored with a ``scheduler``, whose cluster has its own workers); close it
-    with ``.close()``."""
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise SweepError(f"--workers {workers}: expected at least 1")
-    if kind == "local":
-        if scheduler is not None:
-            raise SweepError("--scheduler is for --executor dask")
-        return _LocalExecutor(workers)
-    if kind == "dask":
-        return _DaskExecutor(workers, scheduler, connect_timeout_s)
-    raise SweepError(f"--executor {kind!r}: expected local or dask")
-
-
 # ---------------------------------------------------------------- progress
 class Progress:
     """Runs done / failed / remaining and the time left: a tqdm bar on a
@@ -626,77 +294,93 @@ def run_sweep(
     from objectmap.sweep.results import Table
 
     out = the_plan.out
+    runs = the_plan.runs
     t0 = time.monotonic()
     with _locked(out):
-        write_json(out / PLAN, the_plan.describe())
+        the_plan.write(out / PLAN)
         table = Table.from_plan(the_plan)
-        outcomes: dict[str, RunOutcome] = {}
-        for r in the_plan.runs:
-            previous = outcome_from_disk(r.run_id, r.task.run_dir)
+        # Indices, not runs: a run's task is made when it is handed to a worker.
+        todo = array.array("q")
+        for i in range(len(runs)):
+            rid = runs.run_id(i)
+            previous = outcome_from_disk(rid, the_plan.run_dir(rid))
             if previous is not None:
-                table.set(r.run_id, previous)
-                if previous.status == "ok":
-                    outcomes[r.run_id] = previous
-        todo = [r for r in the_plan.runs if r.run_id not in outcomes]
-        complete = len(the_plan.runs) - len(todo)
+                table.set(rid, previous)
+            if previous is None or previous.status != "ok":
+                todo.append(i)
+        complete = len(runs) - len(todo)
         if max_runs is not None:
-            todo = todo[:max_runs]
+            del todo[max_runs:]
         table.write(out)
-        report = Progress(len(the_plan.runs), complete, stream=stream, enabled=progress)
+        report = Progress(len(runs), complete, stream=stream, enabled=progress)
         executed = 0
         try:
             if todo:
                 if isinstance(executor, str):
                     ex = make_executor(executor, workers, scheduler)
                     try:
-                        executed = _dispatch(ex, todo, table, out, report)
+                        executed = _dispatch(ex, the_plan, todo, table, out, report)
                     finally:
                         ex.close()
                 else:
-                    executed = _dispatch(executor, todo, table, out, report)
+                    executed = _dispatch(executor, the_plan, todo, table, out, report)
         finally:
             report.close()
             table.write(out)
-    ok = sum(1 for r in the_plan.runs if table.status(r.run_id) == "ok")
-    failed = sum(1 for r in the_plan.runs if table.status(r.run_id) == "failed")
+    counts = table.counts()
     return SweepSummary(
-        total=len(the_plan.runs),
+        total=len(runs),
         complete_before=complete,
         executed=executed,
-        ok=ok,
-        failed=failed,
-        pending=len(the_plan.runs) - ok - failed,
+        ok=counts["ok"],
+        failed=counts["failed"],
+        pending=counts["pending"],
         seconds=time.monotonic() - t0,
     )
 
 
-def _dispatch(ex, todo: list[PlannedRun], table, out: Path, report: Progress) -> int:
+#: Runs handed to a Dask scheduler ahead of its workers: enough to keep a large
+#: cluster busy, few enough that a sweep of 10^6 runs is not all in memory at once.
+DASK_IN_FLIGHT = 4096
+
+
+def _dispatch(ex, the_plan: Plan, todo: array.array, table, out: Path, report: Progress) -> int:
     """Prepare datasets and run, each run as soon as its dataset is ready."""
     executed = 0
-    waiting: dict[str, list[PlannedRun]] = {}  # prepare key -> runs
+    waiting: dict[str, array.array] = {}  # prepare key -> run indices
     preps: dict[str, PrepareTask] = {}
-    ready: list[PlannedRun] = []
-    for r in todo:
-        if r.prepare is None:
-            ready.append(r)
+    ready = array.array("q")
+    for i in todo:
+        prep = prepare_task(the_plan, i)
+        if prep is None:
+            ready.append(i)
         else:
-            waiting.setdefault(r.prepare.key, []).append(r)
-            preps[r.prepare.key] = r.prepare
+            waiting.setdefault(prep.key, array.array("q")).append(i)
+            preps[prep.key] = prep
     pending: dict[Any, tuple[str, Any]] = {}
     # Runs are handed to the executor only as workers free up, so that after
     # Ctrl-C nothing more starts: only the runs already running finish.
-    queue: collections.deque[PlannedRun] = collections.deque(ready)
-    # A Dask scheduler spreads work over a cluster of unknown size: it gets everything at once.
-    capacity = ex.workers if isinstance(ex, _LocalExecutor) else max(1, len(todo))
+    queue: collections.deque[Iterator[int]] = collections.deque([iter(ready)])
+    capacity = ex.workers if isinstance(ex, _LocalExecutor) else min(max(1, len(todo)), DASK_IN_FLIGHT)
+
+    def next_run() -> PlannedRun | None:
+        while queue:
+            i = next(queue[0], None)
+            if i is not None:
+                return the_plan.runs[i]
+            queue.popleft()
+        return None
 
     def fill() -> None:
-        while queue and sum(kind == "run" for kind, _ in pending.values()) < capacity:
-            r = queue.popleft()
+        while sum(kind == "run" for kind, _ in pending.values()) < capacity:
+            r = next_run()
+            if r is None:
+                return
             pending[ex.submit(execute_run, r.task, f"run-{r.run_id}")] = ("run", r)
 
     def finish(run: PlannedRun, outcome: RunOutcome) -> None:
         table.set(run.run_id, outcome)
-        table.write(out)
+        table.write(out, throttle=True)
         report.update(run, outcome)
 
     try:
@@ -715,15 +399,17 @@ def _dispatch(ex, todo: list[PlannedRun], table, out: Path, report: Progress) ->
                     result, crash = None, f"{type(exc).__name__}: {exc or 'the worker process died'}"
                 if kind == "prepare":
                     error = crash or (None if result.ok else result.error)
-                    for r in waiting.pop(what):
-                        if error is None:
-                            queue.append(r)
-                        else:
-                            message = f"preparing dataset {r.dataset.name} seed {r.seed} failed: {error}"
-                            Path(r.task.run_dir).mkdir(parents=True, exist_ok=True)
-                            record_failure(r.run_id, r.task.run_dir, message, "", None, "")
-                            executed += 1
-                            finish(r, RunOutcome(r.run_id, "failed", {}, None, error=message))
+                    indices = waiting.pop(what)
+                    if error is None:
+                        queue.append(iter(indices))
+                        continue
+                    for i in indices:
+                        r = the_plan.runs[i]
+                        message = f"preparing dataset {r.dataset.name} seed {r.seed} failed: {error}"
+                        Path(r.task.run_dir).mkdir(parents=True, exist_ok=True)
+                        record_failure(r.run_id, r.task.run_dir, message, "", None, "")
+                        executed += 1
+                        finish(r, RunOutcome(r.run_id, "failed", {}, None, error=message))
                     continue
                 run: PlannedRun = what
                 executed += 1

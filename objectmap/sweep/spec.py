@@ -57,7 +57,13 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from objectmap.config import Config, ConfigError, _format_errors, load_config
+from objectmap.config import (
+    Config,
+    ConfigError,
+    ConfigLoader,
+    _format_errors,
+    load_config,
+)
 from objectmap.datasets import DATA_ENV, data_root, expand_data_path
 from objectmap.errors import InputError
 from objectmap.yamlfile import load_yaml_file
@@ -179,8 +185,10 @@ class Sweep:
     seeds: tuple[int, ...]
     metrics: tuple[str, ...]
     # validated configurations by their overrides: every one for a sweep of at most
-    # MAX_CONFIGURATIONS, else the latest (a million are validated as they are used)
+    # MAX_CONFIGURATIONS, else the latest LATEST_CONFIGURATIONS (a million are
+    # validated as they are used, and 10^4 held configurations are ~200 MB)
     configs: dict[tuple[str, ...], Config] = field(compare=False, repr=False, default_factory=dict)
+    loader: ConfigLoader | None = field(compare=False, repr=False, default=None)  # the base file, read once
 
     @property
     def missing(self) -> tuple[str, ...]:
@@ -194,8 +202,9 @@ class Sweep:
             shown = ", ".join(f"{k}={v!r}" for k, v in point.values) or "the base"
             where = f"configuration {point.index} ({shown})" + (
                 f" on datasets[{dataset.index}] ({dataset.name})" if dataset.overrides else "")
-            cfg = _config(self.path, where, self.base_config, list(overrides))
-            if len(self.configs) >= MAX_CONFIGURATIONS:
+            cfg = _config(self.path, where, self.base_config, list(overrides), self.loader)
+            every = len(self.points) * max(1, len(self.datasets)) <= MAX_CONFIGURATIONS
+            if len(self.configs) >= (MAX_CONFIGURATIONS if every else LATEST_CONFIGURATIONS):
                 self.configs.pop(next(iter(self.configs)))
             self.configs[overrides] = cfg
         return cfg
@@ -210,6 +219,17 @@ class Points(Sequence):
     parameters: tuple[str, ...]
     grid: tuple[tuple[Any, ...], ...]  # the values of each grid key
     rows: tuple[tuple[Any, ...], ...]  # the zip's rows (one empty row without a zip)
+    # each value's override_text, made once (YAML-dumping a value per point was slow)
+    _texts: tuple[tuple[str, ...], ...] = field(init=False, repr=False, compare=False)
+    _row_texts: tuple[tuple[str, ...], ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        keys = self.parameters[: len(self.grid)]
+        object.__setattr__(self, "_texts", tuple(tuple(override_text(k, v) for v in options)
+                                                 for k, options in zip(keys, self.grid)))
+        zipped = self.parameters[len(self.grid):]
+        object.__setattr__(self, "_row_texts", tuple(tuple(override_text(k, v) for k, v in zip(zipped, row))
+                                                     for row in self.rows))
 
     def __len__(self) -> int:
         return math.prod(len(v) for v in self.grid) * len(self.rows)
@@ -223,12 +243,14 @@ class Points(Sequence):
         if not 0 <= i < n:
             raise IndexError(f"configuration {i} of {n}")
         combo, row = divmod(i, len(self.rows))
-        values = []
+        picks = []
         for options in reversed(self.grid):  # the last key varies fastest
             combo, k = divmod(combo, len(options))
-            values.append(options[k])
-        pairs = tuple(zip(self.parameters, tuple(reversed(values)) + self.rows[row]))
-        return Point(index=i, values=pairs, overrides=tuple(override_text(k, v) for k, v in pairs))
+            picks.append(k)
+        picks.reverse()
+        values = tuple(options[k] for options, k in zip(self.grid, picks)) + self.rows[row]
+        texts = tuple(t[k] for t, k in zip(self._texts, picks)) + self._row_texts[row]
+        return Point(index=i, values=tuple(zip(self.parameters, values)), overrides=texts)
 
     def __iter__(self):
         return (self[i] for i in range(len(self)))
@@ -357,19 +379,23 @@ def _looks_like_path(ref: str) -> bool:
     return "/" in ref or "\\" in ref or ref.endswith((".yaml", ".yml"))
 
 
-def _config(path: Path, where: str, base: Path | None, overrides: list[str]) -> Config:
+def _config(path: Path, where: str, base: Path | None, overrides: list[str],
+            loader: ConfigLoader | None = None) -> Config:
     try:
-        return load_config(base, overrides)
+        return loader(overrides) if loader is not None else load_config(base, overrides)
     except ConfigError as exc:
         raise SweepError(f"{path}: {where}: {exc}") from None
 
 
 #: Configurations (grid combinations × zip rows) a sweep may have unless the caller allows more.
 MAX_CONFIGURATIONS = 10_000
+#: Validated configurations a larger sweep keeps (the plan meets each
+#: configuration once per dataset, in order).
+LATEST_CONFIGURATIONS = 256
 
 
 def _points(path: Path, spec: SweepSpec, base: Path | None,
-            max_configurations: int = MAX_CONFIGURATIONS) -> tuple[tuple[str, ...], tuple[Point, ...]]:
+            max_configurations: int = MAX_CONFIGURATIONS) -> tuple[tuple[str, ...], Points]:
     # Counted before anything is expanded: 10 keys of 10 values are 10^10 configurations.
     count = math.prod(len(v) for v in spec.grid.values()) * (min(map(len, spec.zip.values())) if spec.zip else 1)
     if count > max_configurations:
@@ -387,6 +413,13 @@ def _points(path: Path, spec: SweepSpec, base: Path | None,
     parameters = tuple(spec.grid) + tuple(spec.zip)
     rows = tuple(zip(*spec.zip.values())) if spec.zip else ((),)
     return parameters, Points(parameters, tuple(tuple(v) for v in spec.grid.values()), rows)
+
+
+def _loader(path: Path, base: Path | None) -> ConfigLoader:
+    try:
+        return ConfigLoader(base)
+    except ConfigError as exc:
+        raise SweepError(f"{path}: base: {exc}") from None
 
 
 def _check_configs(path: Path, spec: SweepSpec, base: Path | None, sweep: Sweep) -> None:
@@ -430,6 +463,7 @@ def load_sweep(path: str | Path, *, allow_missing: bool = False, max_configurati
         points=points,
         seeds=tuple(spec.seeds),
         metrics=tuple(spec.metrics),
+        loader=_loader(path, base),
     )
     _check_configs(path, spec, base, sweep)
     return sweep
