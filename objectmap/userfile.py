@@ -91,15 +91,17 @@ def _check_depth(data: object, source: str, error: type[Exception]) -> None:
 
 
 # ----------------------------------------------------------------------- JSON
-def parse_json(text: str, source: str, error: type[Exception]) -> object:
+def parse_json(text: str, source: str, error: type[Exception], object_hook: Any = None) -> object:
     """``text`` as strict JSON: no ``NaN``/``Infinity`` (Python's extension),
-    bounded depth; anything else raises ``error`` naming ``source``."""
+    bounded depth; anything else raises ``error`` naming ``source``.
+    ``object_hook`` (as :func:`json.loads` takes it) may turn each object into
+    something smaller as soon as it is parsed."""
 
     def no_constant(name: str):
         raise ValueError(f"{name} is not JSON (a number must be finite)")
 
     try:
-        data = json.loads(text, parse_constant=no_constant)
+        data = json.loads(text, parse_constant=no_constant, object_hook=object_hook)
     except json.JSONDecodeError as exc:
         raise error(f"{source}: line {exc.lineno}: not valid JSON: {exc.msg}") from None
     except ValueError as exc:  # parse_constant, or an integer of more digits than Python converts
@@ -111,10 +113,11 @@ def parse_json(text: str, source: str, error: type[Exception]) -> object:
 
 
 def load_json_file(path: str | Path, error: type[Exception], what: str, *, schema: Any = None,
-                   max_bytes: int = MAX_BYTES) -> object:
+                   max_bytes: int = MAX_BYTES, object_hook: Any = None) -> object:
     """The JSON file at ``path``, bounded (see the module) and checked against ``schema`` when given."""
+    # The bytes are a temporary: they are freed once decoded, before parsing starts.
     data = parse_json(_text(read_bounded(path, error, what, max_bytes), str(path), error, f"{what} as JSON"),
-                      str(path), error)
+                      str(path), error, object_hook)
     if schema is not None:
         check(data, schema, str(path), error)
     return data

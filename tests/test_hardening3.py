@@ -144,3 +144,63 @@ def test_the_table_holds_outcomes_only_and_its_rewrites_are_throttled(tmp_path):
     table.write(out)  # the last one, unthrottled
     assert list(csv.DictReader((out / CSV).open()))[1]["status"] == "failed"
     assert table.to_csv() == (out / CSV).read_text()
+
+
+# ------------------------------------------------------- category library
+def _library(tmp_path: Path, n: int = 4) -> Path:
+    from objectmap.objects.categorization import Category, CategoryLibrary
+    from objectmap.objects.image import StandardImage
+
+    rng = np.random.default_rng(3)
+    lib = CategoryLibrary(epsilon_m=0.05)
+    for k in range(n):
+        snaps = tuple(rng.normal(0, 0.4, size=(20 + k, 2)) for _ in range(3))
+        lib._categories.append(Category(k, StandardImage(snaps, 0.1 * k, rng.normal(size=2), 0.5), (k,)))
+    path = tmp_path / "categories.json"
+    lib.save(path)
+    return path
+
+
+def test_a_library_becomes_arrays_while_it_is_parsed(tmp_path, monkeypatch):
+    from objectmap.objects.categorization import CategoryLibrary
+
+    path = _library(tmp_path)
+    seen = []
+    from_json = CategoryLibrary.from_json.__func__
+    monkeypatch.setattr(CategoryLibrary, "from_json",
+                        classmethod(lambda cls, data, *a: seen.append(data) or from_json(cls, data, *a)))
+    lib = CategoryLibrary.load(path)
+    snaps = [s for c in seen[0]["categories"] for s in c["snapshots"]]
+    assert len(snaps) == 12 and all(isinstance(s, np.ndarray) and s.dtype == np.float64 for s in snaps)
+    raw = json.loads(path.read_text())
+    for c, r in zip(lib.categories, raw["categories"]):
+        for a, b in zip(c.image.snapshots, r["snapshots"]):
+            np.testing.assert_array_equal(a, np.array(b))
+    lib.save(tmp_path / "again.json")
+    assert (tmp_path / "again.json").read_text() == path.read_text()
+
+
+@pytest.mark.parametrize("snapshot, problem", [
+    ("[[1.0, 2.0, 3.0]]", "shape"), ("[]", "non-empty"), ("[[1e999, 0.0]]", "non-finite"),
+    ('[["a", 0.0]]', "number pairs"), ("7", "non-empty list"),
+])
+def test_a_bad_snapshot_is_still_named_after_parsing_as_arrays(tmp_path, snapshot, problem):
+    from objectmap.objects.categorization import CategoryLibrary, LibraryFileError
+
+    path = _library(tmp_path, 2)
+    text = path.read_text()
+    cut = text.index('"snapshots": [') + len('"snapshots": [')
+    path.write_text(text[:cut] + snapshot + ", " + text[cut:])
+    with pytest.raises(LibraryFileError, match=rf"categories\.json: categories\[0\]\.snapshots\[0\]: .*{problem}"):
+        CategoryLibrary.load(path)
+
+
+def test_an_absurdly_large_library_is_refused_naming_the_file(tmp_path, monkeypatch, capsys):
+    from objectmap.objects import categorization
+
+    path = _library(tmp_path)
+    monkeypatch.setattr(categorization, "LIBRARY_MAX_BYTES", 1000)
+    with pytest.raises(InputError, match=rf"{path}: [\d,]+ bytes; a category library is at most 1,000"):
+        categorization.CategoryLibrary.load(path)
+    assert main(["run", str(LOG), "--out", str(tmp_path / "o"), "--quiet", "--categories", str(path)]) == EXIT_BAD_INPUT
+    assert str(path) in capsys.readouterr().err

@@ -117,9 +117,11 @@ def _LoadError(message: str) -> LibraryFileError:
     return LibraryFileError(path, "", problem)
 
 
-#: A library holds tens of categories of a few snapshots of ~100 points: a few
-#: megabytes. Bounded, since JSON numbers take ~8x their text in memory.
-LIBRARY_MAX_BYTES = 16 << 20
+#: A run's library holds tens of categories of a few snapshots of ~100 points:
+#: a few megabytes; one grown over many lifelong runs, tens. Loading costs about
+#: twice the file (its text, then the arrays, converted category by category);
+#: a file past this is refused as not a library.
+LIBRARY_MAX_BYTES = 128 << 20
 
 
 @dataclass(frozen=True, eq=False)
@@ -276,7 +278,8 @@ class CategoryLibrary:
              epsilon_m: float | None = None) -> CategoryLibrary:
         """Read a library written by :meth:`save`; ε defaults to the file's."""
         path = Path(path)
-        data = load_json_file(path, _LoadError, "category library", max_bytes=LIBRARY_MAX_BYTES)
+        data = load_json_file(path, _LoadError, "category library", max_bytes=LIBRARY_MAX_BYTES,
+                              object_hook=_snapshots_as_arrays)
         return cls.from_json(data, path, cfg, epsilon_m)
 
     @classmethod
@@ -336,7 +339,32 @@ def _member(m):
     return tuple(m) if isinstance(m, list) else m
 
 
+def _snapshots_as_arrays(obj: dict) -> dict:
+    """A category's snapshots as arrays as soon as the parser has read them:
+    as nested lists a point costs ~120 bytes (a 48 MB library took ~550 MB),
+    as an array 16. What does not convert to points is left for
+    :meth:`CategoryLibrary.from_json` to name."""
+    snaps = obj.get("snapshots")
+    if isinstance(snaps, list):
+        obj["snapshots"] = [_as_points(s) for s in snaps]
+    return obj
+
+
+def _as_points(s):
+    if not isinstance(s, list) or not s:
+        return s
+    try:
+        a = np.array(s, dtype=np.float64)
+    except (TypeError, ValueError):
+        return s
+    return a if a.ndim == 2 and a.shape[1] == 2 else s
+
+
 def _point_array(s, field: str, fail) -> np.ndarray:
+    if isinstance(s, np.ndarray):  # already converted while parsing (its shape checked there)
+        if not np.all(np.isfinite(s)):
+            fail(field, "contains non-finite coordinates")
+        return s
     if not isinstance(s, list) or not s:
         fail(field, "expected a non-empty list of [x, y] points")
     try:
