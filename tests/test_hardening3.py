@@ -204,3 +204,48 @@ def test_an_absurdly_large_library_is_refused_naming_the_file(tmp_path, monkeypa
         categorization.CategoryLibrary.load(path)
     assert main(["run", str(LOG), "--out", str(tmp_path / "o"), "--quiet", "--categories", str(path)]) == EXIT_BAD_INPUT
     assert str(path) in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ live
+@pytest.fixture
+def unanswered_port():
+    """A listener that never accepts, its backlog full: the kernel drops further SYNs, so connecting hangs."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(0)
+    port = server.getsockname()[1]
+    held = []
+    for _ in range(3):
+        c = socket.socket()
+        c.setblocking(False)
+        try:
+            c.connect(("127.0.0.1", port))
+        except BlockingIOError:
+            pass
+        held.append(c)
+    yield port
+    for c in held:
+        c.close()
+    server.close()
+
+
+@pytest.mark.parametrize("sensor", ["sick", "hokuyo"])
+def test_a_socket_laser_that_never_answers_times_out_naming_the_address(tmp_path, unanswered_port, monkeypatch,
+                                                                       capsys, sensor):
+    from serial.urlhandler import protocol_socket
+
+    monkeypatch.setattr(protocol_socket, "POLL_TIMEOUT", 0.2)  # pyserial's 5 s, made short for the test
+    url = f"socket://127.0.0.1:{unanswered_port}"
+    assert main(["live", "--sensor", sensor, "--port", url, "--out", str(tmp_path / "o")]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert f"{url}: no answer within 0.2 s" in err and "Traceback" not in err
+
+
+def test_a_socket_address_nobody_listens_at_is_refused_as_such(tmp_path, capsys):
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # bound, then closed: nothing listens there
+    url = f"socket://127.0.0.1:{port}"
+    assert main(["live", "--sensor", "hokuyo", "--port", url, "--out", str(tmp_path / "o")]) == EXIT_BAD_INPUT
+    assert f"{url}: connection refused" in capsys.readouterr().err

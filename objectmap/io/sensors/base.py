@@ -186,6 +186,27 @@ def is_url(port: str) -> bool:
     return "://" in port
 
 
+def socket_connect_timeout_s() -> float:
+    """How long pyserial waits for a ``socket://`` peer to take the connection
+    (its own constant: a peer that never answers fails after this, not never)."""
+    from serial.urlhandler import protocol_socket
+
+    return float(getattr(protocol_socket, "POLL_TIMEOUT", 5))
+
+
+def _open_failure(port: str, exc: Exception) -> str:
+    """Why ``port`` did not open, in terms of what to check."""
+    text = str(exc)
+    if port.startswith("socket://"):
+        if "timed out" in text:
+            return (f"no answer within {socket_connect_timeout_s():g} s: nothing at that address took the "
+                    "connection (is the serial-to-network server running, is the address right, "
+                    "does a firewall drop it?)")
+        if "refused" in text:
+            return "connection refused: nothing listens at that address and port"
+    return f"cannot open the port: {exc}"
+
+
 class SerialDriver(abc.ABC):
     """A laser on a serial port: ``open()``, then ``read()`` or iterate.
 
@@ -305,7 +326,7 @@ class SerialDriver(abc.ABC):
             self._connect()
         except (SerialException, OSError) as exc:
             self._close_port()
-            raise SensorError(self.port_name, f"cannot open the port: {exc}") from None
+            raise SensorError(self.port_name, _open_failure(self.port_name, exc)) from None
         except SensorError:
             self._close_port()
             raise
