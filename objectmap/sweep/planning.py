@@ -30,7 +30,8 @@ def _sha(obj: Any) -> str:
 
 
 def _checksum(path: Path | None) -> str | None:
-    from objectmap.run import file_checksum
+    # not through objectmap.run, which imports the whole pipeline (numba, gtsam)
+    from objectmap.runfolder import file_checksum
 
     return None if path is None else file_checksum(path)
 
