@@ -223,7 +223,7 @@ def read_map_server(path: str | Path) -> tuple[np.ndarray, float, tuple[float, f
 
 def read_bag_map(path: str | Path) -> tuple[np.ndarray, float, tuple[float, float]]:
     """The last ``nav_msgs/OccupancyGrid`` of a bag (``/map`` when there are several topics)."""
-    from objectmap.io.rosbag import _open_any_reader, _topics_of_type
+    from objectmap.io.rosbag.storage import _open_any_reader, _topics_of_type
 
     _, reader = _open_any_reader(path)  # opened
     try:

@@ -126,7 +126,9 @@ def read_scan_stamps(path: Path, scan_topic: str | None) -> tuple[np.ndarray, np
     """Header stamps and receive times of the bag's scans, in receive order,
     and whether the laser is mounted upside down (the run then negated its
     beam angles, so the sensor frame is the laser frame mirrored about x)."""
-    from objectmap.io.rosbag import BagReader, _open_any_reader, _stamp, _stream
+    from objectmap.io.rosbag import BagReader
+    from objectmap.io.rosbag.messages import _stamp
+    from objectmap.io.rosbag.storage import _open_any_reader, _stream
 
     reader = BagReader(path, scan_topic=scan_topic)
     try:
