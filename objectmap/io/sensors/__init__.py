@@ -2,7 +2,8 @@
 objects from a port, and emulators that serve a log on a pseudo-terminal.
 
 * :mod:`~objectmap.io.sensors.base` — the driver interface, link statistics,
-  the clock-offset estimate, :class:`SensorError`.
+  :class:`SensorError`.
+* :mod:`~objectmap.io.sensors.clock` — the clock-offset estimate.
 * :mod:`~objectmap.io.sensors.sick` — SICK LMS2xx / PLS binary telegrams.
 * :mod:`~objectmap.io.sensors.hokuyo` — Hokuyo URG / UTM, SCIP 2.0.
 * :mod:`~objectmap.io.sensors.emulate` — software sensors on ``os.openpty``.
@@ -15,12 +16,12 @@ objects from a port, and emulators that serve a log on a pseudo-terminal.
 from __future__ import annotations
 
 from objectmap.io.sensors.base import (
-    ClockOffset,
     Reading,
     SensorError,
     SensorStats,
     SerialDriver,
 )
+from objectmap.io.sensors.clock import ClockOffset
 
 SENSORS = ("sick", "hokuyo")
 
