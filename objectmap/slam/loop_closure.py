@@ -7,9 +7,9 @@ For each new keyframe ``j`` the loop closer
    of the relative pose; ``i`` is a candidate if it lies within
    ``clamp(search_sigma · √λ_max(Σ_ij,xy), min_search_radius_m,
    max_search_radius_m)`` of ``j``'s estimate. Keyframes live in a uniform
-   grid hash of their positions, queried with the disc of ``j``'s own
-   marginal ``Σ_j`` (uncertainty relative to the map's anchor, which bounds
-   the relative one in practice); only the nearest few found get the joint
+   grid hash of their positions (:mod:`objectmap.slam.spatial_hash`),
+   queried with the disc of ``j``'s own marginal ``Σ_j`` (uncertainty
+   relative to the map's anchor, which bounds the relative one in practice); only the nearest few found get the joint
    marginal ``Σ_ij``. A query looks at the cells the disc covers and nothing
    else; a keyframe enters the hash only once it is ``min_keyframe_gap``
    keyframes old, and the hash is rebuilt from fresh estimates only after
@@ -67,6 +67,7 @@ import numpy as np
 from objectmap.config import LoopClosureConfig
 from objectmap.geometry import covariance_in_frame
 from objectmap.slam.matching import ReferenceMap, ScanMatcher, voxel_downsample
+from objectmap.slam.spatial_hash import GridIndex
 from objectmap.types import Pose, wrap_angle
 
 if TYPE_CHECKING:
@@ -180,55 +181,6 @@ class LoopCloserStats:
     degenerate: int = 0  # accepted matches that pin some directions only (accept_degenerate)
     deferred: int = 0  # candidate matches carried over to a later keyframe (matches_per_keyframe)
     dropped_stale: int = 0  # carried-over matches whose keyframe grew too old to verify
-
-
-# ------------------------------------------------------------------ spatial hash
-class GridIndex:
-    """Uniform grid hash of 2D keyframe positions.
-
-    A disc query of radius ``r`` inspects the ``(2⌈r/c⌉ + 1)²`` cells of side
-    ``c`` around its centre, so its cost depends on the radius and on how
-    many keyframes sit nearby, never on how many exist elsewhere."""
-
-    def __init__(self, cell_m: float) -> None:
-        if not cell_m > 0.0:
-            raise ValueError(f"GridIndex: cell_m must be positive, got {cell_m}")
-        self.cell_m = float(cell_m)
-        self._cells: dict[tuple[int, int], list[int]] = {}
-        self._where: dict[int, tuple[float, float]] = {}
-
-    def __len__(self) -> int:
-        return len(self._where)
-
-    def _cell(self, x: float, y: float) -> tuple[int, int]:
-        return math.floor(x / self.cell_m), math.floor(y / self.cell_m)
-
-    def insert(self, key: int, x: float, y: float) -> None:
-        if key in self._where:
-            raise ValueError(f"GridIndex: key {key} is already indexed")
-        self._where[key] = (x, y)
-        self._cells.setdefault(self._cell(x, y), []).append(key)
-
-    def clear(self) -> None:
-        self._cells.clear()
-        self._where.clear()
-
-    def query(self, x: float, y: float, radius_m: float) -> tuple[list[int], int]:
-        """Keys whose indexed position lies within ``radius_m`` of (x, y), and
-        the number of keys inspected."""
-        cx, cy = self._cell(x, y)
-        reach = math.ceil(radius_m / self.cell_m)
-        keys: list[int] = []
-        for ix in range(cx - reach, cx + reach + 1):
-            for iy in range(cy - reach, cy + reach + 1):
-                bucket = self._cells.get((ix, iy))
-                if bucket:
-                    keys.extend(bucket)
-        if not keys:
-            return [], 0
-        xy = np.array([self._where[k] for k in keys])
-        inside = np.hypot(xy[:, 0] - x, xy[:, 1] - y) <= radius_m
-        return [k for k, ok in zip(keys, inside) if ok], len(keys)
 
 
 # ------------------------------------------------------------------ the closer
