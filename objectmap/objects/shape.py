@@ -24,7 +24,8 @@ when perception is difficult") and kept after the tracker ends.
 
 The parts live in their own modules: d_D in :mod:`~objectmap.objects.dissimilarity`,
 the free-space test in :mod:`~objectmap.objects.freespace`, the model in
-:mod:`~objectmap.objects.shape_model` and ICP + GTSAM alignment in
+:mod:`~objectmap.objects.shape_model` (with :class:`ModelStatus`, what this stage reports
+per tracker) and ICP + GTSAM alignment in
 :mod:`~objectmap.objects.alignment`; their public names are importable from
 here as well.
 """
@@ -55,7 +56,7 @@ from objectmap.objects.alignment import (
 )
 from objectmap.objects.dissimilarity import PointGroups, d_D, d_D_table, d_D_to_each, d_D_to_union, saturated
 from objectmap.objects.freespace import FreeSpace
-from objectmap.objects.shape_model import ModelSnapshot, ShapeModel
+from objectmap.objects.shape_model import ModelSnapshot, ModelStatus, ShapeModel
 from objectmap.types import (
     LocalizedScan,
     Pose,
@@ -102,43 +103,6 @@ class PoseLookup(Protocol):
 
 
 # ------------------------------------------------------------- the stage
-@dataclass(frozen=True, eq=False)
-class ModelStatus:
-    """One tracker's shape model after a frame.
-
-    ``event`` says what this frame did: "added", "not_distinctive", "moved"
-    (model discarded), "moving" (model discarded, no growth), "missed" (no
-    snapshot), "frozen" (classified; model retained as is). ``dropped``
-    counts model snapshots found incompatible with this scan; ``changed`` is
-    true when the model's snapshots or their points changed; ``grew`` when
-    the model filled a bearing bucket it did not fill before the frame
-    (completing it is filling the last one), the moment categorization
-    looks at it again.
-    """
-
-    track_id: int
-    state: str
-    event: str
-    snapshots: tuple[np.ndarray, ...]
-    bucket_counts: tuple[int, ...]
-    complete: bool
-    changed: bool
-    dropped: int = 0
-    category: int | None = None
-    grew: bool = False
-
-    @property
-    def n_snapshots(self) -> int:
-        return len(self.snapshots)
-
-    @property
-    def buckets_filled(self) -> int:
-        return sum(1 for c in self.bucket_counts if c > 0)
-
-    def points(self) -> np.ndarray:
-        return np.concatenate(self.snapshots) if self.snapshots else np.empty((0, 2))
-
-
 @dataclass(eq=False)
 class _Track:
     model: ShapeModel

@@ -4,8 +4,9 @@ The **shape model** of a tracked object is a subset of its snapshots, each
 with the bearing from which it was seen, measured from the model's minimax
 centre; it is **complete** when each of ``pose_buckets`` equal sectors holds
 one (paper footnote 3: six 60° buckets). This module holds the data and its
-caches (KD-trees, the enclosing circle, the standard shape image); what
-happens to it frame by frame is :mod:`objectmap.objects.shape`.
+caches (KD-trees, the enclosing circle, the standard shape image), and
+:class:`ModelStatus`, a model as a frame left it; what happens to it frame
+by frame is :mod:`objectmap.objects.shape`.
 """
 
 from __future__ import annotations
@@ -302,3 +303,40 @@ class ShapeModel:
     @property
     def complete(self) -> bool:
         return self.buckets_filled == self.pose_buckets
+
+
+@dataclass(frozen=True, eq=False)
+class ModelStatus:
+    """One tracker's shape model after a frame.
+
+    ``event`` says what this frame did: "added", "not_distinctive", "moved"
+    (model discarded), "moving" (model discarded, no growth), "missed" (no
+    snapshot), "frozen" (classified; model retained as is). ``dropped``
+    counts model snapshots found incompatible with this scan; ``changed`` is
+    true when the model's snapshots or their points changed; ``grew`` when
+    the model filled a bearing bucket it did not fill before the frame
+    (completing it is filling the last one), the moment categorization
+    looks at it again.
+    """
+
+    track_id: int
+    state: str
+    event: str
+    snapshots: tuple[np.ndarray, ...]
+    bucket_counts: tuple[int, ...]
+    complete: bool
+    changed: bool
+    dropped: int = 0
+    category: int | None = None
+    grew: bool = False
+
+    @property
+    def n_snapshots(self) -> int:
+        return len(self.snapshots)
+
+    @property
+    def buckets_filled(self) -> int:
+        return sum(1 for c in self.bucket_counts if c > 0)
+
+    def points(self) -> np.ndarray:
+        return np.concatenate(self.snapshots) if self.snapshots else np.empty((0, 2))
