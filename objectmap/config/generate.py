@@ -42,7 +42,7 @@ def default_yaml() -> str:
     """``configs/default.yaml``: every key with its default and what it does."""
     lines = [
         "# objectmap default configuration: every key, with its default.",
-        "# GENERATED from objectmap/config.py by `python -m objectmap.config --write-default`; do not edit.",
+        "# GENERATED from objectmap/config/ by `python -m objectmap.config --write-default`; do not edit.",
         "# A config file needs only the keys it changes. docs/parameters.md says what each key does, its",
         "# unit, and why its default is what it is. Paper: Modayil & Kuipers, \"Towards Bootstrap Learning",
         "# for Object Discovery\"; its symbols (δ_I, δ_T, …) are named in the keys and their comments.",
