@@ -132,8 +132,10 @@ def test_the_writer_writes_what_the_stages_hand_over(short_run):
 def test_graph_and_scene_stages_do_not_import_the_file_writers():
     import ast
 
-    for module in ("objectmap/slam/graph.py", "objectmap/objects/scene.py"):
-        tree = ast.parse((REPO / module).read_text())
+    modules = [*sorted((REPO / "objectmap/slam/graph").glob("*.py")), REPO / "objectmap/objects/scene.py"]
+    assert REPO / "objectmap/slam/graph/pose_graph.py" in modules
+    for module in modules:
+        tree = ast.parse(module.read_text())
         imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
         imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
         assert not imported & {"objectmap.io.atomic", "objectmap.io.mapfile", "objectmap.io.tum"}, module

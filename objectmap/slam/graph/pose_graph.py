@@ -1,249 +1,35 @@
-"""The pose graph: keyframe poses on GTSAM, solved incrementally by iSAM2.
-
-Every keyframe ``k`` is one unknown, the sensor pose ``X(k)`` ∈ SE(2) in the
-map frame. Measurements are factors between unknowns:
-
-* a prior on the first keyframe pins the map frame (without it the graph
-  is free to slide, and the linear system is singular);
-* ``odometry`` and ``match`` factors between consecutive keyframes — a
-  ``BetweenFactorPose2`` whose residual is ``r = log(Z⁻¹ · X(i)⁻¹ · X(j))``,
-  weighted by the inverse of the measurement covariance ``Σ_Z``, given in
-  the tangent space of the relative pose (x, y along frame ``i`` rotated
-  into the relative pose's own axes, and θ — GTSAM's convention);
-* loop closures, the same kind of factor between keyframes far apart in
-  time, behind a robust M-estimator (Cauchy, Huber or DCS).
-
-The estimate is the nonlinear least-squares solution
-``argmin_X Σ_f ρ_f(r_fᵀ Σ_f⁻¹ r_f)``. iSAM2 keeps the square-root information
-matrix as a Bayes tree and re-eliminates only the cliques that new factors
-touch, so an ordinary keyframe costs the same at the start and the end of a
-long log.
-
-Outliers — the χ² gates
------------------------
-One wrong closure must not wreck the map, and a robust kernel alone does not
-guarantee it: its weight is computed at the current estimate, so a wrong
-closure arriving while the map is uncertain drags the estimate towards
-itself and then looks like an inlier. The reverse also happens: a *correct*
-closure arriving after some drift is many of its own σ away from the
-estimate, and a Cauchy kernel of width 1σ then ignores it. Each closure
-is therefore judged by the test that is right for it:
-
-The statistic is the **innovation χ²**: with ``h = X(i)⁻¹ X(j)`` predicted
-by the rest of the graph with covariance ``Σ_h`` (from the joint marginal of
-``X(i), X(j)``), ``ν = log(Z⁻¹ ĥ)`` and ``χ² = νᵀ (Σ_h + Σ_Z)⁻¹ ν``. For a
-correct closure with calibrated covariances it follows a chi-square law with
-3 degrees of freedom, so the gate is its 99% quantile, ``χ²₃(0.99) = 11.34``
-(``chi2_gate_probability``) — 1% of correct closures are lost, which costs
-little, while a wrong one is caught as soon as its error is large against
-what the map already knows.
-
-1. *Innovation gate.* A new closure is tested against the graph before it
-   enters iSAM2; above the gate it never touches the estimate.
-2. *Warm start.* A closure that passes enters iSAM2 as its plain Gaussian
-   factor, so it can pull the map into place, and is swapped for its robust
-   factor afterwards (where, absorbed, it sits at a weight near 1).
-3. *Switching off* (switchable-constraint-like). After every update that
-   adds a closure, iSAM2 is iterated to convergence and each active
-   closure's plain χ² ``rᵀ Σ_Z⁻¹ r`` under the current estimate is checked.
-   Under the gate it is consistent. Above it, the closure is a suspect, and
-   its *leave-one-out* innovation χ² (what the test above would say if it
-   were taken out; see :func:`leave_one_out_chi2`) decides. While some
-   suspect fails, the worst is removed from iSAM2 (``removeFactorIndices``),
-   the graph re-optimised and the rest tested again: one at a time, because
-   a single bad closure drags its neighbours' residuals up with it.
-4. *GNC at the end* (:meth:`PoseGraph.finalize`): ``gtsam.GncLMOptimizer``
-   with a truncated-least-squares loss whose inlier threshold on ½χ² is the
-   same quantile. The prior and every odometry/match factor are known
-   inliers; every closure — including switched-off ones — is judged, then
-   each closure GNC dropped gets the innovation test against GNC's solution
-   (TLS compares plain residuals, so it can drop a correct closure whose σ
-   is much smaller than the map's), and a final Levenberg–Marquardt with
-   the plain χ² gate produces the estimate. For a Gaussian fit the plain χ²
-   never exceeds the leave-one-out one, so this last gate only removes what
-   the stricter test would too.
-"""
+"""PoseGraph: keyframes and factors added, iSAM2 updated, the saved state written and restored, estimates and
+marginals read (the package doc describes the graph; :mod:`objectmap.slam.graph.rejection` judges the closures)."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Literal
 
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import X
-from scipy.special import gammaincinv
 
 from objectmap.config import GraphConfig, LoopClosureConfig
+from objectmap.slam.graph.factors import (
+    _BETWEEN_KINDS,
+    _POSE2_DOF,
+    FACTOR_KINDS,
+    REJECTIONS,
+    LoopClosureRecord,
+    _check_pose,
+    _Factor,
+    check_covariance,
+    chi2_quantile,
+    from_pose2,
+    relative_pose_covariance,
+    robust_kernel,
+    to_pose2,
+)
+from objectmap.slam.graph.rejection import _ClosureRejection
 from objectmap.types import Pose
 
-FactorKind = Literal["prior", "odometry", "match", "loop"]
-_BETWEEN_KINDS = ("odometry", "match")
-#: Factor kinds and closure verdicts by their code in a saved state (append only: codes are a file format).
-FACTOR_KINDS: tuple[FactorKind, ...] = ("prior", "odometry", "match", "loop")
-REJECTIONS = (None, "innovation", "isam2_chi2", "gnc", "final_chi2")
 
-# A closure's residual has 3 degrees of freedom (x, y, θ).
-_POSE2_DOF = 3
-# Joint marginals (one per suspect closure) computed per switching-off round at most.
-_MAX_TESTS_PER_ROUND = 8
-
-
-# ------------------------------------------------------------------ helpers
-def chi2_quantile(probability: float, dof: int) -> float:
-    """The ``probability`` quantile of the chi-square law with ``dof`` degrees
-    of freedom: χ²_k is a Gamma(k/2, scale 2), so it is 2 P⁻¹(k/2, p) with P
-    the regularised lower incomplete gamma function."""
-    return float(2.0 * gammaincinv(0.5 * dof, probability))
-
-
-def to_pose2(pose: Pose) -> gtsam.Pose2:
-    return gtsam.Pose2(pose.x, pose.y, pose.theta)
-
-
-def from_pose2(pose: gtsam.Pose2) -> Pose:
-    return Pose(float(pose.x()), float(pose.y()), float(pose.theta()))
-
-
-def check_covariance(covariance, what: str) -> np.ndarray:
-    """Return ``covariance`` as a symmetric positive-definite (3, 3) array.
-
-    Raises ``ValueError`` naming ``what`` when it is the wrong shape, not
-    finite, not symmetric or not positive definite (GTSAM would otherwise
-    fail much later, deep inside an elimination)."""
-    cov = np.asarray(covariance, dtype=np.float64)
-    if cov.shape != (3, 3):
-        raise ValueError(f"{what}: covariance must be (3, 3), got shape {cov.shape}")
-    if not np.all(np.isfinite(cov)):
-        raise ValueError(f"{what}: covariance has non-finite entries")
-    scale = max(float(np.max(np.abs(cov))), 1e-300)
-    if np.max(np.abs(cov - cov.T)) > 1e-9 * scale:
-        raise ValueError(f"{what}: covariance is not symmetric")
-    cov = 0.5 * (cov + cov.T)
-    try:
-        np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError:
-        raise ValueError(f"{what}: covariance is not positive definite") from None
-    return cov
-
-
-def _check_pose(pose: Pose, what: str) -> None:
-    if not isinstance(pose, Pose):
-        raise TypeError(f"{what}: expected a Pose, got {type(pose).__name__}")
-    if not all(math.isfinite(v) for v in (pose.x, pose.y, pose.theta)):
-        raise ValueError(f"{what}: pose has non-finite components {pose}")
-
-
-def robust_kernel(name: str, width: float):
-    """The M-estimator of ``LoopClosureConfig.robust_kernel``; ``width`` is in
-    whitened units (Mahalanobis σ), where its influence starts to fall off."""
-    m = gtsam.noiseModel.mEstimator
-    if name == "cauchy":
-        return m.Cauchy.Create(width)
-    if name == "huber":
-        return m.Huber.Create(width)
-    if name == "dcs":
-        return m.DCS.Create(width)
-    raise ValueError(f"robust_kernel: unknown kernel {name!r} (expected cauchy, huber or dcs)")
-
-
-def relative_pose_covariance(joint, key_i: int, key_j: int, h: gtsam.Pose2) -> np.ndarray:
-    """Covariance of ``h = X(i)⁻¹ X(j)`` in h's tangent space from a joint
-    marginal of the pair (``joint.at(a, b)`` blocks, as GTSAM returns them).
-
-    With right perturbations ``X ⊕ ξ = X · Exp(ξ)``,
-    ``(X(i) ⊕ ξᵢ)⁻¹ (X(j) ⊕ ξⱼ) ≈ h ⊕ (ξⱼ − Ad(h⁻¹) ξᵢ)``, so with
-    ``A = −Ad(h⁻¹)``: ``Σ_h = A Σᵢᵢ Aᵀ + A Σᵢⱼ + Σⱼᵢ Aᵀ + Σⱼⱼ``."""
-    s_ii, s_jj, s_ij = joint.at(key_i, key_i), joint.at(key_j, key_j), joint.at(key_i, key_j)
-    a = -h.inverse().AdjointMap()
-    cov = a @ s_ii @ a.T + a @ s_ij + s_ij.T @ a.T + s_jj
-    return 0.5 * (cov + cov.T)
-
-
-def leave_one_out_chi2(r: np.ndarray, covariance: np.ndarray, sigma_h: np.ndarray, weight: float) -> float:
-    """Innovation χ² of a closure as if it were not in the graph.
-
-    Linear-Gaussian reasoning in the tangent space of h = X(i)⁻¹ X(j): ``r``
-    is the closure's residual under the current estimate, ``Σ_h`` the
-    current covariance of h, and the closure counts in the graph with
-    information ``w Λ`` (Λ = Σ_Z⁻¹; ``w`` its robust weight, 0 when it is
-    not in the graph). It is the only factor on h alone, so without it the
-    graph's information on h is ``Σ_h⁻¹ − w Λ``; call its inverse ``Σ₀``.
-    The prediction without the closure sits ``ν = (I + Σ₀ w Λ) r`` from the
-    measurement, and ``χ² = νᵀ (Σ₀ + Σ_Z)⁻¹ ν``. For w = 0 that is the plain
-    innovation test; for w = 1 it is ``rᵀ Λ (Σ₀ + Σ_Z) Λ r``, never smaller
-    than the plain ``rᵀ Λ r``."""
-    lam = np.linalg.inv(covariance)
-    info_without = np.linalg.inv(sigma_h) - weight * lam
-    # Marginal and weight come from slightly different linearisation points:
-    # keep the information positive definite.
-    vals, vecs = np.linalg.eigh(0.5 * (info_without + info_without.T))
-    vals = np.maximum(vals, 1e-9 * max(float(vals.max()), 1e-12))
-    sigma_without = (vecs / vals) @ vecs.T
-    nu = (np.eye(3) + sigma_without @ (weight * lam)) @ r
-    return float(nu @ np.linalg.solve(sigma_without + covariance, nu))
-
-
-# ------------------------------------------------------------------ records
-@dataclass
-class _Factor:
-    """Book-keeping for one factor: how to rebuild it, where it sits in iSAM2."""
-
-    kind: FactorKind
-    i: int
-    j: int
-    measured: Pose
-    covariance: np.ndarray
-    factor: gtsam.NonlinearFactor  # as used by iSAM2 (robust for loops)
-    gaussian: gtsam.NonlinearFactor | None = None  # loops only: the plain Gaussian version
-    information: np.ndarray | None = None
-    isam_index: int | None = None
-    active: bool = True
-    closure_id: int = -1
-    chi2: float = float("nan")
-    chi2_innovation: float = float("nan")
-    cleared_chi2: float | None = None  # plain χ² at which it last passed the leave-one-out test
-    warm: bool = False  # in iSAM2 as its Gaussian factor until it has passed the gates
-    rejected_by: str | None = None
-
-    def residual(self, pose_i: Pose, pose_j: Pose) -> np.ndarray:
-        """r = log(Z⁻¹ · X(i)⁻¹ · X(j)), the factor's unwhitened error."""
-        return to_pose2(self.measured).localCoordinates(to_pose2(pose_i).between(to_pose2(pose_j)))
-
-    def plain_chi2(self, pose_i: Pose, pose_j: Pose) -> float:
-        r = self.residual(pose_i, pose_j)
-        return float(r @ self.information @ r)
-
-
-@dataclass(frozen=True, eq=False)
-class LoopClosureRecord:
-    """A loop closure as the report sees it.
-
-    ``status`` is ``"active"`` (in the graph) or ``"rejected"``;
-    ``rejected_by`` names the gate that switched it off (``"innovation"``,
-    ``"isam2_chi2"``, ``"gnc"`` or ``"final_chi2"``). ``chi2`` is its last
-    plain χ² (residual against its own covariance) and ``chi2_innovation``
-    its last (leave-one-out) innovation χ²; NaN when never evaluated.
-    """
-
-    id: int
-    i: int
-    j: int
-    measured: Pose
-    covariance: np.ndarray
-    status: str
-    chi2: float
-    chi2_innovation: float
-    rejected_by: str | None = None
-
-    @property
-    def active(self) -> bool:
-        return self.status == "active"
-
-
-# ------------------------------------------------------------------ the graph
-class PoseGraph:
+class PoseGraph(_ClosureRejection):
     """Pose2 keyframes X(k) (sensor poses in the map frame) on iSAM2; batch LM at the end.
 
     Per keyframe: :meth:`add_keyframe`, one or more :meth:`add_between`,
@@ -442,7 +228,7 @@ class PoseGraph:
     # ------------------------------------------------------------ solving
     def update(self) -> None:
         """One iSAM2 update with everything added since the last one; after
-        one that brings in loop closures, the gates of the module docstring
+        one that brings in loop closures, the gates of :mod:`objectmap.slam.graph.rejection`
         and extra iterations until no variable needs relinearising (a closure
         moves poses far from their linearisation point)."""
         self._check_open()
@@ -493,71 +279,6 @@ class PoseGraph:
             if result.getVariablesRelinearized() == 0:
                 break
 
-    def _innovation_gate(self, loops: list[_Factor]) -> list[_Factor]:
-        """Gate 1: keep the new closures whose innovation χ² is under the gate."""
-        kept = []
-        for f in loops:
-            pi, pj = self.pose(f.i), self.pose(f.j)
-            f.chi2 = f.plain_chi2(pi, pj)
-            f.chi2_innovation = leave_one_out_chi2(f.residual(pi, pj), f.covariance, self.relative_covariance(f.i, f.j), 0.0)
-            if f.chi2_innovation > self.chi2_gate:
-                f.active, f.rejected_by = False, "innovation"
-            else:
-                kept.append(f)
-        return kept
-
-    def _switch_off_inconsistent(self) -> None:
-        """Gate 3: while a suspect fails its leave-one-out test, remove the
-        worst and re-optimise. At most ``_MAX_TESTS_PER_ROUND`` joint
-        marginals per round, and a closure that passed is not tested again
-        until its residual has grown by a gate's worth."""
-        while True:
-            active = [f for f in self._loops if f.active and f.isam_index is not None]
-            for f in active:
-                f.chi2 = f.plain_chi2(self.pose(f.i), self.pose(f.j))
-            suspects = sorted(
-                (
-                    f
-                    for f in active
-                    if f.chi2 > self.chi2_gate
-                    and not (f.cleared_chi2 is not None and f.chi2 <= f.cleared_chi2 + self.chi2_gate)
-                ),
-                key=lambda f: f.chi2,
-                reverse=True,
-            )
-            failing = []
-            for f in suspects[:_MAX_TESTS_PER_ROUND]:
-                pi, pj = self.pose(f.i), self.pose(f.j)
-                r = f.residual(pi, pj)
-                w = 1.0 if f.warm else float(self._kernel.weight(math.sqrt(max(f.chi2, 0.0))))
-                f.chi2_innovation = leave_one_out_chi2(r, f.covariance, self.relative_covariance(f.i, f.j), w)
-                if f.chi2_innovation > self.chi2_gate:
-                    failing.append(f)
-                else:
-                    f.cleared_chi2 = f.chi2
-            if not failing:
-                return
-            worst = max(failing, key=lambda f: f.chi2_innovation)
-            self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [worst.isam_index])
-            worst.active, worst.rejected_by, worst.isam_index = False, "isam2_chi2", None
-            self._invalidate()
-            self._iterate()
-
-    def _make_robust(self) -> None:
-        """Gate 2's second half: swap the closures that entered as Gaussian
-        for their robust factor."""
-        warm = [f for f in self._loops if f.active and f.warm]
-        if not warm:
-            return
-        robust = gtsam.NonlinearFactorGraph()
-        for f in warm:
-            robust.add(f.factor)
-        result = self._isam.update(robust, gtsam.Values(), [f.isam_index for f in warm])
-        for f, index in zip(warm, result.getNewFactorsIndices(), strict=True):
-            f.isam_index, f.warm = int(index), False
-        self._invalidate()
-        self._iterate()
-
     def finalize(self) -> None:
         """Batch optimisation of everything, from the iSAM2 estimate (when
         ``cfg.final_batch``): GNC over the closures, a second chance for the
@@ -579,83 +300,6 @@ class PoseGraph:
         self._finalized = True
         self._revision += 1
         self._invalidate()
-
-    def _base_graph(self) -> gtsam.NonlinearFactorGraph:
-        graph = gtsam.NonlinearFactorGraph()
-        for f in self._factors:
-            if f.kind != "loop":
-                graph.add(f.factor)
-        return graph
-
-    def _run_gnc(self, initial: gtsam.Values) -> gtsam.Values:
-        graph = self._base_graph()
-        known_inliers = list(range(graph.size()))
-        slots = []
-        for f in self._loops:
-            slots.append(graph.size())
-            graph.add(f.gaussian)  # GNC supplies its own robust loss
-        params = gtsam.GncLMParams(gtsam.LevenbergMarquardtParams())
-        params.setKnownInliers(known_inliers)
-        params.setLossType(gtsam.GncLossType.TLS)
-        gnc = gtsam.GncLMOptimizer(graph, initial, params)
-        gnc.setInlierCostThresholdsAtProbability(self.chi2_gate_probability)
-        values = gnc.optimize()
-        weights = np.asarray(gnc.getWeights()).ravel()
-        for f, slot in zip(self._loops, slots, strict=True):
-            if weights[slot] >= 0.5:
-                f.active, f.rejected_by = True, None
-            elif f.active:
-                f.active, f.rejected_by = False, "gnc"
-        return values
-
-    def _readmit(self, values: gtsam.Values) -> None:
-        """Innovation test for every closure GNC left out, against GNC's
-        solution and the marginals of its inlier graph."""
-        out = [f for f in self._loops if not f.active]
-        if not out:
-            return
-        graph = self._base_graph()
-        for f in self._loops:
-            if f.active:
-                graph.add(f.gaussian)
-        marginals = gtsam.Marginals(graph, values)
-        for f in out:
-            pi, pj = values.atPose2(X(f.i)), values.atPose2(X(f.j))
-            joint = marginals.jointMarginalCovariance([X(f.i), X(f.j)])
-            sigma_h = relative_pose_covariance(joint, X(f.i), X(f.j), pi.between(pj))
-            r = f.residual(from_pose2(pi), from_pose2(pj))
-            f.chi2_innovation = leave_one_out_chi2(r, f.covariance, sigma_h, 0.0)
-            if f.chi2_innovation <= self.chi2_gate:
-                f.active, f.rejected_by = True, None
-
-    def _final_lm(self, initial: gtsam.Values) -> gtsam.Values:
-        """Levenberg–Marquardt over the base graph and the active closures.
-
-        With rejection on, the closures that survived the gates count at
-        their Gaussian weight (a Cauchy kernel of width 1σ would keep
-        pushing correct closures in mild tension with the rest away from
-        their measurement, and has several local minima), and the plain χ²
-        gate, worst first, catches anything that still disagrees. Without
-        rejection the robust factors iSAM2 used are kept."""
-        params = gtsam.LevenbergMarquardtParams()
-        params.setRelativeErrorTol(1e-7)
-        params.setAbsoluteErrorTol(1e-9)
-        values = initial
-        while True:
-            graph = self._base_graph()
-            active = [f for f in self._loops if f.active]
-            for f in active:
-                graph.add(f.gaussian if self.reject_outliers else f.factor)
-            values = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
-            self._final_graph = graph
-            for f in active:
-                f.chi2 = f.plain_chi2(from_pose2(values.atPose2(X(f.i))), from_pose2(values.atPose2(X(f.j))))
-            if not self.reject_outliers or not active:
-                return values
-            worst = max(active, key=lambda f: f.chi2)
-            if not worst.chi2 > self.chi2_gate:
-                return values
-            worst.active, worst.rejected_by = False, "final_chi2"
 
     # ------------------------------------------------------------ reading
     def pose(self, key: int) -> Pose:
