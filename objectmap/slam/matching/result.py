@@ -16,7 +16,7 @@ drift 5.7° -> 3.1° over 340 steps when they match), and the annotated bag
 two of 15 and 18 that, unmatched, left SLAM to the motion model (people
 MOTA -6.8 % -> -17.3 %). On a narrow laser with dropouts such scans are
 mostly a person's legs: Slam never searches them wide (see
-``_WIDE_SEARCH_MIN_POINTS`` in mapping.py; simulated ``follow``: ATE
+``_WIDE_SEARCH_MIN_POINTS`` in mapping/registration.py; simulated ``follow``: ATE
 1.39 m with the wide search, 0.35 m without it, 0.12 m not matching them)."""
 
 MIN_INFORMATION = 8.0
