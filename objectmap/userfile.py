@@ -7,8 +7,9 @@ traceback (``RecursionError``, ``MemoryError``) or in a value of the wrong
 type deep in a stage:
 
 - **Size.** A file is read up to its bound and refused beyond it (a FIFO or a
-  file that grows while read included): :data:`MAX_BYTES` unless the caller
-  gives its own.
+  file that grows while read included): :data:`MAX_BYTES` (JSON) or
+  :data:`MAX_YAML_BYTES` (YAML, which parses a thousand times slower) unless
+  the caller gives its own.
 - **Depth.** Nesting deeper than :data:`MAX_DEPTH` is refused before any
   recursive code walks it (the YAML composer is recursive; so are pydantic,
   ``copy.deepcopy`` and ``repr``).
@@ -38,6 +39,10 @@ import yaml
 MAX_NODES = 100_000
 #: Bytes a file may have unless its reader says otherwise.
 MAX_BYTES = 16 << 20
+#: Bytes a YAML file may have unless its reader says otherwise. PyYAML's
+#: parser reads about 1 MB a second, so 16 MB would hold a command for 16 s;
+#: the largest configuration, scenario or sweep file is a few kB.
+MAX_YAML_BYTES = 1 << 20
 #: Levels of nesting; the deepest file we write (categories.json) has six.
 MAX_DEPTH = 32
 
@@ -191,7 +196,7 @@ def parse_yaml(text: str, source: str, error: type[Exception]) -> object:
 
 
 def load_yaml_file(path: str | Path, error: type[Exception], what: str, *, schema: Any = None,
-                   max_bytes: int = MAX_BYTES) -> object:
+                   max_bytes: int = MAX_YAML_BYTES) -> object:
     """Parse the YAML file at ``path`` (see :func:`parse_yaml`); an unreadable
     file raises ``error`` naming the file and ``what`` it was meant to be."""
     path = Path(path)

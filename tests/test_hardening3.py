@@ -249,3 +249,19 @@ def test_a_socket_address_nobody_listens_at_is_refused_as_such(tmp_path, capsys)
     url = f"socket://127.0.0.1:{port}"
     assert main(["live", "--sensor", "hokuyo", "--port", url, "--out", str(tmp_path / "o")]) == EXIT_BAD_INPUT
     assert f"{url}: connection refused" in capsys.readouterr().err
+
+
+def test_a_yaml_file_is_bounded_below_what_its_parser_reads_quickly(tmp_path):
+    """A YAML file over MAX_YAML_BYTES is refused before parsing, naming the file and the bound
+    (PyYAML reads ~1 MB/s: a 16 MB config held `config show` for 16 s)."""
+    from objectmap.config import ConfigError, load_config
+    from objectmap.userfile import MAX_YAML_BYTES
+
+    cfg = tmp_path / "big.yaml"
+    cfg.write_text("grid: {}\n#" + "x" * MAX_YAML_BYTES + "\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(cfg)
+    assert str(cfg) in str(err.value) and f"{MAX_YAML_BYTES:,}" in str(err.value)
+    ok = tmp_path / "ok.yaml"
+    ok.write_text("grid: {}\n#" + "x" * 1000 + "\n")
+    assert load_config(ok).digest() == load_config(None).digest()
