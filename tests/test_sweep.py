@@ -436,3 +436,10 @@ def test_shipped_ablations_validate(tmp_path, capsys, monkeypatch):
     } <= keys
     assert main(["sweep", str(ABLATIONS[0]), "--dry-run"]) == 0
     assert "every configuration validated" in capsys.readouterr().out
+
+
+def test_a_sweep_whose_base_is_itself_is_named_so(data):
+    spec = _write(data, "selfbase.yaml", TINY.replace("  overrides: [", "  config: selfbase.yaml\n  overrides: [", 1))
+    with pytest.raises(SweepError) as err:
+        load_sweep(spec)
+    assert str(err.value).count("\n") == 0 and "is this sweep file itself" in str(err.value)

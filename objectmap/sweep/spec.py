@@ -453,6 +453,8 @@ def load_sweep(path: str | Path, *, allow_missing: bool = False, max_configurati
         base = _resolve(path.parent, spec.base.config)
         if not base.is_file():
             raise SweepError(f"{path}: base.config: {base} does not exist")
+        if base.resolve() == path.resolve():
+            raise SweepError(f"{path}: base.config: is this sweep file itself; expected a configuration file")
     parameters, points = _points(path, spec, base, max_configurations)
     sweep = Sweep(
         path=path,
