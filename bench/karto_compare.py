@@ -12,7 +12,7 @@ process at a time, under ``/usr/bin/time -v``: Karto, objectmap with objects
 off (the SLAM comparison) and objectmap with objects on (for its peak memory,
 the issue's memory goal). CPU is user + sys seconds of the whole process.
 
-    OBJECTMAP_DATA=../shared/data python -m bench.karto_compare --json out/karto.json
+    OBJECTMAP_DATA=~/objectmap_data python -m bench.karto_compare --json out/karto.json
     python -m bench.karto_compare --logs intel aces --objectmap-tree ../main
 """
 
