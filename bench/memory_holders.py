@@ -2,7 +2,7 @@
 largest holders by source line at the end (issue 27's memory table,
 docs/experiments/as-light-as-karto.md).
 
-    python -m bench.memory_holders LOG [--every 100] [--top 15] [--set objects.enabled=false]
+    python -m bench.memory_holders LOG [--every 100] [--top 15] [--set KEY=VALUE ...]
 
 tracemalloc sees what Python and numpy allocate; the difference to the peak
 RSS it also prints is the libraries' code and data (numba/llvmlite, gtsam,
@@ -31,10 +31,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("log", type=Path)
     ap.add_argument("--every", type=int, default=100, help="scans between two lines of traced memory")
     ap.add_argument("--top", type=int, default=15, help="holders listed at the end")
-    ap.add_argument("--set", action="append", default=["objects.enabled=false"], metavar="KEY=VALUE",
-                    help="config overrides (default: objects off)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config overrides, after objects.enabled=false (--set objects.enabled=true turns them on)")
     args = ap.parse_args(argv)
-    pipe = Pipeline(load_config(None, args.set))
+    pipe = Pipeline(load_config(None, ["objects.enabled=false", *args.set]))
     log(f"after imports and set-up: peak RSS {_rss_mb():.0f} MB")
     tracemalloc.start(3)
     n = 0

@@ -63,7 +63,7 @@ from pydantic import (
 )
 
 from objectmap.errors import InputError
-from objectmap.yamlfile import load_yaml_file
+from objectmap.userfile import load_yaml_file
 
 OBJECT_CLASSES = ("recycling_bin", "chair", "wheelchair", "small_robot")
 BIN_SHAPES = ("round", "square")

@@ -66,7 +66,7 @@ from objectmap.config import (
 )
 from objectmap.datasets import DATA_ENV, data_root, expand_data_path
 from objectmap.errors import InputError
-from objectmap.yamlfile import load_yaml_file
+from objectmap.userfile import load_yaml_file
 
 Scalar = bool | int | float | str | None
 

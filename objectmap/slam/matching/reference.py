@@ -137,8 +137,7 @@ def _block_max(flat: np.ndarray, shape: tuple[int, int], count: int, stride: int
 
     ``active`` (:data:`_TILE`-cell tiles, from :func:`_reach_tiles`) marks
     the tiles of the result that can be non-zero; the rest are left the
-    zeros they are allocated as, untouched (a page never written costs no
-    memory). Without it every tile is computed."""
+    zeros they are allocated as. Without it every tile is computed."""
     sy, sx = shape
     if active is None:
         active = np.ones((-(-sy // _TILE), -(-sx // _TILE)), dtype=np.bool_)
