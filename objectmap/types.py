@@ -339,7 +339,10 @@ class Snapshot:
     its readings on cells the grid saw free before (dynamic ones included;
     None: not known); ``surface`` the longest run of its readings on
     neighbouring beams that lie on one surface (None: not known), which a
-    solid body gives and scattered returns (leaves, grass) do not.
+    solid body gives and scattered returns (leaves, grass) do not;
+    ``stands_out`` whether at both ends of its beams the next beams return
+    nothing or reach farther (None: not known), which a body in the open
+    does and a patch of a longer wall does not.
     """
 
     stamp: float
@@ -356,6 +359,7 @@ class Snapshot:
     first_sight: bool = False
     seen_free: float | None = None
     surface: int | None = None
+    stands_out: bool | None = None
 
     def __post_init__(self) -> None:
         for name in ("points", "points_sensor", "centre", "viewpoint"):

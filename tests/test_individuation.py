@@ -518,3 +518,29 @@ def test_object_discovery_keeps_movers_out_of_the_map_and_unproven_first_sights_
     # Without claims the map learns every reading, the paper's map.
     paper = ObjectDiscovery(ObjectsConfig(individuation=IndividuationConfig(claims=False)))
     assert not any(paper.step(scan).keep_out.any() for scan in scans)
+
+
+def test_a_fragment_within_delta_I_of_a_claim_is_the_movers_not_a_new_snapshot():
+    # A mover's body about (2, 0), claimed by mover 4; 0.2 m off (within δ_I = 0.5) two dynamic readings lie
+    # deepest in the gate of mover 9, too few for its claim. One δ_I-cluster with mover 4's claimed readings:
+    # no snapshot of their own (mover 9, strayed onto mover 4's legs, would go on beside it on them).
+    body, leg = np.arange(-0.1, 0.1001, 0.025), np.array([0.3, 0.325])
+    scan = line_scan(np.concatenate((body, leg)), [U] * len(body) + [D] * len(leg))
+    claims = [Claim(4, np.array([2.0, 0.0]), 0.25), Claim(9, np.array([2.0, 0.35]), 0.1)]
+    ind = Individuation(IndividuationConfig())
+    assert [(s.claimant, s.size) for s in ind.individuate(scan, claims).snapshots] == [(4, len(body))]
+    # Readings another tracker's last snapshot explains stay that tracker's.
+    others = np.column_stack((np.full(len(leg), 2.0), leg + 0.05))
+    snaps = ind.individuate(scan, claims, others).snapshots
+    assert [(s.claimant, s.size) for s in snaps] == [(4, len(body)), (None, len(leg))]
+
+
+def test_a_snapshot_says_whether_it_stands_out_from_what_lies_behind_it():
+    # A body in front of the wall stands out; a patch of the wall itself turned dynamic does not.
+    ind = Individuation(IndividuationConfig())
+    (body,) = ind.individuate(fan(*person(label=D))).snapshots
+    assert body.stands_out is True
+    ranges, labels, occupied = world()
+    labels[40:46], occupied[40:46] = D, False
+    (patch,) = ind.individuate(fan(ranges, labels, occupied)).snapshots
+    assert patch.stands_out is False

@@ -144,3 +144,55 @@ def test_keeping_the_mover_out_leaves_the_rest_of_the_map_alone(runs):
                             for r, f in zip(runs[True].results[-5:], runs[True].frames[-5:])])
     held = [c.grid.read_readings(walls)[1].mean() for c in (a, b)]
     assert held[0] > 0.8 and abs(held[0] - held[1]) < 0.02
+
+
+# ---------------------------------------------------------------- a mover that vanishes
+VANISH_AFTER_S = 3.0  # the person walks this long, then is gone (out of view; hidden looks the same to the laser)
+
+
+def _vanishing(report_hidden: bool) -> tuple[list[SimFrame], list[StepResult], Pipeline]:
+    walker = PROPS[PERSON]
+    props = [PROPS[0], Prop("person", walker.segments, on_s=walker.on_s, off_s=walker.on_s + VANISH_AFTER_S,
+                            velocity_mps=walker.velocity_mps)]
+    frames = simulate_run(props, POSES, dt_s=DT_S, seed=2, odom_sigma_xy_m=0.01, odom_sigma_theta_deg=0.3, **SCAN)
+    pipe = Pipeline(load_config(overrides=[f"experimental.objects.tracking.report_hidden_movers={str(report_hidden).lower()}"]))
+    return frames, [pipe.step(f.scan) for f in frames], pipe
+
+
+@pytest.mark.parametrize("report_hidden", [False, True])
+def test_a_mover_no_reading_shows_is_reported_only_with_report_hidden_movers(report_hidden):
+    frames, results, _ = _vanishing(report_hidden)
+    gone = next(k for k, f in enumerate(frames) if f.scan.stamp >= PROPS[PERSON].on_s + VANISH_AFTER_S)
+    movers = {t.id for r in results[:gone] for t in r.tracks if t.kind == "mover"}
+    assert movers, "precondition: the walker was confirmed a mover before it vanished"
+    after = [t for r in results[gone:gone + 3] for t in r.tracks if t.id in movers]
+    if report_hidden:
+        # Still tracked through the misses it survives, and reported at its last position.
+        assert after and all(t.missed > 0 for t in after)
+    else:
+        assert after == []
+
+
+def test_a_missed_mover_whose_gate_holds_readings_is_still_reported():
+    from types import SimpleNamespace
+
+    from objectmap.types import Claim, TrackingStep, TrackObservation
+
+    _, _, pipe = _vanishing(False)
+    objects = pipe.objects
+    need = objects.cfg.tracking.new_track_min_points
+    # Mover 1 missed the scan with `need` readings inside its gate (a person beside a wall, whose readings
+    # individuation left to the wall), mover 2 with one fewer; mover 3 was seen (it has a snapshot).
+    endpoints = np.array([[0.05 * i, 0.0] for i in range(need)] + [[5.0 + 0.05 * i, 0.0] for i in range(need - 1)])
+    observations = tuple(TrackObservation(track_id=k, snapshot=None, moving=True, position=np.array(c), missed=1,
+                                          mover=True) for k, c in ((1, (0.0, 0.0)), (2, (5.0, 0.0))))
+    claims = (Claim(1, np.array([0.05, 0.0]), 0.4), Claim(2, np.array([5.05, 0.0]), 0.4))
+    step = TrackingStep(0.0, 0, observations, ())
+    n = len(endpoints)
+    free = SimpleNamespace(endpoints=endpoints, occupied=np.zeros(n, dtype=bool), labels=np.zeros(n, dtype=np.int8))
+    assert objects._hidden(step, free, claims) == {2}
+    # Without a claim the gate is its last radius plus the claim margin around its position.
+    assert objects._hidden(step, free, ()) == {2}
+    # Readings the grid holds occupied (the wall behind a mover that left) show no one.
+    held = SimpleNamespace(endpoints=endpoints, occupied=np.ones(n, dtype=bool), labels=np.zeros(n, dtype=np.int8))
+    assert objects._hidden(step, held, claims) == {1, 2}

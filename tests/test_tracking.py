@@ -675,3 +675,28 @@ def test_a_moving_verdict_on_a_small_or_scattered_snapshot_confirms_no_mover(kw,
     assert [o.track_id for o in obs] == [1] * len(obs)
     assert sum(o.moving for o in obs) >= 5
     assert any(o.mover for o in obs) == mover
+
+
+def test_two_movers_on_one_body_hand_in_one_claim_the_older_ones():
+    # Two walkers side by side, 0.6 m apart (farther than their 0.2 m extents): two claims. Then the second
+    # walks onto the first one's position (a mover strayed onto another's legs): only the older claims.
+    tr = paper(moving_window_s=1.0, moving_displacement_m=0.3)
+    frames = [[snap(0.12 * k, 0.0), snap(0.12 * k, 0.6)] for k in range(11)]
+    run(tr, frames)
+    assert [c.track_id for c in tr.claims(11 * DT, 0.3)] == [1, 2]
+    tr.step((snap(1.32, 0.0), snap(1.32, 0.1)), 11 * DT, 11)
+    (c,) = tr.claims(11 * DT, 0.3)
+    assert c.track_id == 1
+
+
+def test_a_mover_is_confirmed_only_on_a_snapshot_that_stands_out():
+    cfg = {"moving_window_s": 1.0, "moving_displacement_m": 0.3}
+    # A patch of a longer wall (its neighbouring beams go on at its range) moving along it: never a mover.
+    patch = [replace(s, stands_out=False) for s in first_sight_walker()]
+    obs = [s.observations[0] for s in walk(paper(**cfg), [replace(s, first_sight=False) for s in patch])]
+    assert any(o.moving for o in obs) and not any(o.mover for o in obs)
+    # The same snapshots standing in front of what lies behind them confirm at frame 4, as when not known.
+    for out in (True, None):
+        body = [replace(s, first_sight=False, stands_out=out) for s in first_sight_walker()]
+        obs = [s.observations[0] for s in walk(paper(**cfg), body)]
+        assert [o.mover for o in obs].index(True) == 4

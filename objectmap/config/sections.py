@@ -391,6 +391,11 @@ class TrackingConfig(_Section):
         "nearest predecessor (nearer than every other by δ_R), and the others miss the frame; false: every merge "
         "ends all its claimants, as in the paper.",
     )
+    report_hidden_movers: bool = experimental(
+        False, description="Report a mover that missed this scan at its last position even when no reading of the "
+        "scan lies within its gate (hidden behind something, or out of view), as leg_tracker's publish_occluded "
+        "does; false: such a mover stays tracked but is left out of the scan's tracks until a reading shows it.",
+    )
     mover_filter: bool = experimental(
         True, description="Bootstrap-learned mover filter: learn online, without labels, what the snapshots of "
         "confidently moving trackers look like (log radius, log number of returns, speed) and confirm a tracker as "

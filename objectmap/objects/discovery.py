@@ -101,7 +101,7 @@ class ObjectDiscovery:
         self._categorize(models)
         t4 = time.perf_counter()
         self.history.update(described, self._current(models))
-        tracks = self._statuses(tracking, models)
+        tracks = self._statuses(tracking, models, self._hidden(tracking, scan, claims))
         t5 = time.perf_counter()
         for name, a, b in (
             ("individuation", t0, t1),
@@ -144,12 +144,36 @@ class ObjectDiscovery:
             out[tid] = m if category == m.category else _with_category(m, category)
         return out
 
-    def _statuses(self, tracking: TrackingStep, models: dict[int, ModelStatus]) -> tuple[TrackStatus, ...]:
+    def _hidden(self, tracking: TrackingStep, scan: LocalizedScan, claims) -> set[int]:
+        """Movers that missed this scan and that no reading of it shows: fewer than ``new_track_min_points``
+        of its readings the grid does not hold occupied lie within the gate they claimed (or, without claims,
+        within their last radius plus the claim margin); the wall behind a mover that left is held, a person
+        is not. Annotators, and a simulation's truth, mark only the people a scan sees."""
+        if self.cfg.tracking.report_hidden_movers:
+            return set()
+        missed = [o for o in tracking.observations if o.mover and o.snapshot is None]
+        if not missed:
+            return set()
+        gates = {c.track_id: (np.asarray(c.centre, dtype=np.float64), c.radius) for c in claims}
+        margin = self.cfg.individuation.claim_margin_m
+        held = scan.occupied if scan.occupied is not None else scan.labels == ReadingLabel.STATIC
+        pts = scan.endpoints[~np.asarray(held, dtype=bool) | (scan.labels == ReadingLabel.DYNAMIC)]
+        need = self.cfg.tracking.new_track_min_points
+        hidden = set()
+        for o in missed:
+            centre, radius = gates.get(o.track_id, (np.asarray(o.position, dtype=np.float64),
+                                                    self._radius.get(o.track_id, 0.0) + margin))
+            if np.count_nonzero(np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1]) <= radius) < need:
+                hidden.add(o.track_id)
+        return hidden
+
+    def _statuses(self, tracking: TrackingStep, models: dict[int, ModelStatus],
+                  hidden: set[int] = frozenset()) -> tuple[TrackStatus, ...]:
         out = []
         for tid in tracking.ended:
             self._radius.pop(tid, None)
         for obs in tracking.observations:
-            if obs.track_id in tracking.ended:
+            if obs.track_id in tracking.ended or obs.track_id in hidden:
                 continue
             m = models.get(obs.track_id)
             snap = obs.snapshot

@@ -37,7 +37,10 @@ wall turned dynamic); of the readings in the gate only the δ_I-connected
 part reaching deepest into the predicted extent is kept; and a claim needs
 ``min_points`` readings on a surface. Where two movers' gates overlap, each
 reading goes to the mover whose extent it lies deepest in, which separates
-people walking side by side.
+people walking side by side. What is left within δ_I of a claimed reading
+(a leg the gate missed) is one δ_I-cluster with the claim and makes no
+snapshot of its own, unless another tracker's last snapshot explains it: a
+mover's fragments would otherwise start a second tracker on the same person.
 
 *First sight.* A person walking away from the robot walks on floor that lay
 in their own shadow; one coming towards it walks on floor seen free only a
@@ -230,8 +233,15 @@ class Individuation:
             # snapshot order — is by the smallest beam index in each cluster.
             rows = rows[np.argsort(scan.beams[rows], kind="stable")]
             everything = None  # every reading, for the first sights' isolation test; built when one needs it
+            claimed = cKDTree(scan.endpoints[taken]) if taken.any() else None
+            known = cKDTree(np.asarray(others, dtype=np.float64).reshape(-1, 2)) if claimed is not None and others is not None and len(others) else None
             for members in _groups(cluster(scan.endpoints[rows], cfg.delta_I_m)):
                 part = rows[members]
+                if (claimed is not None and _touches(claimed, scan.endpoints[part], cfg.delta_I_m)
+                        and (known is None or not _touches(known, scan.endpoints[part], cfg.claim_margin_m))):
+                    # Within δ_I of a mover's claimed readings and no other tracker's: one δ_I-cluster with
+                    # them, the rest of that mover (a leg its gate missed), not a new object.
+                    continue
                 if dynamic[part].any():
                     snapshots.append(self._snapshot(scan, part))
                 elif self._first_sight(scan, part):
@@ -295,6 +305,11 @@ class Individuation:
         _, radius = snapshot_extent(scan.endpoints[rows])
         if radius > cfg.first_sight_max_radius_m:
             return False
+        return self._stands_out(scan, rows)
+
+    def _stands_out(self, scan: LocalizedScan, rows: np.ndarray) -> bool:
+        """Whether the readings stand in front of what lies behind them: at either end of their beams one of
+        the next beams returns nothing or reaches farther by ``first_sight_flank_jump_m`` (a wall goes on)."""
         raw = scan.scan
         beams = scan.beams[rows]
         ranges = raw.ranges
@@ -304,7 +319,7 @@ class Individuation:
             flank = flank[(flank >= 0) & (flank < n)]
             if len(flank) == 0:
                 continue  # the edge of the field of view
-            open_ = ~raw.valid[flank] | (ranges[flank] > ranges[end] + cfg.first_sight_flank_jump_m)
+            open_ = ~raw.valid[flank] | (ranges[flank] > ranges[end] + self.cfg.first_sight_flank_jump_m)
             if not open_.any():
                 return False
         return True
@@ -331,6 +346,7 @@ class Individuation:
             first_sight=first_sight,
             seen_free=float(free.mean()),
             surface=surface_run(scan.scan, scan.beams[rows]),
+            stands_out=self._stands_out(scan, rows),
         )
 
 
@@ -367,6 +383,12 @@ def seen_through(scan: LocalizedScan, points, margin_m: float) -> np.ndarray:
     b = beam[inside]
     out[inside] = raw.valid[b] & (raw.ranges[b] > np.hypot(pts[inside, 0], pts[inside, 1]) + margin_m)
     return out
+
+
+def _touches(tree: cKDTree, points: np.ndarray, delta: float) -> bool:
+    """Whether one of ``points`` lies within δ_I (strict, as ``close``) of a point of ``tree``."""
+    d, _ = tree.query(points, distance_upper_bound=delta * (1.0 - _QUERY_SLACK))
+    return bool(np.isfinite(d).any())
 
 
 def _alone(tree: cKDTree, points: np.ndarray, size: int, delta: float) -> bool:

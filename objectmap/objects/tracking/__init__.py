@@ -106,8 +106,14 @@ a mover until, at a moving verdict, its snapshot stands on floor the grid
 saw free (``MOTION_EVIDENCE`` of it) or the scan sees through where it stood
 one window ago; until then the world description leaves it out. A verdict
 confirms a mover only on a snapshot of ``new_track_min_points`` readings
-that lies partly on a surface, and a merged snapshot teaches the mover
-model nothing.
+that lies partly on a surface and stands in front of what lies behind it
+(``Snapshot.stands_out``: a patch of a longer wall turned transient grows
+along the wall and "moves"), and a merged snapshot teaches the mover model
+nothing. Two movers whose predicted centres fall within one body hand in
+one claim, the older one's. Of a mover that missed the scan and that no
+reading the grid does not hold shows, the scan reports nothing
+(``report_hidden_movers``): annotators, and the simulations' truth, mark the
+people a scan sees.
 
 Variants
 --------

@@ -203,9 +203,16 @@ class _SuccessorTracking:
         """What each live mover expects of the frame at ``stamp``: its
         position carried there at its velocity, within its extent (its last
         snapshot's radius, at most the radius it had when confirmed) plus
-        ``margin_m`` once, and once more per frame it missed."""
-        out = []
-        for t in self._live:
+        ``margin_m`` once, and once more per frame it missed.
+
+        Two movers whose predicted centres lie within the larger of their
+        extents are on one body (a mover that strayed onto another's legs): the
+        older claims it, the younger hands in no claim and misses the frame,
+        as a mover that loses a merge does. People side by side stand farther
+        apart than their extents."""
+        out: list[Claim] = []
+        extents: list[float] = []
+        for t in self._live:  # in id order: the older mover first
             if not t.mover:
                 continue
             if t.filter is not None:
@@ -216,7 +223,12 @@ class _SuccessorTracking:
             centre = self._position(t) + v * dt
             # The extent it was confirmed with, not its last radius: a claim that grew onto a wall would
             # otherwise grow the next gate by the margin, scan after scan, along the wall.
-            out.append(Claim(t.id, centre, min(t.last.radius, t.extent) + margin_m * (1 + t.missed)))
+            extent = min(t.last.radius, t.extent)
+            if any(math.hypot(centre[0] - c.centre[0], centre[1] - c.centre[1]) < max(extent, e)
+                   for c, e in zip(out, extents)):
+                continue
+            out.append(Claim(t.id, centre, extent + margin_m * (1 + t.missed)))
+            extents.append(extent)
         return tuple(out)
 
     def others(self) -> np.ndarray:
@@ -296,10 +308,13 @@ class _SuccessorTracking:
         # anything moving.
         seen = (snapshot is not None and snapshot.size >= cfg.new_track_min_points
                 and (snapshot.surface is None or snapshot.surface >= MIN_SURFACE))
+        # A mover is confirmed on a snapshot that stands in front of what lies behind it: a patch of wall
+        # turned transient, growing along the wall as more of it turns, "moves" with the wall going on beside it.
+        confirms = seen and snapshot.stands_out is not False
         if not t.proven and t.moving and seen:
             t.proven = self._shows_motion(t, snapshot)
         seen &= t.proven
-        if t.moving_run >= need and not t.mover and seen and t.travel >= cfg.mover_min_travel_m:
+        if t.moving_run >= need and not t.mover and seen and confirms and t.travel >= cfg.mover_min_travel_m:
             t.mover = model is None or model.accepts(t.features, t.speed)
             if t.mover:
                 t.extent = float(np.exp(np.median([f[0] for f in t.features]))) if t.features else t.last.radius
