@@ -209,6 +209,27 @@ def test_a_degenerate_match_is_pinned_only_with_odometry_or_a_robot_standing_sti
     assert _blind_scans(_slam(*AUTO), room_scans_without_odometry, qualities) == []  # standing still
 
 
+def test_no_keyframe_is_searched_for_closures_while_the_map_is_blind(room_scans):
+    # The blind pattern above, the robot driving 0.1 m a scan (a keyframe every few scans). A keyframe
+    # added while the map is blind is not searched; the ones before and after are.
+    slam = _slam(*AUTO, "slam.loop_closure.enabled=true")
+    searched = []
+    detect = slam.loops.detect
+    slam.loops.detect = lambda key, graph: (searched.append(key), detect(key, graph))[1]
+    qualities = [C] * 12 + [F] * 10 + PATTERN + [C] * 12
+    _scripted(slam, qualities, step_m=0.1)
+    blind_keys, seeing_keys = [], []
+    for s in room_scans[:len(qualities)]:
+        before = slam.counts.keyframes
+        _step(slam, s)
+        if slam.counts.keyframes > before:
+            # Searched on the next scan (loop_closure.on_next_scan), before that scan is judged.
+            (blind_keys if slam.labels_from_local_grid else seeing_keys).append(before)
+    assert blind_keys and seeing_keys
+    assert slam.counts.loop_searches_blind == len(blind_keys)
+    assert searched == seeing_keys[:-1]  # the last keyframe's search waits for a scan that never comes
+
+
 def test_auto_needs_ten_scans_in_the_window_before_it_judges(room_scans):
     # Every scan fails from the start: the first 9 are labelled by the map all the same.
     assert _blind_scans(_slam(*AUTO), room_scans, [F] * 14) == list(range(9, 14))

@@ -31,6 +31,7 @@ class SlamCounts:
     loop_matches: int = 0
     loop_candidates_uninformative: int = 0  # skipped: the graph already knew the pair (informative_sigma_*)
     loop_matches_deferred: int = 0  # candidate matches carried over to a later keyframe's budget
+    loop_searches_blind: int = 0  # keyframes not searched for closures: the map was blind (grid.local)
     grid_updates_skipped: int = 0  # scans not inserted into the grid: their match failed
     loop_closures: int = 0
     grid_recompositions: int = 0
