@@ -20,7 +20,7 @@ from objectmap.lifelong import PriorError, open_prior, parse_initial_pose
 from objectmap.slam.mapping import Slam
 from objectmap.slam.relocalize import Localizer
 from objectmap.slam.state import StateError, load_state, save_state
-from objectmap.types import CellLabel, Pose, PoseQuality
+from objectmap.types import CellLabel, Pose, PoseQuality, Scan
 
 DATA = Path(__file__).parent / "data"
 LOG = DATA / "mit-csail-head.clf.gz"
@@ -226,6 +226,30 @@ def test_localize_recovers_when_lost_and_says_so(scans, whole, saved_whole):
     _, poses = loc.poses()
     back = lost["recovered_scan"] - scans[SPLIT].index
     err = np.hypot(*(poses[back:, :2] - ref_poses[SPLIT + back:, :2]).T)
+    assert np.median(err) < 0.1
+
+
+def test_localize_lost_in_a_crowd_comes_back_by_dead_reckoning(scans, whole, saved_whole):
+    # Scans 10-19 return nothing (the laser covered, by a crowd or a hand): lost after 5 of them.
+    # The odometry stays right, so the first scan that sees the walls again is matched around where the
+    # odometry carried the last pinned pose: back at once, without waiting for a global search.
+    _, ref_poses = whole.slam.poses()
+    prior = open_prior(saved_whole, _cfg(), localize=True, initial_pose=Pose.from_array(ref_poses[SPLIT]))
+
+    def crowd(s):
+        return Scan.from_ranges(s.stamp, np.full(s.num_beams, np.inf), s.angles[0], s.angles[1] - s.angles[0], s.max_range,
+                                index=s.index, odometry=s.odometry, sensor_offset=s.sensor_offset)
+
+    fed = [crowd(s) if 10 <= i < 20 else s for i, s in enumerate(scans[SPLIT:])]
+    loc = _localize(prior.slam, fed)
+    report = loc.report()
+    assert report["times_lost"] == 1 and report["recovered"] == 1
+    lost = report["lost"][0]
+    assert lost["recovered_by"] == "dead_reckoning"
+    assert lost["recovered_scan"] == scans[SPLIT + 20].index
+    assert loc.counts.local_fixes == 1 and loc.counts.global_fixes == 0
+    _, poses = loc.poses()
+    err = np.hypot(*(poses[20:, :2] - ref_poses[SPLIT + 20:, :2]).T)
     assert np.median(err) < 0.1
 
 

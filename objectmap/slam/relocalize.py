@@ -62,6 +62,7 @@ class LocalizeCounts:
     matches_degenerate: int = 0
     global_searches: int = 0
     global_fixes: int = 0
+    local_fixes: int = 0  # recoveries by a wide match around the dead-reckoned pose
     scans_lost: int = 0  # scans while lost (not localized; their readings unlabelled)
     times_lost: int = 0
     references_built: int = 0
@@ -152,6 +153,10 @@ class Localizer:
         self._poses: list[tuple[float, float, float]] = []
         self._covs: list[np.ndarray | None] = []
         self._pending: LocalizedScan | None = None
+        self._pinned_pose: Pose | None = None  # the last pose a match pinned, and the odometry then
+        self._pinned_odom: Pose | None = None
+        self._lost_at: Pose | None = None  # while lost: where dead reckoning starts, and the odometry then
+        self._lost_odom: Pose | None = None
 
     # ------------------------------------------------------------ one scan
     def localize(self, scan: Scan) -> LocalizedScan:
@@ -198,6 +203,16 @@ class Localizer:
     def _track(self, scan: Scan, thinned: np.ndarray, odom: Pose | None):
         last = self._pose
         if last is None:
+            # Lost after being localized, with odometry: where it was carried by the odometry since is a guess
+            # good for a while (a crowd hid the walls; the map is still right), matched first in the wide window.
+            dead = self._dead_reckoned(odom)
+            if dead is not None and len(thinned) >= 20:
+                m = self.cfg.matcher
+                match = self.matcher.match(thinned, self._reference_near(dead), dead, search_xy_m=m.wide_search_xy_m,
+                                           search_theta_deg=m.wide_search_theta_deg, max_search_points=m.wide_search_points)
+                if match.success:
+                    self._found(scan, match, "dead_reckoning")
+                    return match.pose, PoseQuality.CONSTRAINED, match.score, match.covariance
             self._since_search += 1
             if self._since_search >= RETRY_EVERY_SCANS and len(thinned) >= 20:
                 self._since_search = 0
@@ -206,7 +221,7 @@ class Localizer:
                     self._found(scan, fix)
                     return fix.pose, PoseQuality.CONSTRAINED, fix.score, fix.covariance
             self.counts.scans_lost += 1
-            fallback = Pose(*self._poses[-1]) if self._poses else Pose()
+            fallback = dead if dead is not None else (Pose(*self._poses[-1]) if self._poses else Pose())
             return fallback, PoseQuality.FAILED, float("nan"), None
         if odom is not None and self._last_odom is not None:
             step = self._last_odom.between(odom)
@@ -226,22 +241,37 @@ class Localizer:
             self.counts.matches_failed += 1
             pose, quality = guess, PoseQuality.FAILED
         self._failures = self._failures + 1 if quality is PoseQuality.FAILED else 0
+        if quality is PoseQuality.CONSTRAINED:
+            self._pinned_pose, self._pinned_odom = pose, odom
         self._last_step = last.between(pose)
         self._pose = pose
         if self._failures >= LOST_AFTER_SCANS:
             self.counts.times_lost += 1
             self._events.lost.append({"scan": int(scan.index), "stamp": round(scan.stamp, 6), "last_pose": _json(pose),
-                                      "recovered_scan": None, "recovered_stamp": None})
+                                      "recovered_scan": None, "recovered_stamp": None, "recovered_by": None})
+            # Dead reckoning starts from the last pose a match pinned, not from the guesses since.
+            self._lost_at, self._lost_odom = self._pinned_pose, self._pinned_odom
             self._pose, self._failures, self._since_search = None, 0, RETRY_EVERY_SCANS
         return pose, quality, match.score, match.covariance if quality is not PoseQuality.FAILED else None
 
-    def _found(self, scan: Scan, fix) -> None:
-        self.counts.global_fixes += 1
+    def _dead_reckoned(self, odom: Pose | None) -> Pose | None:
+        """While lost: the last localized pose carried by the odometry since (None without odometry, or before
+        the robot was ever localized)."""
+        if self._lost_at is None or odom is None or self._lost_odom is None:
+            return None
+        return self._lost_at.compose(self._lost_odom.between(odom))
+
+    def _found(self, scan: Scan, fix, how: str = "global_search") -> None:
+        if how == "global_search":
+            self.counts.global_fixes += 1
+        else:
+            self.counts.local_fixes += 1
+        self._lost_at = self._lost_odom = None
         self._pose, self._failures, self._last_step = fix.pose, 0, Pose()
         where = {"scan": int(scan.index), "stamp": round(scan.stamp, 6), "pose": _json(fix.pose),
                  "score": round(float(fix.score), 4)}
         if self._events.lost:
-            self._events.lost[-1].update(recovered_scan=where["scan"], recovered_stamp=where["stamp"])
+            self._events.lost[-1].update(recovered_scan=where["scan"], recovered_stamp=where["stamp"], recovered_by=how)
         elif self._events.start is None:
             self._events.start = {"source": "global_search", **where}
 
