@@ -16,7 +16,7 @@ import numpy as np
 
 from objectmap.config import ObjectsConfig
 from objectmap.objects.categorization import CategoryLibrary
-from objectmap.objects.individuation import Individuation, seen_through
+from objectmap.objects.individuation import Individuation, claimable_readings, seen_through
 from objectmap.objects.scene import (
     TrackHistory,
     build_scene,
@@ -156,8 +156,7 @@ class ObjectDiscovery:
             return set()
         gates = {c.track_id: (np.asarray(c.centre, dtype=np.float64), c.radius) for c in claims}
         margin = self.cfg.individuation.claim_margin_m
-        held = scan.occupied if scan.occupied is not None else scan.labels == ReadingLabel.STATIC
-        pts = scan.endpoints[~np.asarray(held, dtype=bool) | (scan.labels == ReadingLabel.DYNAMIC)]
+        pts = scan.endpoints[claimable_readings(scan)]
         need = self.cfg.tracking.new_track_min_points
         hidden = set()
         for o in missed:

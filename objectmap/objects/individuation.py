@@ -213,17 +213,15 @@ class Individuation:
             return Individuated((), labels)
         cfg = self.cfg
         dynamic = labels == ReadingLabel.DYNAMIC
-        # "Held" readings are known structure: on a cell the grid holds occupied (without a grid's word, any
-        # static reading is).
-        held = scan.occupied if scan.occupied is not None else labels == ReadingLabel.STATIC
-        unheld = ~held & ~dynamic
+        claimable = claimable_readings(scan)
+        unheld = claimable & ~dynamic
         # Readings the grid does not hold occupied may make a first sight, if they lie on a surface: a lone
         # return (a leaf, a mixed pixel) on unknown floor is no body.
         free_floor = unheld & scan.scan.on_surface() if cfg.first_sight else np.zeros(n, dtype=bool)
         snapshots: list[Snapshot] = []
         taken = np.zeros(n, dtype=bool)
         if cfg.claims and len(claims) > 0:
-            for claim, rows in self._claims(scan, claims, others, dynamic | unheld):
+            for claim, rows in self._claims(scan, claims, others, claimable):
                 taken[rows] = True
                 snapshots.append(self._snapshot(scan, rows, claimant=claim.track_id))
         pool = ~taken & (dynamic | free_floor)
@@ -233,8 +231,11 @@ class Individuation:
             # snapshot order — is by the smallest beam index in each cluster.
             rows = rows[np.argsort(scan.beams[rows], kind="stable")]
             everything = None  # every reading, for the first sights' isolation test; built when one needs it
-            claimed = cKDTree(scan.endpoints[taken]) if taken.any() else None
-            known = cKDTree(np.asarray(others, dtype=np.float64).reshape(-1, 2)) if claimed is not None and others is not None and len(others) else None
+            claimed = known = None
+            if taken.any():
+                claimed = cKDTree(scan.endpoints[taken])
+                if others is not None and len(others):
+                    known = cKDTree(np.asarray(others, dtype=np.float64).reshape(-1, 2))
             for members in _groups(cluster(scan.endpoints[rows], cfg.delta_I_m)):
                 part = rows[members]
                 if (claimed is not None and _touches(claimed, scan.endpoints[part], cfg.delta_I_m)
@@ -346,8 +347,15 @@ class Individuation:
             first_sight=first_sight,
             seen_free=float(free.mean()),
             surface=surface_run(scan.scan, scan.beams[rows]),
-            stands_out=self._stands_out(scan, rows),
+            stands_out=True if first_sight else self._stands_out(scan, rows),  # a first sight was judged so
         )
+
+
+def claimable_readings(scan: LocalizedScan) -> np.ndarray:
+    """Per reading, whether it may be a mover's: dynamic, or on a cell the grid does not hold occupied.
+    "Held" readings are known structure (without a grid's word, any static reading is)."""
+    held = scan.occupied if scan.occupied is not None else scan.labels == ReadingLabel.STATIC
+    return ~np.asarray(held, dtype=bool) | (scan.labels == ReadingLabel.DYNAMIC)
 
 
 def surface_run(scan, beams: np.ndarray) -> int:

@@ -153,10 +153,9 @@ class Localizer:
         self._poses: list[tuple[float, float, float]] = []
         self._covs: list[np.ndarray | None] = []
         self._pending: LocalizedScan | None = None
-        self._pinned_pose: Pose | None = None  # the last pose a match pinned, and the odometry then
+        # The last pose a match or a fix pinned, and the odometry then: where dead reckoning starts when lost.
+        self._pinned_pose: Pose | None = None
         self._pinned_odom: Pose | None = None
-        self._lost_at: Pose | None = None  # while lost: where dead reckoning starts, and the odometry then
-        self._lost_odom: Pose | None = None
 
     # ------------------------------------------------------------ one scan
     def localize(self, scan: Scan) -> LocalizedScan:
@@ -211,14 +210,14 @@ class Localizer:
                 match = self.matcher.match(thinned, self._reference_near(dead), dead, search_xy_m=m.wide_search_xy_m,
                                            search_theta_deg=m.wide_search_theta_deg, max_search_points=m.wide_search_points)
                 if match.success:
-                    self._found(scan, match, "dead_reckoning")
+                    self._found(scan, match, odom, "dead_reckoning")
                     return match.pose, PoseQuality.CONSTRAINED, match.score, match.covariance
             self._since_search += 1
             if self._since_search >= RETRY_EVERY_SCANS and len(thinned) >= 20:
                 self._since_search = 0
                 fix = self._global_fix(thinned)
                 if fix is not None:
-                    self._found(scan, fix)
+                    self._found(scan, fix, odom)
                     return fix.pose, PoseQuality.CONSTRAINED, fix.score, fix.covariance
             self.counts.scans_lost += 1
             fallback = dead if dead is not None else (Pose(*self._poses[-1]) if self._poses else Pose())
@@ -249,24 +248,22 @@ class Localizer:
             self.counts.times_lost += 1
             self._events.lost.append({"scan": int(scan.index), "stamp": round(scan.stamp, 6), "last_pose": _json(pose),
                                       "recovered_scan": None, "recovered_stamp": None, "recovered_by": None})
-            # Dead reckoning starts from the last pose a match pinned, not from the guesses since.
-            self._lost_at, self._lost_odom = self._pinned_pose, self._pinned_odom
             self._pose, self._failures, self._since_search = None, 0, RETRY_EVERY_SCANS
         return pose, quality, match.score, match.covariance if quality is not PoseQuality.FAILED else None
 
     def _dead_reckoned(self, odom: Pose | None) -> Pose | None:
-        """While lost: the last localized pose carried by the odometry since (None without odometry, or before
-        the robot was ever localized)."""
-        if self._lost_at is None or odom is None or self._lost_odom is None:
+        """While lost: the last pinned pose carried by the odometry since, not the guesses that failed (None
+        without odometry, or before the robot was ever localized)."""
+        if self._pinned_pose is None or odom is None or self._pinned_odom is None:
             return None
-        return self._lost_at.compose(self._lost_odom.between(odom))
+        return self._pinned_pose.compose(self._pinned_odom.between(odom))
 
-    def _found(self, scan: Scan, fix, how: str = "global_search") -> None:
+    def _found(self, scan: Scan, fix, odom: Pose | None, how: str = "global_search") -> None:
         if how == "global_search":
             self.counts.global_fixes += 1
         else:
             self.counts.local_fixes += 1
-        self._lost_at = self._lost_odom = None
+        self._pinned_pose, self._pinned_odom = fix.pose, odom
         self._pose, self._failures, self._last_step = fix.pose, 0, Pose()
         where = {"scan": int(scan.index), "stamp": round(scan.stamp, 6), "pose": _json(fix.pose),
                  "score": round(float(fix.score), 4)}

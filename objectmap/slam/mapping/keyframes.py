@@ -101,11 +101,12 @@ class _Keyframes:
         t0 = time.perf_counter()
         self.loops.add_keyframe(key, thinned)
         closed = False
-        if key % self.cfg.loop_closure.every_n_keyframes == 0 and self._blind and self.grid_cfg.local.mode == "auto":
+        due = key % self.cfg.loop_closure.every_n_keyframes == 0
+        if due and self._blind and self.grid_cfg.local.mode == "auto":
             # Where most recent matches pinned nothing (open space, a short narrow laser), a closure match
             # against the same geometry pins nothing either: the keyframe is kept for later searches only.
             self.counts.loop_searches_blind += 1
-        elif key % self.cfg.loop_closure.every_n_keyframes == 0:
+        elif due:
             for c in self.loops.detect(key, self.graph):
                 self.graph.add_loop(c.i, c.j, c.measured, c.covariance)
                 closed = True
