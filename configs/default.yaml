@@ -381,6 +381,9 @@ experimental:
       # A tracker becomes a mover only after this many consecutive moving verdicts (1: the
       # first, the plain reading).
       mover_min_moving_frames: 2
+      # A tracker this far from where it started needs one moving verdict, not
+      # mover_min_moving_frames, to become a mover (0: off). [m]
+      mover_sure_travel_m: 0.6
       # Missed frames a mover survives (null: missing_frames_tolerated).
       mover_missing_frames_tolerated: 3
       # A mover whose successor is claimed by other trackers too (a merge) or is ambiguous

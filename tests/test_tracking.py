@@ -496,7 +496,7 @@ def test_mover_filter_in_the_tracker_rejects_a_large_jittering_cluster_after_lea
 
 def test_a_mover_needs_consecutive_moving_verdicts_when_asked():
     # The walker is moving from frame 3 on: with 4 verdicts in a row it is a mover at frame 6.
-    _, steps = _walk_then({"mover_min_moving_frames": 4}, [])
+    _, steps = _walk_then({"mover_min_moving_frames": 4, "mover_sure_travel_m": 0.0}, [])
     assert [s.observations[0].mover for s in steps].index(True) == 6
     # A still object whose centre jumps once (a new side in view): one moving verdict, no mover.
     frames = [[snap(0.0, 0.0)]] * 10 + [[snap(0.5, 0.0)]] + [[snap(0.5, 0.0)]] * 10
@@ -504,6 +504,22 @@ def test_a_mover_needs_consecutive_moving_verdicts_when_asked():
     once = run(paper(**cfg), frames)
     assert sum(s.observations[0].moving for s in once) >= 1 and once[-1].observations[0].mover
     assert not run(paper(**{**cfg, "mover_min_moving_frames": 4}), frames)[-1].observations[0].mover
+
+
+def test_a_tracker_that_travelled_far_is_a_mover_at_its_first_moving_verdict():
+    # A walker at 2.5 m/s (0.33 m a frame): its first moving verdict (frame 1) comes 0.33 m from its start,
+    # its second (frame 2) 0.67 m, past mover_sure_travel_m: a mover there, not a frame later.
+    frames = [[snap(0.33 * k, 0.0)] for k in range(6)]
+    cfg = {"moving_needs_displaced_snapshot": False, "mover_min_moving_frames": 3}
+    movers = [s.observations[0].mover for s in run(paper(**cfg, mover_sure_travel_m=0.6), frames)]
+    assert movers.index(True) == 2
+    assert [s.observations[0].mover for s in run(paper(**cfg, mover_sure_travel_m=0.0), frames)].index(True) == 3
+    # A centre that hops 0.5 m every other frame is moving at each hop, never 0.6 m from its start: its
+    # verdicts must still come three in a row, and they never do.
+    jitter = [[snap(3.0 + 0.5 * ((k + 1) // 2 % 2), 0.0)] for k in range(30)]
+    steps = run(paper(**cfg, mover_sure_travel_m=0.6, moving_window_s=0.1), jitter)
+    runs = [s.observations[0].moving for s in steps]
+    assert any(runs) and not any(o.mover for s in steps for o in s.observations)
 
 
 def test_mover_filter_revises_a_mover_confirmed_before_it_had_learned():

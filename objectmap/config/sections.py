@@ -381,6 +381,10 @@ class TrackingConfig(_Section):
         2, ge=1, le=1000, description="A tracker becomes a mover only after this many consecutive moving verdicts (1: the "
         "first, the plain reading).",
     )
+    mover_sure_travel_m: float = experimental(
+        0.6, ge=0.0, le=100.0, description="A tracker this far from where it started needs one moving verdict, not "
+        "mover_min_moving_frames, to become a mover (0: off).",
+    )
     mover_missing_frames_tolerated: int | None = experimental(
         3, ge=0, le=1000, description="Missed frames a mover survives (null: missing_frames_tolerated).",
     )

@@ -300,9 +300,10 @@ class _SuccessorTracking:
             t.features.append(_features(snapshot))
         model = self.mover_model
         # The learned model, once it knows what movers look like, vouches for a young tracker at its first
-        # moving verdict; without it (or before it has learned) the verdict must be repeated.
+        # moving verdict, and so does a travel no jitter makes; otherwise the verdict must be repeated.
         learned = model is not None and model.ready
-        need = 1 if learned else cfg.mover_min_moving_frames
+        sure = cfg.mover_sure_travel_m > 0.0 and t.travel >= cfg.mover_sure_travel_m
+        need = 1 if learned or sure else cfg.mover_min_moving_frames
         # A verdict is confirmed on a snapshot with a surface as large as a snapshot that may start a tracker:
         # one or two readings that hop between surfaces, or leaves scattered through a hedge, "move" without
         # anything moving.
