@@ -77,8 +77,8 @@ objects:
     delta_T_m: 1.0
     # δ_R: every rival must be farther by this margin (paper §Tracking). [m]
     delta_R_m: 0.01
-    # Paper §Tracking: two missing frames tolerated, the third ends.
-    missing_frames_tolerated: 2
+    # Missed frames a tracker survives; the next one ends it (paper §Tracking tolerates two).
+    missing_frames_tolerated: 4
     # Time window over which a tracker's displacement is judged. [s]
     moving_window_s: 1.0
     # Displacement over the window that makes a tracker moving. [m]

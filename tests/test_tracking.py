@@ -135,6 +135,14 @@ def test_tracker_survives_two_missing_frames_and_ends_at_the_third():
     assert len(done.snapshots) == 1 and done.snapshots[0] is not None
 
 
+def test_by_default_a_tracker_outlives_four_missed_frames():
+    # A far walker's returns drop out for a few scans (dark clothes at 6 m); its tracker keeps the motion
+    # evidence it has gathered instead of starting again.
+    steps = run(paper(), [[snap(0, 0)]] + [[]] * 5)
+    assert [o.missed for s in steps[1:5] for o in s.observations] == [1, 2, 3, 4]
+    assert steps[5].ended == (1,)
+
+
 def test_no_missing_frames_tolerated_ends_at_the_first():
     steps = run(paper(missing_frames_tolerated=0), [[snap(0, 0)], []])
     assert steps[1].ended == (1,) and steps[1].observations == ()
@@ -304,7 +312,8 @@ def test_kalman_gate_excludes_implausible_candidates():
 
 
 def test_smoothing_reports_filtered_state_and_smooths_finished_tracks():
-    cfg = TrackingConfig(smoothing=SmoothingConfig(enabled=True, rts_offline=True), **PAPER_MOVERS)
+    cfg = TrackingConfig(smoothing=SmoothingConfig(enabled=True, rts_offline=True), missing_frames_tolerated=2,
+                         **PAPER_MOVERS)
     tr = make_tracking(cfg)
     frames = [[snap(0.1 * k, 0.0)] if k != 3 else [] for k in range(8)] + [[], [], []]
     steps = run(tr, frames, dt=0.1)

@@ -352,7 +352,10 @@ class TrackingConfig(_Section):
     )
     delta_T_m: float = Field(1.0, gt=0.0, le=100.0, description="δ_T: a successor must be closer than this in d_S (paper §Tracking).")
     delta_R_m: float = Field(0.01, ge=0.0, le=100.0, description="δ_R: every rival must be farther by this margin (paper §Tracking).")
-    missing_frames_tolerated: int = Field(2, ge=0, le=100_000, description="Paper §Tracking: two missing frames tolerated, the third ends.")
+    missing_frames_tolerated: int = Field(
+        4, ge=0, le=100_000, description="Missed frames a tracker survives; the next one ends it (paper §Tracking "
+        "tolerates two).",
+    )
     new_track_min_points: int = experimental(
         3, ge=1, le=1_000_000, description="Fewest readings of a 'large' unexplained snapshot that starts a tracker "
         "(paper leaves it open)."
