@@ -58,7 +58,7 @@ def test_node_scores_match_numpy_gather(clipped):
 
 def test_replay_matches_numpy_resampling():
     rng = np.random.default_rng(5)
-    raster = np.full((30, 40), -1, dtype=np.int64)
+    raster = np.full((30, 40), -1, dtype=np.int32)  # as the grid passes it
     cells = rng.choice(30 * 40, size=500, replace=False)
     raster.ravel()[cells] = np.arange(500)
     delta = rng.normal(0.0, 1.0, size=500)

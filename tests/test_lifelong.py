@@ -19,7 +19,7 @@ from objectmap.io.mapfile import write_map
 from objectmap.lifelong import PriorError, open_prior, parse_initial_pose
 from objectmap.slam.mapping import Slam
 from objectmap.slam.relocalize import Localizer
-from objectmap.slam.state import StateError, load_state, save_state
+from objectmap.slam.state import Parts, StateError, load_state, save_state
 from objectmap.types import CellLabel, Pose, PoseQuality, Scan
 
 DATA = Path(__file__).parent / "data"
@@ -106,6 +106,21 @@ def test_state_files_are_plain_arrays_with_a_manifest(saved_a):
     with np.load(saved_a / "state.npz", allow_pickle=False) as z:
         assert all(z[k].dtype != object for k in z.files)
         assert set(z.files) == set(manifest["arrays"])
+
+
+def test_arrays_saved_in_parts_load_as_one_array(tmp_path):
+    # Parts are written one after another into one .npy member: np.load reads them back as the joined array.
+    parts = (np.arange(5, dtype=np.int16), np.empty(0, dtype=np.int16), np.array([-7, 300], dtype=np.int16))
+    saved = {"joined": Parts(parts, np.dtype(np.int16)), "empty": Parts((), np.dtype(np.uint8)),
+             "plain": np.eye(3), "grid": np.arange(12, dtype=np.uint8).reshape(3, 4)[:, 1:3]}
+    save_state(saved, tmp_path)
+    arrays = load_state(tmp_path).arrays
+    assert arrays["joined"].dtype == np.int16 and arrays["joined"].tolist() == [0, 1, 2, 3, 4, -7, 300]
+    assert arrays["empty"].dtype == np.uint8 and arrays["empty"].shape == (0,)
+    assert np.array_equal(arrays["plain"], np.eye(3)) and np.array_equal(arrays["grid"], saved["grid"])
+    manifest = json.loads((tmp_path / "state.json").read_text())
+    assert manifest["arrays"]["joined"] == {"dtype": "int16", "shape": [7]}
+    assert np.array_equal(np.asarray(saved["joined"]), arrays["joined"])
 
 
 def _copy(src: Path, dst: Path) -> Path:

@@ -237,7 +237,7 @@ def warm_up() -> None:
     score_clipped(table, idx, idx, nodes, nodes, nodes, 4, 4)
     stamp_max(np.zeros(17, dtype=np.uint8), np.full((1, 2), 2.0, dtype=np.float32), 1, 4, -0.5, 3.0, 255.0)
     distinct_cells(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.uint8), np.uint8(128))
-    raster = np.full((2, 2), -1, dtype=np.int64)
+    raster = np.full((2, 2), -1, dtype=np.int32)
     replay_record(
         np.zeros((2, 2), dtype=np.int16), np.zeros((2, 2), dtype=np.uint8), raster, np.zeros(1, dtype=np.int16),
         np.zeros(1, dtype=np.uint8), (0, 0, 0, 0), (0, 0), (0, 0), (1.0, 0.0, 0.0, 0.0), -1000, 1000,

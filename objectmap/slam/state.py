@@ -39,6 +39,43 @@ class StateError(InputError):
 
 
 @dataclass(frozen=True, eq=False)
+class Parts:
+    """A 1-D array saved from its parts without joining them: every grid record's entries, hundreds of MB
+    on a campus-sized map, would otherwise be held twice at the end of the run. ``np.asarray`` joins them
+    for a caller that needs one array."""
+
+    parts: tuple[np.ndarray, ...]
+    dtype: np.dtype
+
+    @property
+    def shape(self) -> tuple[int]:
+        return (sum(len(p) for p in self.parts),)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        joined = np.concatenate(self.parts).astype(self.dtype, copy=False) if self.parts else np.empty(0, self.dtype)
+        return joined if dtype is None else joined.astype(dtype, copy=False)
+
+
+def _write_npz(fh, arrays: dict) -> None:
+    """What ``np.savez_compressed`` writes, straight into ``fh`` rather than through a copy of the whole
+    archive in memory, at zlib's fastest level (the grid is mostly zeros: level 6 saves a tenth of the
+    bytes for a third more time); :class:`Parts` are written part by part."""
+    with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as zf:
+        for name, a in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as member:
+                if isinstance(a, Parts):
+                    header = {"descr": np.lib.format.dtype_to_descr(a.dtype), "fortran_order": False, "shape": a.shape}
+                    np.lib.format.write_array_header_1_0(member, header)
+                    for part in a.parts:
+                        member.write(np.ascontiguousarray(part, dtype=a.dtype).data.cast("B"))
+                else:
+                    np.lib.format.write_array(member, np.asanyarray(a), allow_pickle=False)
+
+
+@dataclass(frozen=True, eq=False)
 class SavedState:
     """A loaded state: its arrays (:meth:`objectmap.slam.mapping.Slam.state_arrays`) and its manifest."""
 
@@ -56,17 +93,20 @@ def save_state(arrays: dict[str, np.ndarray], folder: str | Path, *, summary: di
     """Write ``state.npz`` and ``state.json`` into ``folder`` (``categories``: the category library's
     own JSON, :meth:`objectmap.objects.categorization.CategoryLibrary.to_json`); returns their names."""
     folder = Path(folder)
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    data = buf.getvalue()
-    with atomic_open(folder / ARRAYS, "wb") as fh:
-        fh.write(data)
+    digest = hashlib.sha256()
+    with atomic_open(folder / ARRAYS, "w+b") as fh:
+        _write_npz(fh, arrays)
+        fh.flush()
+        fh.seek(0)
+        while chunk := fh.read(1 << 20):
+            digest.update(chunk)
+        size = fh.tell()
     manifest = {
         "format": FORMAT,
         "version": VERSION,
         "arrays_file": ARRAYS,
-        "bytes": len(data),
-        "sha256": hashlib.sha256(data).hexdigest(),
+        "bytes": size,
+        "sha256": digest.hexdigest(),
         "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in arrays.items()},
         "summary": summary or {},
         "categories": categories,

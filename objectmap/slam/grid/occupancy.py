@@ -28,6 +28,7 @@ from objectmap.slam.grid.cells import (
 )
 from objectmap.slam.grid.recompose import _FollowingTheGraph
 from objectmap.slam.grid.records import _grown, _Recomposition, _Record, _regrown, _SlotWindow
+from objectmap.slam.state import Parts
 from objectmap.types import CellLabel, Pose, ReadingLabel
 
 
@@ -421,20 +422,22 @@ class OccupancyGrid(_FollowingTheGraph):
     def state_arrays(self) -> dict[str, np.ndarray]:
         """The cells and every submap's record as plain arrays, for a saved
         run state: enough to keep mapping (records follow the graph as they
-        would have) or to label readings against the frozen map."""
+        would have) or to label readings against the frozen map. The cells
+        and the records' entries are the grid's own arrays, not copies (the
+        entries as :class:`~objectmap.slam.state.Parts`): save them before
+        the grid changes again."""
         while self._job is not None:
             self.advance(1 << 40)
         recs = sorted((r for lst in self._records.values() for r in lst), key=lambda r: r.seq)
         sub_of = {id(r): sub for sub, lst in self._records.items() for r in lst}
         counts = np.array([r.n for r in recs], dtype=np.int64)
 
-        def cat(name: str, dtype) -> np.ndarray:
-            parts = [getattr(r, name)[: r.n].astype(dtype) for r in recs]
-            return np.concatenate(parts) if parts else np.empty(0, dtype=dtype)
+        def cat(name: str, dtype) -> Parts:
+            return Parts(tuple(getattr(r, name)[: r.n] for r in recs), np.dtype(dtype))
 
         return {
-            "grid_logodds": self._logodds.copy(),
-            "grid_flags": self._flags.copy(),
+            "grid_logodds": self._logodds,
+            "grid_flags": self._flags,
             "grid_offset": np.array(self._offset, dtype=np.int64),
             "grid_resolution": np.array(self.resolution),
             "rec_submap": np.array([sub_of[id(r)] for r in recs], dtype=np.int64),
@@ -454,6 +457,7 @@ class OccupancyGrid(_FollowingTheGraph):
         Raises ValueError (what is inconsistent) for arrays that do not fit together."""
         if self._records or self.shape[0]:
             raise RuntimeError("OccupancyGrid.restore_arrays: the grid is not empty")
+        a = {k: np.asarray(v) if isinstance(v, Parts) else v for k, v in a.items()}  # state_arrays' own output
         if not math.isclose(float(a["grid_resolution"]), self.resolution, rel_tol=1e-9):
             raise ValueError(f"the saved grid has cells of {float(a['grid_resolution']):g} m, this configuration "
                              f"{self.resolution:g} m (grid.resolution_m)")

@@ -83,8 +83,10 @@ class _FollowingTheGraph:
         """The raster of entry indices (a one-cell border of -1), its origin and T⁻¹ for :meth:`_replay`."""
         y0, y1, x0, x1 = rec.bounds()
         sy0, sx0 = y0 - 1, x0 - 1
-        raster = np.full((y1 - sy0 + 2, x1 - sx0 + 2), -1, dtype=np.int64)
-        raster[rec.iy - sy0, rec.ix - sx0] = np.arange(rec.n)
+        # int32: a record's entries number far fewer than 2³¹, and the raster spans the record's whole box
+        # (tens of MB for a long-range scan's submap), held for as long as a deferred replay takes.
+        raster = np.full((y1 - sy0 + 2, x1 - sx0 + 2), -1, dtype=np.int32)
+        raster[rec.iy - sy0, rec.ix - sx0] = np.arange(rec.n, dtype=np.int32)
         inv = rec.ref.compose(rec.placed.inverse())  # T⁻¹
         t = (math.cos(inv.theta), math.sin(inv.theta), inv.x / self.resolution, inv.y / self.resolution)
         return raster, (sy0, sx0), t
