@@ -77,8 +77,8 @@ objects:
     delta_T_m: 1.0
     # δ_R: every rival must be farther by this margin (paper §Tracking). [m]
     delta_R_m: 0.01
-    # Missed frames a tracker survives; the next one ends it (paper §Tracking tolerates two).
-    missing_frames_tolerated: 4
+    # Paper §Tracking: two missing frames tolerated, the third ends.
+    missing_frames_tolerated: 2
     # Time window over which a tracker's displacement is judged. [s]
     moving_window_s: 1.0
     # Displacement over the window that makes a tracker moving. [m]
@@ -358,6 +358,10 @@ experimental:
     tracking:
       # The paper's tracker, or one gated by a Kalman prediction.
       tracker: unique_clear_successor
+      # A tracker also survives as many missed frames as this time spans at the log's frame
+      # rate (the median of its recent frame periods), when that is more than
+      # missing_frames_tolerated; 0: off.
+      missing_seconds_tolerated: 0.6
       # Fewest readings of a 'large' unexplained snapshot that starts a tracker (paper
       # leaves it open).
       new_track_min_points: 3
@@ -381,8 +385,9 @@ experimental:
       # A tracker becomes a mover only after this many consecutive moving verdicts (1: the
       # first, the plain reading).
       mover_min_moving_frames: 2
-      # A tracker this far from where it started needs one moving verdict, not
-      # mover_min_moving_frames, to become a mover (0: off). [m]
+      # A tracker this far from where it started, seen over more than one frame step of its
+      # moving window, needs one moving verdict, not mover_min_moving_frames, to become a
+      # mover (0: off). [m]
       mover_sure_travel_m: 0.6
       # Missed frames a mover survives (null: missing_frames_tolerated).
       mover_missing_frames_tolerated: 3

@@ -33,7 +33,7 @@ def test_paper_values():
     o = cfg.objects
     assert o.individuation.delta_I_m == 0.5
     assert (o.tracking.delta_T_m, o.tracking.delta_R_m) == (1.0, 0.01)
-    assert o.tracking.missing_frames_tolerated == 4
+    assert o.tracking.missing_frames_tolerated == 2
     assert (o.shape.delta_M, o.shape.delta_N, o.shape.pose_buckets) == (0.5, 0.1, 6)
     assert o.categorization.delta_C == 0.33
 
@@ -145,7 +145,7 @@ def test_to_dict_puts_experimental_keys_under_experimental_and_round_trips():
 def test_digest_does_not_depend_on_the_layout():
     # The hash of the effective values, whichever section a key is written in: sweep results stay addressable.
     # (A new key changes it: objects.tracking.report_hidden_movers came with the people reported while seen.)
-    assert Config().digest() == "282cd8e80dbefb13"
+    assert Config().digest() == "af5fa8136ad16185"
 
 
 def test_experimental_key_in_the_users_section_says_where_it_moved(tmp_path):

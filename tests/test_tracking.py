@@ -39,7 +39,8 @@ def run(tracking, frames, dt=DT):
 
 # The paper's tracker: movers end like any tracker (the defaults keep them through missed frames and merges)
 # and every moving verdict counts (the defaults' learned mover filter is asked for by the tests that test it).
-PAPER_MOVERS = {"mover_missing_frames_tolerated": None, "movers_survive_merges": False, "mover_filter": False}
+PAPER_MOVERS = {"mover_missing_frames_tolerated": None, "movers_survive_merges": False, "mover_filter": False,
+                "missing_seconds_tolerated": 0.0}
 
 
 def paper(**kw):
@@ -135,12 +136,18 @@ def test_tracker_survives_two_missing_frames_and_ends_at_the_third():
     assert len(done.snapshots) == 1 and done.snapshots[0] is not None
 
 
-def test_by_default_a_tracker_outlives_four_missed_frames():
-    # A far walker's returns drop out for a few scans (dark clothes at 6 m); its tracker keeps the motion
-    # evidence it has gathered instead of starting again.
-    steps = run(paper(), [[snap(0, 0)]] + [[]] * 5)
-    assert [o.missed for s in steps[1:5] for o in s.observations] == [1, 2, 3, 4]
-    assert steps[5].ended == (1,)
+def test_a_tracker_outlives_the_missed_frames_that_span_missing_seconds_tolerated():
+    # A far walker's returns drop out for about half a second (dark clothes at 6 m). At 8 frames a second
+    # 0.6 s is 4 missed frames; a log one frame a second keeps the paper's 2; so does a log whose stamps
+    # do not advance (no frame rate to go by).
+    def ends_after(dt, seconds=0.6):
+        steps = run(paper(missing_seconds_tolerated=seconds), [[snap(0, 0)], [snap(0, 0)]] + [[]] * 8, dt=dt)
+        return next(k for k, s in enumerate(steps) if s.ended) - 2  # the missed frames it survived
+
+    assert ends_after(0.125) == 4
+    assert ends_after(1.0) == 2
+    assert ends_after(0.0) == 2
+    assert ends_after(0.125, seconds=0.0) == 2
 
 
 def test_no_missing_frames_tolerated_ends_at_the_first():
@@ -312,8 +319,7 @@ def test_kalman_gate_excludes_implausible_candidates():
 
 
 def test_smoothing_reports_filtered_state_and_smooths_finished_tracks():
-    cfg = TrackingConfig(smoothing=SmoothingConfig(enabled=True, rts_offline=True), missing_frames_tolerated=2,
-                         **PAPER_MOVERS)
+    cfg = TrackingConfig(smoothing=SmoothingConfig(enabled=True, rts_offline=True), **PAPER_MOVERS)
     tr = make_tracking(cfg)
     frames = [[snap(0.1 * k, 0.0)] if k != 3 else [] for k in range(8)] + [[], [], []]
     steps = run(tr, frames, dt=0.1)
@@ -523,6 +529,11 @@ def test_a_tracker_that_travelled_far_is_a_mover_at_its_first_moving_verdict():
     movers = [s.observations[0].mover for s in run(paper(**cfg, mover_sure_travel_m=0.6), frames)]
     assert movers.index(True) == 2
     assert [s.observations[0].mover for s in run(paper(**cfg, mover_sure_travel_m=0.0), frames)].index(True) == 3
+    # Seconds between frames (a sparse log): each window holds one step, and a step of any length may be a
+    # centre that hopped between two objects. The verdicts must come three in a row there.
+    sparse = [[snap(0.7 * k, 0.0)] for k in range(6)]
+    movers = [s.observations[0].mover for s in run(paper(**cfg, mover_sure_travel_m=0.6), sparse, dt=2.0)]
+    assert movers.index(True) == 3
     # A centre that hops 0.5 m every other frame is moving at each hop, never 0.6 m from its start: its
     # verdicts must still come three in a row, and they never do.
     jitter = [[snap(3.0 + 0.5 * ((k + 1) // 2 % 2), 0.0)] for k in range(30)]

@@ -352,9 +352,11 @@ class TrackingConfig(_Section):
     )
     delta_T_m: float = Field(1.0, gt=0.0, le=100.0, description="δ_T: a successor must be closer than this in d_S (paper §Tracking).")
     delta_R_m: float = Field(0.01, ge=0.0, le=100.0, description="δ_R: every rival must be farther by this margin (paper §Tracking).")
-    missing_frames_tolerated: int = Field(
-        4, ge=0, le=100_000, description="Missed frames a tracker survives; the next one ends it (paper §Tracking "
-        "tolerates two).",
+    missing_frames_tolerated: int = Field(2, ge=0, le=100_000, description="Paper §Tracking: two missing frames tolerated, the third ends.")
+    missing_seconds_tolerated: float = experimental(
+        0.6, ge=0.0, le=3600.0, description="A tracker also survives as many missed frames as this time spans at the "
+        "log's frame rate (the median of its recent frame periods), when that is more than missing_frames_tolerated; "
+        "0: off.",
     )
     new_track_min_points: int = experimental(
         3, ge=1, le=1_000_000, description="Fewest readings of a 'large' unexplained snapshot that starts a tracker "
@@ -385,8 +387,8 @@ class TrackingConfig(_Section):
         "first, the plain reading).",
     )
     mover_sure_travel_m: float = experimental(
-        0.6, ge=0.0, le=100.0, description="A tracker this far from where it started needs one moving verdict, not "
-        "mover_min_moving_frames, to become a mover (0: off).",
+        0.6, ge=0.0, le=100.0, description="A tracker this far from where it started, seen over more than one frame "
+        "step of its moving window, needs one moving verdict, not mover_min_moving_frames, to become a mover (0: off).",
     )
     mover_missing_frames_tolerated: int | None = experimental(
         3, ge=0, le=1000, description="Missed frames a mover survives (null: missing_frames_tolerated).",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -13,6 +14,9 @@ from objectmap.objects.tracking.movers import MOTION_EVIDENCE, MoverModel, _feat
 from objectmap.objects.tracking.succession import Succession, dS_matrix, unique_clear_successors
 from objectmap.objects.tracking.tracks import EndReason, FinishedTrack, _readonly, _Tracker
 from objectmap.types import Claim, Snapshot, TrackingStep, TrackObservation
+
+
+_PERIOD_FRAMES = 16  # frame periods whose median is the log's frame period
 
 
 class _SuccessorTracking:
@@ -36,6 +40,7 @@ class _SuccessorTracking:
         self._finished: list[FinishedTrack] = []
         self._observations: tuple[TrackObservation, ...] = ()
         self._last_stamp = -math.inf
+        self._periods: deque[float] = deque(maxlen=_PERIOD_FRAMES)  # recent frame periods, s (positive ones)
         self._sees_through = None
         self.mover_model = (MoverModel(cfg.mover_filter_min_samples, cfg.mover_filter_sigma, cfg.mover_filter_min_trackers)
                             if cfg.mover_filter else None)
@@ -59,6 +64,8 @@ class _SuccessorTracking:
             raise ValueError(
                 f"tracking step for scan {scan_index}: stamp {stamp} is earlier than the previous frame's {self._last_stamp}"
             )
+        if math.isfinite(self._last_stamp) and stamp > self._last_stamp:
+            self._periods.append(stamp - self._last_stamp)
         self._last_stamp = stamp
         snaps, centres, radii = self._checked_snapshots(snapshots, scan_index)
         N = len(snaps)
@@ -165,7 +172,7 @@ class _SuccessorTracking:
                 continue
             else:
                 t.missed += 1
-                limit = cfg.missing_frames_tolerated
+                limit = self._missing_limit()
                 if t.mover and cfg.mover_missing_frames_tolerated is not None:
                     limit = cfg.mover_missing_frames_tolerated
                 if t.missed > limit:
@@ -176,6 +183,16 @@ class _SuccessorTracking:
             self._advance(t, stamp, scan_index, assigned.get(t.id), teaches=not (continuing[k] and best[k] in shared))
             survivors.append(t)
         return survivors, ended
+
+    def _missing_limit(self) -> int:
+        """Missed frames a tracker survives: ``missing_frames_tolerated``, or as many frames as
+        ``missing_seconds_tolerated`` spans at the log's frame rate when that is more. A walker's returns
+        drop out for a duration, not a number of frames; a log without usable stamps keeps the count."""
+        cfg = self.cfg
+        limit = cfg.missing_frames_tolerated
+        if cfg.missing_seconds_tolerated > 0.0 and self._periods:
+            limit = max(limit, math.floor(cfg.missing_seconds_tolerated / float(np.median(self._periods)) + 1e-9))
+        return limit
 
     def _start_new(self, snaps, explained: np.ndarray, stamp: float, scan_index: int, assigned: dict[int, Snapshot],
                    survivors: list[_Tracker]) -> set[int]:
@@ -300,9 +317,11 @@ class _SuccessorTracking:
             t.features.append(_features(snapshot))
         model = self.mover_model
         # The learned model, once it knows what movers look like, vouches for a young tracker at its first
-        # moving verdict, and so does a travel no jitter makes; otherwise the verdict must be repeated.
+        # moving verdict, and so does a travel no jitter makes, seen over more than one frame step (in a log
+        # with seconds between scans one step is all a window holds, and a centre that hops between two
+        # objects travels as far); otherwise the verdict must be repeated.
         learned = model is not None and model.ready
-        sure = cfg.mover_sure_travel_m > 0.0 and t.travel >= cfg.mover_sure_travel_m
+        sure = cfg.mover_sure_travel_m > 0.0 and t.travel >= cfg.mover_sure_travel_m and len(t.window) >= 3
         need = 1 if learned or sure else cfg.mover_min_moving_frames
         # A verdict is confirmed on a snapshot with a surface as large as a snapshot that may start a tracker:
         # one or two readings that hop between surfaces, or leaves scattered through a hedge, "move" without
