@@ -5,6 +5,8 @@
 # other relative paths are relative to this file. A missing file stops the sweep and is named.
 base:
   config: ../default.yaml
+  # The count alone: otherwise a tracker also survives the frames 0.6 s spans at a log's frame rate.
+  overrides: [experimental.objects.tracking.missing_seconds_tolerated=0]
 grid:
   objects.tracking.missing_frames_tolerated: [0, 1, 2, 3, 4]
 seeds: [0, 1, 2]                   # simulations and perturbed odometry; plain logs run once

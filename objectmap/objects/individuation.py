@@ -220,8 +220,11 @@ class Individuation:
         free_floor = unheld & scan.scan.on_surface() if cfg.first_sight else np.zeros(n, dtype=bool)
         snapshots: list[Snapshot] = []
         taken = np.zeros(n, dtype=bool)
+        known = None  # the other trackers' last snapshot points, for the claims and their fragments
         if cfg.claims and len(claims) > 0:
-            for claim, rows in self._claims(scan, claims, others, claimable):
+            if others is not None and len(others):
+                known = cKDTree(np.asarray(others, dtype=np.float64).reshape(-1, 2))
+            for claim, rows in self._claims(scan, claims, known, claimable):
                 taken[rows] = True
                 snapshots.append(self._snapshot(scan, rows, claimant=claim.track_id))
         pool = ~taken & (dynamic | free_floor)
@@ -231,11 +234,7 @@ class Individuation:
             # snapshot order — is by the smallest beam index in each cluster.
             rows = rows[np.argsort(scan.beams[rows], kind="stable")]
             everything = None  # every reading, for the first sights' isolation test; built when one needs it
-            claimed = known = None
-            if taken.any():
-                claimed = cKDTree(scan.endpoints[taken])
-                if others is not None and len(others):
-                    known = cKDTree(np.asarray(others, dtype=np.float64).reshape(-1, 2))
+            claimed = cKDTree(scan.endpoints[taken]) if taken.any() else None
             for members in _groups(cluster(scan.endpoints[rows], cfg.delta_I_m)):
                 part = rows[members]
                 if (claimed is not None and _touches(claimed, scan.endpoints[part], cfg.delta_I_m)
@@ -256,8 +255,9 @@ class Individuation:
         return Individuated(tuple(snapshots), labels)
 
     # ------------------------------------------------------------ internals
-    def _claims(self, scan: LocalizedScan, claims: Sequence[Claim], others, claimable: np.ndarray):
-        """(claim, reading rows) for every claim that gets readings (module doc)."""
+    def _claims(self, scan: LocalizedScan, claims: Sequence[Claim], known: cKDTree | None, claimable: np.ndarray):
+        """(claim, reading rows) for every claim that gets readings (module doc); ``known``: the other
+        trackers' last snapshot points."""
         rows = np.flatnonzero(claimable)
         if len(rows) == 0:
             return []
@@ -272,8 +272,8 @@ class Individuation:
         owner = np.argmin(excess, axis=1)
         depth = excess[np.arange(len(pts)), owner]
         nearest = np.full(len(pts), np.inf)  # to another tracker's last snapshot
-        if others is not None and len(others):
-            nearest, _ = cKDTree(np.asarray(others, dtype=np.float64).reshape(-1, 2)).query(pts)
+        if known is not None:
+            nearest, _ = known.query(pts)
         # A claim takes whole δ_I-clusters of the claimable readings, but for the readings another tracker
         # explains (within the margin of its last snapshot): a cluster that reaches farther, outside every gate,
         # is a wall turned dynamic, and none of it is the mover's. (Readings the grid holds occupied are no part

@@ -61,8 +61,8 @@ class Parts:
 
 def _write_npz(fh, arrays: dict) -> None:
     """What ``np.savez_compressed`` writes, straight into ``fh`` rather than through a copy of the whole
-    archive in memory, at zlib's fastest level (the grid is mostly zeros: level 6 saves a tenth of the
-    bytes for a third more time); :class:`Parts` are written part by part."""
+    archive in memory, at zlib's fastest level (the grid is mostly zeros: the default level takes three
+    times as long for a fifth fewer bytes); :class:`Parts` are written part by part."""
     with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as zf:
         for name, a in arrays.items():
             with zf.open(f"{name}.npy", "w", force_zip64=True) as member:

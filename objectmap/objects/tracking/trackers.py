@@ -155,6 +155,7 @@ class _SuccessorTracking:
         cfg = self.cfg
         survivors: list[_Tracker] = []
         ended: list[int] = []
+        tolerated = self._missing_limit()
         for k, t in enumerate(live):
             if continuing[k]:
                 snap = snaps[best[k]]
@@ -172,7 +173,7 @@ class _SuccessorTracking:
                 continue
             else:
                 t.missed += 1
-                limit = self._missing_limit()
+                limit = tolerated
                 if t.mover and cfg.mover_missing_frames_tolerated is not None:
                     limit = cfg.mover_missing_frames_tolerated
                 if t.missed > limit:
