@@ -14,8 +14,10 @@ of S_t when
 i.e. it is close enough, and every other snapshot of that frame is farther by
 a clear margin. A tracker T_k is a chain of snapshots, one per frame at most,
 each the u.c.s. of the one before; its domain ends where the relation cannot
-be extended. Two missing frames are tolerated, the third ends it; large
-unexplained snapshots start new trackers, small ones are noise.
+be extended. Two missing frames are tolerated, the third ends it (or, with
+``missing_seconds_tolerated``, as many as that time spans at the log's frame
+rate when that is more: a dropout lasts a duration, not a number of frames);
+large unexplained snapshots start new trackers, small ones are noise.
 
 How the rules give the paper's merge and split behaviour
 ---------------------------------------------------------
