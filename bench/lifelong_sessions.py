@@ -12,6 +12,12 @@ An object counts as individuated at the first scan (from its first hit on) with 
 ``--radius`` metres of its true position, and as classified at the first such scan where that
 track has a category. Positions are compared in the map frame, the first scan's sensor frame of
 the session the run's map started in (S1 for a run --from R1, else S2).
+
+For a run --from R1 it also scores ``changes.json``: each object of S1 has a true fate (unchanged:
+the same name in S2 within ``--radius`` of where it stood at the end of S1; moved: elsewhere;
+gone: not in S2) and each S2 object not in S1 was added; the run's verdict for an S1 object is
+that of the known object nearest it (within ``--radius``), and an added one is found when an
+``added`` or ``moved`` entry lies within ``--radius`` of it.
 """
 
 from __future__ import annotations
@@ -66,6 +72,41 @@ def delays(sim1: Path, sim2: Path, run: Path, radius: float) -> list[dict]:
     return out
 
 
+def _objects_at_end(truth, frame: Pose) -> dict[str, np.ndarray]:
+    """Each object's position in the map frame at the last scan it exists in."""
+    out = {}
+    for e in truth.entities:
+        if e.kind != "object":
+            continue
+        poses = truth.entity_poses[:, e.id - 1, :2]
+        ok = np.flatnonzero(np.isfinite(poses[:, 0]))
+        if len(ok):
+            out[e.name] = frame.inverse().transform(poses[ok[-1]][None])[0]
+    return out
+
+
+def fates(sim1: Path, sim2: Path, run: Path, radius: float) -> list[dict]:
+    """The true fate of each object across the two sessions, and what the run's changes.json says."""
+    t1 = read_truth(sim1)
+    frame = Pose.from_array(t1.sensor_poses[0])
+    before, after = _objects_at_end(t1, frame), _objects_at_end(read_truth(sim2), frame)
+    changes = json.loads((run / "changes.json").read_text())
+    known = [(np.array(e["known"]["position"]), e) for e in changes["known"]]
+    new_places = [np.array(o["position"]) for o in changes["added"]]
+    new_places += [np.array(e["now"]["position"]) for e in changes["known"] if e["status"] == "moved"]
+    out = []
+    for name, p in before.items():
+        truth = "gone" if name not in after else ("unchanged" if np.hypot(*(after[name] - p)) <= radius else "moved")
+        near = min(known, key=lambda k: np.hypot(*(k[0] - p)), default=None)
+        got = near[1]["status"] if near is not None and np.hypot(*(near[0] - p)) <= radius else "not in the library"
+        out.append({"object": name, "truth": truth, "reported": got})
+    for name, p in after.items():
+        if name not in before:
+            found = any(np.hypot(*(q - p)) <= radius for q in new_places)
+            out.append({"object": name, "truth": "added", "reported": "added" if found else "not reported"})
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("sim1", type=Path)
@@ -86,6 +127,16 @@ def main(argv=None) -> int:
             fmt = [("never" if v is None else str(v)) for v in
                    (r["first_hit_scan"], r["individuated_after_scans"], r["classified_after_scans"])]
             print(f"| {run.name} | {mode} | {r['object']} | " + " | ".join(fmt) + " |")
+    changed = [r for r in args.runs if (r / "changes.json").is_file()]
+    if changed:
+        print()
+        print("| run | object | truth | changes.json |")
+        print("| --- | --- | --- | --- |")
+    for run in changed:
+        rows = fates(args.sim1, args.sim2, run, args.radius)
+        results[str(run)]["changes"] = rows
+        for r in rows:
+            print(f"| {run.name} | {r['object']} | {r['truth']} | {r['reported']} |")
     if args.json:
         write_json(args.json, results)
     return 0

@@ -450,6 +450,17 @@ experimental:
       # An incomplete model is compared with known categories once it fills this many
       # bearing buckets (never founds one).
       incomplete_min_buckets: 3
+    changes:
+      # An object classified within this distance of where a known object stood is that
+      # object when the known surface explains its points (d_D at most delta_M); otherwise
+      # it has taken the known object's place. [m]
+      same_place_m: 0.5
+      # Scans that must see a known object's place empty before it is gone, or occupied
+      # before it is present though nothing was classified there.
+      min_scans: 3
+      # A scan sees a known object's place occupied when this many of its surface points are
+      # hit, empty when none is and this many are seen through.
+      min_points: 3
   live:
     # Scans the reader thread may queue for the pipeline; when full, the oldest queued scan is
     # not processed (it is already recorded).

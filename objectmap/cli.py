@@ -220,7 +220,8 @@ def _run(args, log_path: str, out: str, fmt: str | None, allow: tuple[str, ...] 
         categories = _load_categories(Path(args.categories), cfg)
     elif prior is not None:
         categories = prior_categories(prior, cfg)
-    pipe = Pipeline(cfg, categories=categories, slam=None if prior is None else prior.slam)
+    pipe = Pipeline(cfg, categories=categories, slam=None if prior is None else prior.slam,
+                    known=prior_objects(prior, args))
 
     def save_categories() -> None:
         # inside the run, so that run.json says "error" if the library cannot be written
@@ -269,6 +270,13 @@ def prior_categories(prior, cfg):
 
     return CategoryLibrary.from_json(prior.categories, prior.categories_source, cfg.objects.categorization,
                                      cfg.objects.shape.epsilon_m)
+
+
+def prior_objects(prior, args):
+    """The --from run's object library, whose categories are that run's: not with another --categories."""
+    if prior is None or getattr(args, "categories", None):
+        return None
+    return prior.objects
 
 
 def open_prior_option(args, out: str, cfg):

@@ -4,7 +4,9 @@
   Without ``--localize`` the new log *continues* the run: its keyframes extend
   the saved graph, close loops against the saved keyframes, and one final
   optimisation moves everything; the grid keeps its ever-free memory. The
-  category library of the run (``categories.json``) is the new run's start.
+  category library of the run (``categories.json``) is the new run's start,
+  and its object library the objects whose fate the new run reports
+  (``changes.json``, :mod:`objectmap.objects.changes`).
 * ``--from RUN --localize``: the map is frozen and the robot localized in it
   (:class:`objectmap.slam.relocalize.Localizer`).
 * ``--from map.yaml`` (ROS map_server) or ``--from BAG`` (its
@@ -44,6 +46,7 @@ class Prior:
     categories: dict | None  # the earlier run's category library (its JSON), if it has one
     info: dict  # run.json's "from"
     categories_source: Path | None = None
+    objects: tuple | None = None  # the earlier run's object library (KnownObject), None from a ROS map
 
 
 def parse_initial_pose(values) -> Pose | None:
@@ -101,8 +104,10 @@ def open_prior(source: str | Path, cfg: Config, *, localize: bool, initial_pose:
                 info["run_id"] = json.loads(run_json.read_text()).get("run_id")
             except (OSError, ValueError, AttributeError):
                 info["run_id"] = None
+        objects = _library(state.manifest, src / "state.json")
+        info["known_objects"] = len(objects)
         info["load_seconds"] = round(time.perf_counter() - t0, 4)
-        return Prior(slam, state.manifest.get("categories"), info, src / "state.json")
+        return Prior(slam, state.manifest.get("categories"), info, src / "state.json", objects)
     if src.is_dir() and not (src / "metadata.yaml").is_file():
         raise PriorError(f"{src}: neither a run folder with a saved state (state.json) nor a ROS 2 bag")
     if src.suffix in (".yaml", ".yml"):
@@ -123,6 +128,14 @@ def open_prior(source: str | Path, cfg: Config, *, localize: bool, initial_pose:
         raise PriorError(f"{src}: {exc}") from None
     info["load_seconds"] = round(time.perf_counter() - t0, 4)
     return Prior(slam, None, info)
+
+
+def _library(manifest: dict, source: Path) -> tuple:
+    """The object library saved with a state (none in a state written before there was one)."""
+    from objectmap.objects.changes import read_library
+
+    data = manifest.get("objects")
+    return () if data is None else read_library(data, source)
 
 
 def _search(slam, cfg: Config, thinned: np.ndarray):

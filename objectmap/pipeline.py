@@ -49,9 +49,10 @@ class Pipeline:
     (``step`` per scan as it arrives); ``finish`` runs the final optimisation.
     """
 
-    def __init__(self, config: Config | None = None, *, categories=None, slam=None) -> None:
+    def __init__(self, config: Config | None = None, *, categories=None, slam=None, known=None) -> None:
         self.config = config or Config()
-        # ``slam``: a SLAM stage that starts from an earlier session (objectmap.lifelong)
+        # ``slam``: a SLAM stage that starts from an earlier session (objectmap.lifelong); ``known``: that
+        # session's object library (objectmap.objects.changes), whose categories are ``categories``
         self.slam = slam if slam is not None else Slam(self.config.slam, self.config.grid)
         self.objects = None
         if self.config.objects.enabled:
@@ -62,6 +63,7 @@ class Pipeline:
                 poses=self.slam,
                 categories=categories,
                 no_return_free_m=self.config.grid.max_range_clear_m,
+                known=known,
             )
         self.stage_seconds: dict[str, float] = {"slam": 0.0, "objects": 0.0}
         self.scans = 0

@@ -154,7 +154,7 @@ def _execute(pipe: Pipeline, scans, out, *, input_path, progress, reader, extra,
         if labels is not None:
             labels.commit()
             summary.files.append("labels.npz")
-        summary.files += write_outputs(pipe, out)
+        summary.files += write_outputs(pipe, out, run_id)
         if finish is not None:
             finish()
         io_seconds["outputs"] += time.perf_counter() - t_out

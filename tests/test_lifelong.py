@@ -360,6 +360,15 @@ def test_cli_continue_and_localize_never_touch_the_old_run(tmp_path, capsys):
     loc = json.loads((tmp_path / "L" / "run.json").read_text())
     assert loc["localization"]["mode"] == "localize" and loc["localization"]["start"]["source"] == "global_search"
     assert (tmp_path / "B" / "state.json").is_file() and not (tmp_path / "L" / "state.json").exists()
+    # The object library goes with the state, and each new session says what became of its objects.
+    library = json.loads((tmp_path / "A" / "state.json").read_text())["objects"]
+    assert library["format"] == "objectmap-objects" and isinstance(library["objects"], list)
+    for run in ("B", "L"):
+        changes = json.loads((tmp_path / run / "changes.json").read_text())
+        assert len(changes["known"]) == len(library["objects"]) == sum(v for k, v in changes["counts"].items()
+                                                                        if k != "added")
+        assert "changes.json" in json.loads((tmp_path / run / "run.json").read_text())["files"]
+    assert not (tmp_path / "A" / "changes.json").exists()
 
 
 def test_cli_refuses_out_equal_to_from_and_options_without_from(tmp_path, capsys):

@@ -450,12 +450,31 @@ class CategorizationConfig(_Section):
     )
 
 
+class ChangesConfig(_Section):
+    """What changed since the session ``--from`` names: its objects against this session's (changes.json)."""
+
+    same_place_m: float = experimental(
+        0.5, gt=0.0, le=100.0, description="An object classified within this distance of where a known object stood "
+        "is that object when the known surface explains its points (d_D at most delta_M); otherwise it has taken "
+        "the known object's place.",
+    )
+    min_scans: int = experimental(
+        3, ge=1, le=1_000_000, description="Scans that must see a known object's place empty before it is gone, or "
+        "occupied before it is present though nothing was classified there.",
+    )
+    min_points: int = experimental(
+        3, ge=1, le=10_000, description="A scan sees a known object's place occupied when this many of its surface "
+        "points are hit, empty when none is and this many are seen through.",
+    )
+
+
 class ObjectsConfig(_Section):
     enabled: bool = Field(True, description="Run the object stages (individuation, tracking, shape, categorization).")
     individuation: IndividuationConfig = IndividuationConfig()
     tracking: TrackingConfig = TrackingConfig()
     shape: ShapeConfig = ShapeConfig()
     categorization: CategorizationConfig = CategorizationConfig()
+    changes: ChangesConfig = ChangesConfig()
 
 
 # -------------------------------------------------------------------- output

@@ -94,7 +94,7 @@ def _run_live(args, cfg) -> int:
     from objectmap.pipeline import Pipeline
     from objectmap.runfolder import prepare_out
 
-    from objectmap.cli import open_prior_option, prior_categories
+    from objectmap.cli import open_prior_option, prior_categories, prior_objects
 
     prior = open_prior_option(args, args.out, cfg)  # before the port is opened, too
     live = cfg.live
@@ -116,7 +116,8 @@ def _run_live(args, cfg) -> int:
     out = prepare_out(args.out)  # the previous run's outputs go (a recording never does)
     _say(f"live: {driver.protocol} on {args.port} at {driver.baud} baud; recording to {out / 'recording.clf'}; "
          "Ctrl-C or SIGTERM to stop")
-    pipe = Pipeline(cfg) if prior is None else Pipeline(cfg, categories=prior_categories(prior, cfg), slam=prior.slam)
+    pipe = Pipeline(cfg) if prior is None else Pipeline(cfg, categories=prior_categories(prior, cfg), slam=prior.slam,
+                                                          known=prior_objects(prior, args))
     session = LiveSession(driver, pipe, out, config=live, max_scans=args.max_scans,
                           duration_s=args.duration, log=_say, extra=None if prior is None else {"from": prior.info})
     session.install_signal_handlers()

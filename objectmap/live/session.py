@@ -318,7 +318,7 @@ class LiveSession:
                 labels.commit()
                 files.append("labels.npz")
             if pipe.scans:
-                files += write_outputs(pipe, out)
+                files += write_outputs(pipe, out, self._run_id)
             else:
                 self.log("live: no scan was processed; only the recording and run.json are written")
             if self._reader_error is not None:
@@ -452,7 +452,7 @@ class LiveSession:
             os._exit(code)
 
     def _write_snapshot(self, tracks: TracksWriter | None, size: int | None) -> None:
-        files = write_outputs(self.pipeline, self.out)
+        files = write_outputs(self.pipeline, self.out, self._run_id)
         if tracks is not None:
             tracks.snapshot(size)
             files.append("tracks.jsonl")

@@ -16,6 +16,7 @@ import numpy as np
 
 from objectmap.config import ObjectsConfig
 from objectmap.objects.categorization import CategoryLibrary
+from objectmap.objects.changes import ChangeDetection, KnownObject, library_json, objects_of
 from objectmap.objects.individuation import Individuation, claimable_readings, seen_through
 from objectmap.objects.scene import (
     TrackHistory,
@@ -50,7 +51,10 @@ class ObjectDiscovery:
         poses: PoseLookup | None = None,
         categories: CategoryLibrary | None = None,
         no_return_free_m: float = 8.0,
+        known: tuple[KnownObject, ...] | None = None,
     ) -> None:
+        """``known``: the object library of the session this one starts from (``--from``), whose categories are
+        ``categories``; this session then reports what became of each (changes.json)."""
         self.cfg = cfg or ObjectsConfig()
         self.individuation = Individuation(self.cfg.individuation)
         self.tracking = make_tracking(self.cfg.tracking, self.cfg.shape)
@@ -59,6 +63,8 @@ class ObjectDiscovery:
         )
         self.library = categories or CategoryLibrary(self.cfg.categorization, epsilon_m=self.cfg.shape.epsilon_m)
         self.history = TrackHistory()
+        self.changes = None if known is None else ChangeDetection(
+            known, self.cfg.changes, epsilon_m=self.cfg.shape.epsilon_m, delta_M=self.cfg.shape.delta_M)
         self.times: dict[str, float] = defaultdict(float)
         self._classifications: dict[str, int] = defaultdict(int)
         self._snapshots = 0
@@ -102,6 +108,8 @@ class ObjectDiscovery:
         t4 = time.perf_counter()
         self.history.update(described, self._current(models))
         tracks = self._statuses(tracking, models, self._hidden(tracking, scan, claims))
+        if self.changes is not None and self.individuation.trusts(scan):
+            self.changes.observe(scan)
         t5 = time.perf_counter()
         for name, a, b in (
             ("individuation", t0, t1),
@@ -232,8 +240,20 @@ class ObjectDiscovery:
             **{f"classifications_{k}": v for k, v in sorted(self._classifications.items())},
         }
 
-    def outputs(self, slam) -> dict[str, dict]:
-        """``scene.json``, ``objects.json`` and ``categories.json`` contents."""
+    def object_library(self, run_id: str | None = None) -> tuple[list[KnownObject], dict | None]:
+        """The objects this session classified and, when it started from a library, what became of that one's:
+        (the library after this session, ``changes.json``'s content or None). ``run_id`` marks this session's
+        objects in the library."""
+        now = objects_of(self.history.records(), self.cfg.changes.same_place_m, run_id)
+        if self.changes is None:
+            return now, None
+        changes, library = self.changes.report(now)
+        return library, changes
+
+    def outputs(self, slam, run_id: str | None = None) -> dict[str, dict]:
+        """``scene.json``, ``objects.json`` and ``categories.json`` contents, and ``changes.json``'s when the
+        session started from an object library."""
+        library, changes = self.object_library(run_id)
         records = self.history.records()
         grid = slam.grid
         stamps, poses = slam.poses()
@@ -245,6 +265,7 @@ class ObjectDiscovery:
             "scene.json": scene.to_json(),
             "objects.json": objects_json(records),
             "categories.json": categories_json(self.library),
+            **({} if changes is None else {"changes.json": changes}),
         }
 
 

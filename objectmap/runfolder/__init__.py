@@ -37,7 +37,7 @@ from objectmap.userfile import ListOf, MapOf, Required, load_json_file
 #: What a run writes (README, "Outputs of a run").
 OUTPUTS = (
     "trajectory.tum", "map.pgm", "map.yaml", "graph.g2o", "tracks.jsonl", "scene.json", "objects.json",
-    "categories.json", "labels.npz", "config.yaml", "run.json", "state.npz", "state.json",
+    "categories.json", "changes.json", "labels.npz", "config.yaml", "run.json", "state.npz", "state.json",
 )
 #: Outputs a configuration can turn off, and the key that does.
 SWITCHES = {

@@ -159,9 +159,10 @@ class LabelsWriter:
             os.unlink(self._rows)
 
 
-def write_outputs(pipe: Pipeline, out: Path) -> list[str]:
+def write_outputs(pipe: Pipeline, out: Path, run_id: str | None = None) -> list[str]:
     """Write the end-of-run products of a pipeline (finished, or between two
-    steps for a live snapshot: it only reads the pipeline); returns their names."""
+    steps for a live snapshot: it only reads the pipeline); returns their names.
+    ``run_id`` marks the objects this run classified in the saved object library."""
     cfg = pipe.config
     written = []
     stamps, poses = pipe.slam.poses()
@@ -183,16 +184,18 @@ def write_outputs(pipe: Pipeline, out: Path) -> list[str]:
         write_text(out / "graph.g2o", pipe.slam.graph.to_g2o())
         written.append("graph.g2o")
     if pipe.objects is not None:
-        for name, data in pipe.objects.outputs(pipe.slam).items():
+        for name, data in pipe.objects.outputs(pipe.slam, run_id).items():
             write_json(out / name, data)
             written.append(name)
     if cfg.output.state and getattr(pipe.slam, "finished", False):  # not a live snapshot, nor a frozen map
+        from objectmap.objects.changes import library_json
         from objectmap.slam.state import save_state
 
         st = pipe.slam.grid.stats()
         written += save_state(pipe.slam.state_arrays(), out, summary={
             "keyframes": pipe.slam.counts.keyframes, "scans": len(pipe.slam.trajectory.stamps),
             "grid_cells": int(st.shape[0] * st.shape[1]), "grid_record_entries": int(st.record_entries)},
-            categories=None if pipe.objects is None else pipe.objects.library.to_json())
+            categories=None if pipe.objects is None else pipe.objects.library.to_json(),
+            objects=None if pipe.objects is None else library_json(pipe.objects.object_library(run_id)[0]))
     return written
 

@@ -89,9 +89,10 @@ class SavedState:
 
 
 def save_state(arrays: dict[str, np.ndarray], folder: str | Path, *, summary: dict | None = None,
-               categories: dict | None = None) -> list[str]:
+               categories: dict | None = None, objects: dict | None = None) -> list[str]:
     """Write ``state.npz`` and ``state.json`` into ``folder`` (``categories``: the category library's
-    own JSON, :meth:`objectmap.objects.categorization.CategoryLibrary.to_json`); returns their names."""
+    own JSON, :meth:`objectmap.objects.categorization.CategoryLibrary.to_json`; ``objects``: the object
+    library's, :func:`objectmap.objects.changes.library_json`); returns their names."""
     folder = Path(folder)
     digest = hashlib.sha256()
     with atomic_open(folder / ARRAYS, "w+b") as fh:
@@ -110,6 +111,7 @@ def save_state(arrays: dict[str, np.ndarray], folder: str | Path, *, summary: di
         "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in arrays.items()},
         "summary": summary or {},
         "categories": categories,
+        "objects": objects,
     }
     write_json(folder / MANIFEST, manifest)
     return [ARRAYS, MANIFEST]
