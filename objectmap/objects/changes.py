@@ -59,7 +59,7 @@ from objectmap.types import LocalizedScan
 LIBRARY_FORMAT = "objectmap-objects"
 LIBRARY_VERSION = 1  # of the library and of changes.json
 CHANGES_FORMAT = "objectmap-changes"
-#: How far beyond a hull point a beam must return for the point to be seen through (the grid's free margin).
+#: How far beyond a surface point a beam must return for the point to be seen through, and how near it to hit it.
 SEE_THROUGH_M = 0.1
 _THIN_M = 0.05  # a known object's surface points are kept one per cell of this size
 STATUSES = ("unchanged", "moved", "gone", "present", "unobserved")
