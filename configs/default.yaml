@@ -452,8 +452,8 @@ experimental:
       incomplete_min_buckets: 3
     changes:
       # An object classified within this distance of where a known object stood is that
-      # object when the known surface explains its points (d_D at most delta_M); otherwise
-      # it has taken the known object's place. [m]
+      # object when the two models explain each other (the mean of d_D both ways at most
+      # delta_M); otherwise it has taken the known object's place. [m]
       same_place_m: 0.5
       # Scans that must see a known object's place empty before it is gone, or occupied
       # before it is present though nothing was classified there.

@@ -18,6 +18,7 @@ from objectmap.objects.changes import (
     objects_of,
     read_library,
 )
+from objectmap.objects.dissimilarity import d_D
 from objectmap.objects.scene import TrackRecord
 from objectmap.slam.state import load_state, save_state
 from objectmap.types import LocalizedScan, Pose, Scan
@@ -138,6 +139,19 @@ def test_a_chair_is_hit_on_its_legs_though_beams_pass_between_them():
     assert (there.empty.tolist(), there.occupied.tolist()) == ([0], [3])
     gone = watched(chair, [scan_with(ROBOT)] * 3)
     assert (gone.empty.tolist(), gone.occupied.tolist()) == ([3], [0])
+
+
+def test_a_small_object_inside_a_large_ones_outline_is_not_it():
+    # The large object's model holds a few points where the small one now stands (a wheelchair's frame, a bin
+    # put where it stood): its points explain the small one's, not the other way round.
+    inner = _outline(_square(3.0, 0.5, 0.1)) + (0.03, 0.0)
+    points = np.concatenate((_outline(_square(3.0, 0.5, 0.5)), inner))
+    large = KnownObject(1, 0, (3.0, 0.5), _square(3.0, 0.5, 0.5), points, "s1")
+    for category in (0, 3):  # of its category or another
+        small = KnownObject(7, category, (3.0, 0.5), _square(3.0, 0.5, 0.1), _outline(_square(3.0, 0.5, 0.1)), "s2")
+        assert d_D(small.points, large.points, 0.1) <= 0.5  # one way, it would pass for the large one
+        status, changes, _ = _verdicts(ChangeDetection([large]), [small])
+        assert status == ["gone"] and [o["id"] for o in changes["added"]] == [7]
 
 
 def test_two_known_objects_never_claim_one_new_object():

@@ -455,8 +455,8 @@ class ChangesConfig(_Section):
 
     same_place_m: float = experimental(
         0.5, gt=0.0, le=100.0, description="An object classified within this distance of where a known object stood "
-        "is that object when the known surface explains its points (d_D at most delta_M); otherwise it has taken "
-        "the known object's place.",
+        "is that object when the two models explain each other (the mean of d_D both ways at most delta_M); "
+        "otherwise it has taken the known object's place.",
     )
     min_scans: int = experimental(
         3, ge=1, le=1_000_000, description="Scans that must see a known object's place empty before it is gone, or "

@@ -11,10 +11,9 @@ A new session then says, for each known object, what became of it
 (``changes.json``):
 
 * **unchanged**: an object was classified within ``same_place_m`` of where
-  it stood, and its surface explains the new object's (the paper's d_D of the
-  new points against the known ones at most δ_M): the same object, whatever it
-  is classified as now (a chair seen from fewer sides may join another
-  category);
+  it stood, and the two models explain each other (the mean of the paper's
+  d_D both ways at most δ_M): the same object, whatever it is classified as
+  now (a chair seen from fewer sides may join another category);
 * **moved**: its place was seen empty, or another object was classified
   there, and an object of its category, known to no earlier session, was
   classified elsewhere; the nearest such is taken to be it (two objects of one
@@ -154,7 +153,7 @@ class ChangeDetection:
     def __init__(self, known: Sequence[KnownObject], cfg: ChangesConfig | None = None, *, epsilon_m: float = 0.1,
                  delta_M: float = 0.5) -> None:
         """``epsilon_m`` and ``delta_M``: the shape stage's ε of d_D and δ_M, by which an object classified where a
-        known one stood is that object (its surface explains the new one's) or another one."""
+        known one stood is that object (their models explain each other) or another one."""
         self.cfg = cfg or ChangesConfig()
         self.epsilon_m, self.delta_M = epsilon_m, delta_M
         self.known = tuple(known)
@@ -206,6 +205,13 @@ class ChangeDetection:
         self.occupied += n_hit >= need
         self.empty += (n_hit == 0) & (n_through >= need)
 
+    def _same_shape(self, known: KnownObject, now: KnownObject) -> bool:
+        """Whether two models of objects at one place are of one object. Both were built from many views, so
+        each must explain the other: d_D alone is asymmetric (a snapshot inside a model is fully explained),
+        and a small object standing where a large one stood would pass for it."""
+        eps = self.epsilon_m
+        return 0.5 * (d_D(now.points, known.points, eps) + d_D(known.points, now.points, eps)) <= self.delta_M
+
     def report(self, now: Sequence[KnownObject]) -> tuple[dict, list[KnownObject]]:
         """``changes.json``'s content and the library after this session, given the objects it classified."""
         cfg = self.cfg
@@ -213,13 +219,13 @@ class ChangeDetection:
         status = ["unobserved"] * len(known)
         pair: dict[int, int] = {}  # known index -> now index
         taken: set[int] = set()
-        # The same object where it stood, whatever it is classified as now: its surface explains the new
-        # object's (d_D ≤ δ_M); nearest pairs first, one of its own category before another.
+        # The same object where it stood, whatever it is classified as now: the two models explain each other
+        # (the mean of d_D both ways ≤ δ_M); nearest pairs first, one of its own category before another.
         close = sorted((o.category != k.category, math.dist(k.position, o.position), i, j)
                        for i, k in enumerate(known) for j, o in enumerate(now)
                        if math.dist(k.position, o.position) <= cfg.same_place_m)
         for _, _, i, j in close:
-            if i not in pair and j not in taken and d_D(now[j].points, known[i].points, self.epsilon_m) <= self.delta_M:
+            if i not in pair and j not in taken and self._same_shape(known[i], now[j]):
                 pair[i], status[i] = j, "unchanged"
                 taken.add(j)
         for i, k in enumerate(known):
@@ -231,10 +237,12 @@ class ChangeDetection:
                 status[i] = "gone"
             elif self.occupied[i] >= cfg.min_scans:
                 status[i] = "present"
-        # A known object gone from its place and a new one of its category: the nearest such is it, moved.
+        # A known object gone from its place and a new one of its category elsewhere: the nearest such is it,
+        # moved (one at its own place failed the shape test: another object of the category).
         new = [j for j in range(len(now)) if j not in taken]
         moves = sorted((math.dist(known[i].position, now[j].position), i, j) for i in range(len(known))
-                       if status[i] == "gone" for j in new if now[j].category == known[i].category)
+                       if status[i] == "gone" for j in new if now[j].category == known[i].category
+                       and math.dist(known[i].position, now[j].position) > cfg.same_place_m)
         for _, i, j in moves:
             if status[i] == "gone" and j not in taken:
                 pair[i], status[i] = j, "moved"
