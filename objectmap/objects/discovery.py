@@ -16,7 +16,7 @@ import numpy as np
 
 from objectmap.config import ObjectsConfig
 from objectmap.objects.categorization import CategoryLibrary
-from objectmap.objects.changes import ChangeDetection, KnownObject, library_json, objects_of
+from objectmap.objects.changes import ChangeDetection, KnownObject, objects_of
 from objectmap.objects.individuation import Individuation, claimable_readings, seen_through
 from objectmap.objects.scene import (
     TrackHistory,
