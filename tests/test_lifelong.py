@@ -425,6 +425,8 @@ def test_live_starts_from_a_saved_run_and_localizes(tmp_path, saved_whole, capsy
     assert run["status"] == "ok" and run["from"]["mode"] == "localize"
     assert run["localization"]["start"]["source"] == "global_search"
     assert run["localization"]["scans_localized"] >= 15
+    changes = json.loads((tmp_path / "live" / "changes.json").read_text())  # a state without objects: none known
+    assert changes["known"] == [] and "changes.json" in run["outputs"]
 
 
 def test_the_lab_second_session_moves_adds_and_removes_objects():
