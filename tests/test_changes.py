@@ -214,3 +214,17 @@ def test_a_library_that_cannot_be_read_names_the_file_and_the_entry(data, words)
     with pytest.raises(LibraryError, match=r"state\.json") as err:
         read_library(data, "RUN/state.json")
     assert words in str(err.value)
+
+
+def test_the_report_tables_each_known_object_and_what_was_added(tmp_path):
+    from objectmap.viz.report import changes_section
+    from objectmap.viz.run_folder import RunFolder
+
+    det = watched(known(1, 0, 3.0, 0.5), [scan_with(ROBOT)] * 3)
+    changes, _ = det.report([known(9, 2, 6.0, 1.0, "s2")])
+    (tmp_path / "changes.json").write_text(json.dumps(changes))
+    html = changes_section(RunFolder(tmp_path))
+    assert "<td>gone</td>" in html and "9 (2) at 6.00, 1.00" in html and "1 gone" in html and "1 added" in html
+    changes["known"][0]["known"]["position"] = "nowhere"  # shown as "?", the page still drawn
+    (tmp_path / "changes.json").write_text(json.dumps(changes))
+    assert "<td>?</td>" in changes_section(RunFolder(tmp_path))

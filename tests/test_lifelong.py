@@ -369,6 +369,12 @@ def test_cli_continue_and_localize_never_touch_the_old_run(tmp_path, capsys):
                                                                         if k != "added")
         assert "changes.json" in json.loads((tmp_path / run / "run.json").read_text())["files"]
     assert not (tmp_path / "A" / "changes.json").exists()
+    # The report shows them for a run --from another, and has no such section otherwise.
+    from objectmap.viz.report import changes_section
+    from objectmap.viz.run_folder import RunFolder
+
+    assert "earlier session knew no object" in changes_section(RunFolder(tmp_path / "B"))
+    assert changes_section(RunFolder(tmp_path / "A")) is None
 
 
 def test_cli_refuses_out_equal_to_from_and_options_without_from(tmp_path, capsys):

@@ -136,6 +136,34 @@ def timings_section(run: RunFolder) -> str:
     return out
 
 
+def changes_section(run: RunFolder) -> str | None:
+    """What became of the earlier session's objects (``changes.json``), or None for a run not ``--from`` one."""
+    doc = run.changes
+    if doc is None:
+        return None
+    if not doc["known"] and not doc["added"]:
+        return "<p>The earlier session knew no object, and this one classified none.</p>"
+
+    def where(o) -> str:
+        try:
+            return ", ".join(f"{float(v):.2f}" for v in o["position"])
+        except (TypeError, KeyError, ValueError):  # shown as it is, not refused: the rest of the page stands
+            return "?"
+
+    rows: list[tuple] = []
+    for e in doc["known"]:
+        if not isinstance(e, dict):
+            continue
+        k, now = e.get("known") or {}, e.get("now") or {}
+        rows.append((k.get("id"), k.get("category"), where(k), e.get("status"), e.get("scans_empty"),
+                     e.get("scans_occupied"), "–" if not now else f"{now.get('id')} ({now.get('category')}) at {where(now)}"))
+    for o in (o for o in doc["added"] if isinstance(o, dict)):
+        rows.append(("–", "–", "–", "added", "–", "–", f"{o.get('id')} ({o.get('category')}) at {where(o)}"))
+    counts = ", ".join(f"{v} {k}" for k, v in doc["counts"].items()) if isinstance(doc["counts"], dict) else ""
+    return (_table(rows, ("known object", "category", "stood at (m)", "now", "scans empty", "scans occupied",
+                          "this session's object (category)")) + f"<p>{_e(counts)}.</p>")
+
+
 def render_report(run: RunFolder, figure_folder: Path) -> str:
     """The page as a string; figures are drawn into ``figure_folder``."""
     info = run.info
@@ -153,6 +181,7 @@ def render_report(run: RunFolder, figure_folder: Path) -> str:
         "figures": ("Figures", _figures(run, figure_folder)),
         "configuration": ("Configuration", f"<pre>{_e(run.config_text)}</pre>"),
         "counts": ("Counts", counts_section(run)),
+        **({} if (changes := changes_section(run)) is None else {"changes": ("What changed", changes)}),
         "metrics": ("Metrics", metrics_section(run)),
         "timings": ("Timings", timings_section(run)),
     }

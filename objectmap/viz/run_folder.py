@@ -479,6 +479,16 @@ class RunFolder:
             raise RunFolderError(f"{p}: expected an npz with arrays labels, offsets, stamps ({exc})") from None
         return stamps, tuple(rows)
 
+    @functools.cached_property
+    def changes(self) -> dict | None:
+        """``changes.json`` (what became of the objects of the run ``--from`` named) when present."""
+        if not self.has("changes.json"):
+            return None
+        doc = self._object("changes.json", "known", "added", "counts")
+        if not isinstance(doc["known"], list) or not isinstance(doc["added"], list):
+            raise RunFolderError(f"{self.path / 'changes.json'}: known and added must be lists")
+        return doc
+
     # --------------------------------------------------------------- eval
     @functools.cached_property
     def eval_metrics(self) -> dict | None:
