@@ -10,8 +10,10 @@
 * ``--from RUN --localize``: the map is frozen and the robot localized in it
   (:class:`objectmap.slam.relocalize.Localizer`).
 * ``--from map.yaml`` (ROS map_server) or ``--from BAG`` (its
-  ``nav_msgs/OccupancyGrid`` on ``/map``): with ``--localize`` only; free
-  cells count as seen free (transient), occupied ones as permanent.
+  ``nav_msgs/OccupancyGrid`` on ``/map``): free cells count as seen free
+  (transient), occupied ones as permanent. With ``--localize`` the robot is
+  localized in it; without, a new map is made in its frame, the ROS map's
+  cells labelling readings as well (``Slam.start_on_map``).
 
 The folder named by ``--from`` is only read.
 """
@@ -118,12 +120,20 @@ def open_prior(source: str | Path, cfg: Config, *, localize: bool, initial_pose:
         info["kind"] = "bag /map"
     else:
         raise PriorError(f"{src}: --from takes a run folder, a map_server map.yaml or a bag with a /map")
-    if not localize:
-        raise PriorError(f"{src}: a ROS map holds no pose graph to continue; use it with --localize")
     grid = OccupancyGrid(_grid_config(cfg, resolution))
     grid.restore_arrays(occupancy_arrays(image, resolution, origin, grid))
     try:
-        slam = Localizer(cfg.slam, cfg.grid, grid, initial=initial_pose)
+        if localize:
+            slam = Localizer(cfg.slam, cfg.grid, grid, initial=initial_pose)
+        else:
+            from objectmap.slam.mapping import Slam
+            from objectmap.slam.relocalize import GlobalSearch, map_points
+
+            walls = map_points(grid)
+            if not len(walls):
+                raise ValueError("the map has no occupied cell to find the robot in")
+            slam = Slam(cfg.slam, cfg.grid)
+            slam.start_on_map(grid, initial_pose, search=lambda pts: GlobalSearch(cfg.slam.matcher, walls).find(pts))
     except ValueError as exc:
         raise PriorError(f"{src}: {exc}") from None
     info["load_seconds"] = round(time.perf_counter() - t0, 4)

@@ -292,10 +292,45 @@ def test_map_server_map_as_prior_labels_free_cells_transient_and_localizes(scans
     assert np.median(err) < 0.1
 
 
-def test_ros_map_needs_localize_and_bad_yaml_names_the_file(session_a, tmp_path):
-    yaml_path = _write_ros_map(session_a.slam.grid, tmp_path)
-    with pytest.raises(PriorError, match="--localize"):
-        open_prior(yaml_path, _cfg(), localize=False)
+def test_a_ros_map_continued_is_mapped_in_its_frame_and_labels_by_its_cells(scans, whole, tmp_path):
+    yaml_path = _write_ros_map(whole.slam.grid, tmp_path)
+    _, ref_poses = whole.slam.poses()
+    for start in (Pose.from_array(ref_poses[SPLIT]), None):  # given, then found by the global search
+        prior = open_prior(yaml_path, _cfg(), localize=False, initial_pose=start)
+        assert isinstance(prior.slam, Slam)
+        pipe = _run(_cfg(), scans[SPLIT:], slam=prior.slam)
+        _, poses = pipe.slam.poses()
+        err = np.hypot(*(poses[:, :2] - ref_poses[SPLIT:, :2]).T)
+        assert np.median(err) < 0.1 and err.max() < 0.3
+        report = pipe.slam.report()
+        assert report["start"]["source"] == ("initial_pose" if start is not None else "global_search")
+        assert report["map_matches"]["pinned"] >= 0.8 * report["map_matches"]["keyframes"] > 0
+    # Labels: a cell the ROS map saw free is transient for this run before it sees it; one the map holds
+    # occupied and this run never observed is permanent.
+    grid = prior.slam.grid
+    ros = grid._prior
+    rows, cols = np.nonzero(ros.cell_labels() == CellLabel.TRANSIENT)
+    oy, ox = ros.origin[1], ros.origin[0]
+    free_pts = np.column_stack((ox + (cols + 0.5) * ros.resolution, oy + (rows + 0.5) * ros.resolution))
+    fresh = Slam(_cfg().slam, _cfg().grid)
+    fresh.grid.set_prior(ros)
+    assert (fresh.grid.label_readings(free_pts[::50]) == 1).all()  # ReadingLabel.DYNAMIC
+    rows, cols = np.nonzero(ros.cell_labels() == CellLabel.PERMANENT)
+    wall_pts = np.column_stack((ox + (cols + 0.5) * ros.resolution, oy + (rows + 0.5) * ros.resolution))
+    assert (fresh.grid.label_readings(wall_pts[::50]) == 0).all()  # ReadingLabel.STATIC
+    assert (Slam(_cfg().slam, _cfg().grid).grid.label_readings(wall_pts[::50]) == 2).all()  # without it: unknown
+
+
+def test_a_first_scan_the_ros_map_does_not_hold_maps_in_its_own_frame_and_says_so(session_a, tmp_path):
+    prior = open_prior(_write_ros_map(session_a.slam.grid, tmp_path), _cfg(), localize=False)
+    with open_log(DATA / "intel-head.log") as log:  # another building
+        other = list(itertools.islice(log, 5))
+    pipe = _run(_cfg(), other, slam=prior.slam)
+    assert pipe.slam.report()["start"]["source"] == "not_found" and pipe.slam.grid._prior is None
+    assert "map_matches" not in pipe.slam.report()  # no keyframe is matched against a map it is not in
+
+
+def test_a_bad_ros_map_yaml_names_the_file(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("image: map.pgm\nresolution: -1\norigin: [0, 0, 0]\n")
     with pytest.raises(PriorError, match=str(bad)):

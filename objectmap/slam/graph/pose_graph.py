@@ -112,6 +112,18 @@ class PoseGraph(_ClosureRejection):
             factor = gtsam.PriorFactorPose2(X(key), to_pose2(initial), noise)
             self._push(_Factor("prior", key, key, initial, np.diag([sx * sx, sx * sx, st * st]), factor))
 
+    def add_prior(self, key: int, measured: Pose, covariance: np.ndarray) -> None:
+        """A unary measurement of keyframe ``key``'s pose in the map frame (a match in a fixed map), with
+        Gaussian noise ``covariance`` in the pose's own axes."""
+        self._check_open()
+        key = self._check_key_type(key)
+        if key not in self._initial:
+            raise ValueError(f"add_prior: keyframe {key} does not exist")
+        _check_pose(measured, f"add_prior({key})")
+        cov = check_covariance(covariance, f"add_prior({key})")
+        noise = gtsam.noiseModel.Gaussian.Covariance(cov)
+        self._push(_Factor("prior", key, key, measured, cov, gtsam.PriorFactorPose2(X(key), to_pose2(measured), noise)))
+
     def add_between(self, i: int, j: int, measured: Pose, covariance: np.ndarray, kind: str) -> None:
         """Relative measurement ``measured`` = pose of j in i's frame, from
         odometry or a scan match (``kind``), with Gaussian noise ``covariance``."""

@@ -83,6 +83,7 @@ class OccupancyGrid(_FollowingTheGraph):
         self._logodds = np.zeros((0, 0), dtype=_LOGODDS)
         self._flags = np.zeros((0, 0), dtype=np.uint8)
         self._records: dict[int, list[_Record]] = {}
+        self._prior: OccupancyGrid | None = None  # set_prior
         self._seq = 0
         self._counts = np.zeros(3, dtype=np.int64)  # cells with OBSERVED, WAS_FREE, TRANSIENT
         self._job: _Recomposition | None = None  # a deferred re-composition under way (request_recompose)
@@ -157,6 +158,15 @@ class OccupancyGrid(_FollowingTheGraph):
         or rim cell or outside the grid."""
         return self.read_readings(endpoints)[0]
 
+    def set_prior(self, prior: "OccupancyGrid | None") -> None:
+        """Label readings against ``prior`` as well: the map of an earlier session in this grid's map frame,
+        which no loop closure moves (a ROS map). A cell it saw free was seen free (the paper's *ever*: a
+        reading there is dynamic), one it holds occupied and this grid has not observed is permanent. The
+        prior is only read; what this grid maps, saves and draws is its own. None: no prior."""
+        if prior is self:
+            raise ValueError("OccupancyGrid.set_prior: a grid cannot be its own prior")
+        self._prior = prior
+
     def read_readings(self, endpoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`label_readings` and, per endpoint, whether its cell *holds
         occupied* now (more evidence of a hit than of free space: log-odds
@@ -178,6 +188,13 @@ class OccupancyGrid(_FollowingTheGraph):
         lo = self._logodds[rows[inside], cols[inside]]
         held[inside] = lo > 0
         seen_free[inside] = (lo < 0) | ((f & _WAS_FREE) != 0)
+        if self._prior is not None:
+            p_lab, p_held, p_free = self._prior.read_readings(endpoints)
+            unseen = out == ReadingLabel.UNLABELLED
+            out[p_lab == ReadingLabel.DYNAMIC] = ReadingLabel.DYNAMIC
+            out[unseen & (p_lab == ReadingLabel.STATIC)] = ReadingLabel.STATIC
+            held |= unseen & p_held
+            seen_free |= p_free
         return out, held, seen_free
 
     def cell_labels(self) -> np.ndarray:

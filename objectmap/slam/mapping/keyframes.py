@@ -58,6 +58,12 @@ class _Keyframes:
                     # Neither a match nor odometry: a weak motion prior keeps the graph connected.
                     cov = _odometry_covariance(measured, self.cfg.motion) * 25.0
                     self.graph.add_between(prev.key, key, measured, cov, "odometry")
+        if self._map_anchor is not None:
+            fix = self._map_anchor.match(thinned, pose)
+            if fix is not None:
+                g = self.cfg.graph
+                self.graph.add_prior(key, fix.pose, fix.graph_covariance(g.match_min_xy_sigma_m,
+                                                                         math.radians(g.match_min_theta_sigma_deg)))
         self.graph.update()
         self.times.graph += time.perf_counter() - t0
         self._kf_odom = odom

@@ -100,7 +100,8 @@ class _Registration:
         logs carry zero, equal or garbage stamps, and a rate nobody can
         assume, so nothing here divides by a time that may be zero."""
         if self._last_pose is None:
-            return [_Guess(Pose(), np.diag([1e-4, 1e-4, 1e-4]), "stationary")]
+            start = self._start_pose if self._start_pose is not None else Pose()
+            return [_Guess(start, np.diag([1e-4, 1e-4, 1e-4]), "stationary")]
         guesses = []
         odom = scan.sensor_odometry() if self.cfg.use_odometry else None
         if odom is not None and self._last_odom is not None:

@@ -112,6 +112,38 @@ class _Resume:
         self._last_pose = start
         self._prepare_reference()
 
+    def start_on_map(self, prior, start: Pose | None = None, search=None) -> None:
+        """Map from nothing, in the frame of ``prior`` (an :class:`~objectmap.slam.grid.OccupancyGrid` of a map
+        that no loop closure moves, a ROS map): its cells label readings too (``OccupancyGrid.set_prior``). The
+        first scan is at ``start`` (the sensor in the map frame) or, without it, where ``search`` (thinned
+        points -> a match in the map, or None) finds it; found nowhere, the run maps in its own frame at the
+        origin and the prior labels nothing."""
+        if self.counts.scans or self.counts.keyframes:
+            raise RuntimeError("Slam.start_on_map: this Slam has already processed scans")
+        from objectmap.slam.mapping.prior_map import MapAnchor
+        from objectmap.slam.relocalize import map_points
+
+        self.grid.set_prior(prior)
+        self._map_anchor = MapAnchor(self.matcher, self.cfg.matcher, map_points(prior), TRUSTED_MATCH_SCORE)
+        self._start_pose = start
+        self._map_search = None if start is not None else search
+        self._resumed = {"mode": "continue", "prior": "map",
+                         "start": {"source": "initial_pose", "pose": _rounded(start)} if start is not None else None}
+
+    def _find_on_map(self, thinned: np.ndarray) -> None:
+        """The first scan of a run started on a map without a start pose: the global search in the map."""
+        search, self._map_search = self._map_search, None
+        fix = search(thinned) if len(thinned) else None
+        if fix is not None and fix.score >= TRUSTED_MATCH_SCORE:
+            self._start_pose = fix.pose
+            self._resumed["start"] = {"source": "global_search", "pose": _rounded(fix.pose),
+                                      "score": round(float(fix.score), 4)}
+        else:
+            self.grid.set_prior(None)
+            self._map_anchor = None
+            self._resumed["start"] = {"source": "not_found", "pose": _rounded(Pose()),
+                                      "score": None if fix is None else round(float(fix.score), 4)}
+
     def _find_start(self, thinned: np.ndarray, pose: Pose, score: float, quality: PoseQuality):
         """A resumed run's first scan, when it did not match where the saved run stopped: found by the global
         search, then matched against the saved keyframes nearest to it, the last of which the first new
@@ -138,5 +170,8 @@ class _Resume:
         return pose, score, quality
 
     def report(self) -> dict | None:
-        """run.json's ``localization`` for a resumed run (how it started); None for a run from nothing."""
+        """run.json's ``localization`` for a resumed run (how it started; started on a map, how many keyframes
+        the map pinned); None for a run from nothing."""
+        if self._resumed is not None and self._map_anchor is not None:
+            self._resumed["map_matches"] = {"keyframes": self._map_anchor.tried, "pinned": self._map_anchor.fixes}
         return self._resumed

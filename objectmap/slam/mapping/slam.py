@@ -47,6 +47,9 @@ class Slam(_Registration, _Keyframes, _Resume):
         self._keyframes: deque[_Keyframe] = deque(maxlen=self.cfg.matcher.local_map_keyframes)
         self._saved_keyframes: list[tuple[float, np.ndarray]] = []  # every keyframe's (stamp, thinned points)
         self._start_search = None  # resumed without a start pose: finds the first scan in the map (resume)
+        self._start_pose: Pose | None = None  # where the first scan is, in a prior map's frame (start_on_map)
+        self._map_search = None  # started on a map without a start pose: finds the first scan in it
+        self._map_anchor = None  # started on a map: keyframes matched in it (objectmap.slam.mapping.prior_map)
         self._resumed: dict | None = None  # how a resumed run started, for run.json
         self._anchors: dict[int, int] = {}  # submap id -> anchor keyframe key
         self._reference = None
@@ -95,6 +98,8 @@ class Slam(_Registration, _Keyframes, _Resume):
         near = points[np.einsum("ij,ij->i", points, points) <= self.cfg.matcher.max_point_range_m**2]
         thinned = voxel_downsample(near, self.cfg.matcher.voxel_m) if len(near) else near
         loop_closed = self._close_pending_loops()
+        if self._map_search is not None:
+            self._find_on_map(thinned)
         previous = self._last_pose
         pose, score, quality = self._register(thinned, self._predict(scan))
         if self._start_search is not None:

@@ -1,0 +1,66 @@
+"""A new map made in the frame of a fixed one (a ROS map): each keyframe matched against the fixed map's walls.
+
+A run started on a ROS map (``objectmap run LOG --from map.yaml``) builds its own graph and grid, and its
+first keyframe is placed in the ROS map's frame. Without more, the graph drifts away from that frame as the
+robot goes, and the ROS map's cells, which label readings as well (``OccupancyGrid.set_prior``), would be
+read at the wrong place. So each new keyframe is also matched against the ROS map's walls near its pose,
+and a good match (every axis pinned, ``TRUSTED_MATCH_SCORE`` of the scan explained, within ``GATE_M`` /
+``GATE_DEG`` of the keyframe's estimate) becomes a unary factor on it: the map frame is held by the whole
+ROS map, not by one pose. Where the ROS map has nothing (a part of the building it does not cover), the
+new graph carries on alone.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from objectmap.types import Pose
+
+#: A map match farther than this from the keyframe's estimate is another place that looks the same.
+GATE_M = 0.5
+GATE_DEG = 10.0
+_REBUILD_SHARE = 0.25  # the walls near the robot are prepared again after it moved this share of their reach
+
+
+class MapAnchor:
+    """Keyframe scans matched against a fixed map's walls (see module doc)."""
+
+    def __init__(self, matcher, matcher_cfg, walls: np.ndarray, min_score: float) -> None:
+        if not len(walls):
+            raise ValueError("the map has no occupied cell to match against")
+        self.matcher, self.cfg, self.min_score = matcher, matcher_cfg, float(min_score)
+        self._walls = np.asarray(walls, dtype=np.float64)
+        self._tree = cKDTree(self._walls)
+        self._reach = matcher_cfg.max_point_range_m + matcher_cfg.search_xy_m + 1.0
+        self._reference = None
+        self._centre: np.ndarray | None = None
+        self.fixes = 0  # keyframes the map pinned
+        self.tried = 0
+
+    def match(self, thinned: np.ndarray, pose: Pose):
+        """The match of a keyframe's thinned scan in the fixed map around ``pose``, or None (no good one, or no
+        wall of the map within reach)."""
+        ref = self._near(pose)
+        if ref is None or len(thinned) < 3:
+            return None
+        self.tried += 1
+        m = self.matcher.match(thinned, ref, pose, search_xy_m=self.cfg.search_xy_m,
+                               search_theta_deg=self.cfg.search_theta_deg)
+        if not m.success or not m.score >= self.min_score:
+            return None
+        step = pose.between(m.pose)
+        if step.translation_norm() > GATE_M or abs(math.degrees(step.theta)) > GATE_DEG:
+            return None
+        self.fixes += 1
+        return m
+
+    def _near(self, pose: Pose):
+        here = np.array([pose.x, pose.y])
+        if self._centre is None or np.hypot(*(here - self._centre)) > _REBUILD_SHARE * self._reach:
+            idx = self._tree.query_ball_point(here, self._reach * (1.0 + _REBUILD_SHARE))
+            self._reference = self.matcher.prepare(self._walls[np.sort(np.asarray(idx, dtype=np.int64))]) if idx else None
+            self._centre = here
+        return self._reference
