@@ -327,7 +327,34 @@ def test_a_first_scan_the_ros_map_does_not_hold_maps_in_its_own_frame_and_says_s
         other = list(itertools.islice(log, 5))
     pipe = _run(_cfg(), other, slam=prior.slam)
     assert pipe.slam.report()["start"]["source"] == "not_found" and pipe.slam.grid._prior is None
-    assert "map_matches" not in pipe.slam.report()  # no keyframe is matched against a map it is not in
+    assert pipe.slam.report()["map_matches"] == {"keyframes": 0, "pinned": 0}  # none matched in a map it is not in
+
+
+def test_a_run_found_in_the_ros_map_later_reads_it_through_the_frames_transform(scans, whole, tmp_path):
+    from objectmap.lifelong import occupancy_arrays, read_map_server
+    from objectmap.slam.grid import OccupancyGrid
+    from objectmap.slam.relocalize import GlobalSearch, map_points
+
+    image, res, origin = read_map_server(_write_ros_map(whole.slam.grid, tmp_path))
+    ros = OccupancyGrid(_cfg().grid.model_copy(update={"resolution_m": res}))
+    ros.restore_arrays(occupancy_arrays(image, res, origin, ros))
+    search, calls = GlobalSearch(_cfg().slam.matcher, map_points(ros)), []
+
+    def flaky(points):  # the first scan and the first retry find nothing (a robot that starts off the map)
+        calls.append(len(points))
+        return None if len(calls) <= 2 else search.find(points)
+
+    slam = Slam(_cfg().slam, _cfg().grid)
+    slam.start_on_map(ros, None, search=flaky)
+    pipe = _run(_cfg(), scans[SPLIT:], slam=slam)
+    start = pipe.slam.report()["start"]
+    assert start["source"] == "global_search" and start["scan"] == 2 * 10 and len(calls) == 3
+    frame = Pose(*start["frame"])  # map <- run: the run's first scan is at its own origin
+    _, poses = pipe.slam.poses()
+    _, ref = whole.slam.poses()
+    in_map = np.array([frame.compose(Pose.from_array(p)).as_array() for p in poses])
+    assert np.median(np.hypot(*(in_map[:, :2] - ref[SPLIT:, :2]).T)) < 0.1
+    assert pipe.slam.report()["map_matches"]["pinned"] > 0
 
 
 def test_a_bad_ros_map_yaml_names_the_file(tmp_path):

@@ -84,6 +84,7 @@ class OccupancyGrid(_FollowingTheGraph):
         self._flags = np.zeros((0, 0), dtype=np.uint8)
         self._records: dict[int, list[_Record]] = {}
         self._prior: OccupancyGrid | None = None  # set_prior
+        self._prior_frame: Pose | None = None
         self._seq = 0
         self._counts = np.zeros(3, dtype=np.int64)  # cells with OBSERVED, WAS_FREE, TRANSIENT
         self._job: _Recomposition | None = None  # a deferred re-composition under way (request_recompose)
@@ -158,14 +159,16 @@ class OccupancyGrid(_FollowingTheGraph):
         or rim cell or outside the grid."""
         return self.read_readings(endpoints)[0]
 
-    def set_prior(self, prior: "OccupancyGrid | None") -> None:
+    def set_prior(self, prior: "OccupancyGrid | None", frame: Pose | None = None) -> None:
         """Label readings against ``prior`` as well: the map of an earlier session in this grid's map frame,
         which no loop closure moves (a ROS map). A cell it saw free was seen free (the paper's *ever*: a
         reading there is dynamic), one it holds occupied and this grid has not observed is permanent. The
-        prior is only read; what this grid maps, saves and draws is its own. None: no prior."""
+        prior is only read; what this grid maps, saves and draws is its own. None: no prior. ``frame``: the
+        prior's frame is not this grid's; a point p here is ``frame.transform(p)`` there."""
         if prior is self:
             raise ValueError("OccupancyGrid.set_prior: a grid cannot be its own prior")
         self._prior = prior
+        self._prior_frame = None if frame is None or frame == Pose() else frame
 
     def read_readings(self, endpoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`label_readings` and, per endpoint, whether its cell *holds
@@ -189,7 +192,8 @@ class OccupancyGrid(_FollowingTheGraph):
         held[inside] = lo > 0
         seen_free[inside] = (lo < 0) | ((f & _WAS_FREE) != 0)
         if self._prior is not None:
-            p_lab, p_held, p_free = self._prior.read_readings(endpoints)
+            there = endpoints if self._prior_frame is None else self._prior_frame.transform(np.asarray(endpoints))
+            p_lab, p_held, p_free = self._prior.read_readings(there)
             unseen = out == ReadingLabel.UNLABELLED
             out[p_lab == ReadingLabel.DYNAMIC] = ReadingLabel.DYNAMIC
             out[unseen & (p_lab == ReadingLabel.STATIC)] = ReadingLabel.STATIC

@@ -62,8 +62,8 @@ class _Keyframes:
             fix = self._map_anchor.match(thinned, pose)
             if fix is not None:
                 g = self.cfg.graph
-                self.graph.add_prior(key, fix.pose, fix.graph_covariance(g.match_min_xy_sigma_m,
-                                                                         math.radians(g.match_min_theta_sigma_deg)))
+                self.graph.add_prior(key, fix[0], fix[1].graph_covariance(g.match_min_xy_sigma_m,
+                                                                          math.radians(g.match_min_theta_sigma_deg)))
         self.graph.update()
         self.times.graph += time.perf_counter() - t0
         self._kf_odom = odom

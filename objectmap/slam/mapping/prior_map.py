@@ -39,23 +39,29 @@ class MapAnchor:
         self._centre: np.ndarray | None = None
         self.fixes = 0  # keyframes the map pinned
         self.tried = 0
+        self.active = True  # False while the run is not placed in the map
+        self.frame = Pose()  # the map's frame from the run's: a pose p of the run is frame ∘ p in the map
 
     def match(self, thinned: np.ndarray, pose: Pose):
-        """The match of a keyframe's thinned scan in the fixed map around ``pose``, or None (no good one, or no
-        wall of the map within reach)."""
-        ref = self._near(pose)
+        """A keyframe's pose in the run's frame by its thinned scan matched in the fixed map around ``pose``,
+        with the match's covariance for the graph (its own axes, the same in either frame): (pose, match), or
+        None (inactive, no good match, or no wall of the map within reach)."""
+        if not self.active:
+            return None
+        there = self.frame.compose(pose)
+        ref = self._near(there)
         if ref is None or len(thinned) < 3:
             return None
         self.tried += 1
-        m = self.matcher.match(thinned, ref, pose, search_xy_m=self.cfg.search_xy_m,
+        m = self.matcher.match(thinned, ref, there, search_xy_m=self.cfg.search_xy_m,
                                search_theta_deg=self.cfg.search_theta_deg)
         if not m.success or not m.score >= self.min_score:
             return None
-        step = pose.between(m.pose)
+        step = there.between(m.pose)
         if step.translation_norm() > GATE_M or abs(math.degrees(step.theta)) > GATE_DEG:
             return None
         self.fixes += 1
-        return m
+        return self.frame.inverse().compose(m.pose), m
 
     def _near(self, pose: Pose):
         here = np.array([pose.x, pose.y])

@@ -14,6 +14,10 @@ from objectmap.types import Pose, PoseQuality
 #: A match that explains this share of a scan is trusted to say where a robot is in a whole map (a resumed
 #: run's start, a global fix): a narrow match can fit a wrong place with a third of its points on walls.
 TRUSTED_MATCH_SCORE = 0.6
+#: A run started on a map whose first scan the map does not hold searches again every this many scans,
+#: at most MAP_RETRIES times (a search over a whole building is not free).
+MAP_RETRY_SCANS = 10
+MAP_RETRIES = 20
 
 
 def _rounded(p: Pose) -> list[float]:
@@ -114,35 +118,53 @@ class _Resume:
 
     def start_on_map(self, prior, start: Pose | None = None, search=None) -> None:
         """Map from nothing, in the frame of ``prior`` (an :class:`~objectmap.slam.grid.OccupancyGrid` of a map
-        that no loop closure moves, a ROS map): its cells label readings too (``OccupancyGrid.set_prior``). The
-        first scan is at ``start`` (the sensor in the map frame) or, without it, where ``search`` (thinned
-        points -> a match in the map, or None) finds it; found nowhere, the run maps in its own frame at the
-        origin and the prior labels nothing."""
+        that no loop closure moves, a ROS map): its cells label readings too (``OccupancyGrid.set_prior``) and
+        its walls pin keyframes (:class:`~objectmap.slam.mapping.prior_map.MapAnchor`). The first scan is at
+        ``start`` (the sensor in the map frame) or, without it, where ``search`` (thinned points -> a match in
+        the map, or None) finds it. Not found there, the run maps in its own frame (the first scan at the
+        origin) and the search is tried again every :data:`MAP_RETRY_SCANS` scans, at most
+        :data:`MAP_RETRIES` times; once found, the prior is read through the transform between the two
+        frames."""
         if self.counts.scans or self.counts.keyframes:
             raise RuntimeError("Slam.start_on_map: this Slam has already processed scans")
         from objectmap.slam.mapping.prior_map import MapAnchor
         from objectmap.slam.relocalize import map_points
 
-        self.grid.set_prior(prior)
         self._map_anchor = MapAnchor(self.matcher, self.cfg.matcher, map_points(prior), TRUSTED_MATCH_SCORE)
+        self._map_prior = prior
         self._start_pose = start
         self._map_search = None if start is not None else search
-        self._resumed = {"mode": "continue", "prior": "map",
-                         "start": {"source": "initial_pose", "pose": _rounded(start)} if start is not None else None}
-
-    def _find_on_map(self, thinned: np.ndarray) -> None:
-        """The first scan of a run started on a map without a start pose: the global search in the map."""
-        search, self._map_search = self._map_search, None
-        fix = search(thinned) if len(thinned) else None
-        if fix is not None and fix.score >= TRUSTED_MATCH_SCORE:
-            self._start_pose = fix.pose
-            self._resumed["start"] = {"source": "global_search", "pose": _rounded(fix.pose),
-                                      "score": round(float(fix.score), 4)}
+        self._map_tries = 0
+        if start is not None:
+            self.grid.set_prior(prior)
+            self._resumed = {"mode": "continue", "prior": "map",
+                             "start": {"source": "initial_pose", "pose": _rounded(start)}}
         else:
-            self.grid.set_prior(None)
-            self._map_anchor = None
-            self._resumed["start"] = {"source": "not_found", "pose": _rounded(Pose()),
-                                      "score": None if fix is None else round(float(fix.score), 4)}
+            self._map_anchor.active = False  # until the run is placed in the map
+            self._resumed = {"mode": "continue", "prior": "map", "start": {"source": "not_found"}}
+
+    def _search_map(self, thinned: np.ndarray, pose: Pose | None) -> None:
+        """The global search in the map of a run started on it without a start pose: for the first scan
+        (``pose`` None: the run's frame becomes the map's), or again for a later one at ``pose`` in the run's
+        own frame (the map is then read through the transform)."""
+        self._map_tries += 1
+        fix = self._map_search(thinned) if len(thinned) else None
+        if fix is None or not fix.score >= TRUSTED_MATCH_SCORE:
+            if self._map_tries >= MAP_RETRIES:
+                self._map_search = None  # the map does not hold where this robot goes
+            return
+        self._map_search = None
+        where = {"source": "global_search", "scan": self.counts.scans, "pose": _rounded(fix.pose),
+                 "score": round(float(fix.score), 4)}
+        if pose is None:
+            self._start_pose = fix.pose
+            frame = Pose()
+        else:
+            frame = fix.pose.compose(pose.inverse())  # map <- run
+            where["frame"] = _rounded(frame)
+        self.grid.set_prior(self._map_prior, frame)
+        self._map_anchor.frame, self._map_anchor.active = frame, True
+        self._resumed["start"] = where
 
     def _find_start(self, thinned: np.ndarray, pose: Pose, score: float, quality: PoseQuality):
         """A resumed run's first scan, when it did not match where the saved run stopped: found by the global

@@ -17,7 +17,7 @@ from objectmap.slam.loop_closure import LoopCloser
 from objectmap.slam.mapping.keyframes import _Keyframes
 from objectmap.slam.mapping.records import SlamCounts, StageTimes, _Keyframe, _Trajectory
 from objectmap.slam.mapping.registration import _is_still, _Registration
-from objectmap.slam.mapping.resume import _Resume
+from objectmap.slam.mapping.resume import MAP_RETRY_SCANS, _Resume
 from objectmap.slam.matching import make_matcher, voxel_downsample
 from objectmap.types import LocalizedScan, Pose, PoseQuality, ReadingLabel, Scan
 
@@ -98,10 +98,12 @@ class Slam(_Registration, _Keyframes, _Resume):
         near = points[np.einsum("ij,ij->i", points, points) <= self.cfg.matcher.max_point_range_m**2]
         thinned = voxel_downsample(near, self.cfg.matcher.voxel_m) if len(near) else near
         loop_closed = self._close_pending_loops()
-        if self._map_search is not None:
-            self._find_on_map(thinned)
+        if self._map_search is not None and self.counts.scans == 0:
+            self._search_map(thinned, None)
         previous = self._last_pose
         pose, score, quality = self._register(thinned, self._predict(scan))
+        if self._map_search is not None and self.counts.scans % MAP_RETRY_SCANS == 0 and self.counts.scans:
+            self._search_map(thinned, pose)
         if self._start_search is not None:
             pose, score, quality = self._find_start(thinned, pose, score, quality)
         # A degenerate match leaves the map unpinned only if something fills in its blind axis badly: not
