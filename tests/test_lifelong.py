@@ -319,6 +319,14 @@ def test_a_ros_map_continued_is_mapped_in_its_frame_and_labels_by_its_cells(scan
     wall_pts = np.column_stack((ox + (cols + 0.5) * ros.resolution, oy + (rows + 0.5) * ros.resolution))
     assert (fresh.grid.label_readings(wall_pts[::50]) == 0).all()  # ReadingLabel.STATIC
     assert (Slam(_cfg().slam, _cfg().grid).grid.label_readings(wall_pts[::50]) == 2).all()  # without it: unknown
+    # The run's state carries the ROS map, so a session --from it (continuing or localizing) reads it too.
+    folder = tmp_path / "state"
+    folder.mkdir()
+    save_state(pipe.slam.state_arrays(), folder)
+    for localize in (False, True):
+        restored = open_prior(folder, _cfg(), localize=localize, initial_pose=Pose()).slam.grid
+        assert np.array_equal(restored._prior._flags, ros._flags) and np.array_equal(restored._prior._logodds, ros._logodds)
+        assert (restored.label_readings(free_pts[::50]) == 1).all()
 
 
 def test_a_first_scan_the_ros_map_does_not_hold_maps_in_its_own_frame_and_says_so(session_a, tmp_path):

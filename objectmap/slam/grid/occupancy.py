@@ -456,7 +456,14 @@ class OccupancyGrid(_FollowingTheGraph):
         def cat(name: str, dtype) -> Parts:
             return Parts(tuple(getattr(r, name)[: r.n] for r in recs), np.dtype(dtype))
 
+        prior = {}
+        if self._prior is not None:  # a ROS map this run labelled by: the next session reads it too
+            p = self._prior
+            prior = {"prior_logodds": p._logodds, "prior_flags": p._flags,
+                     "prior_offset": np.array(p._offset, dtype=np.int64), "prior_resolution": np.array(p.resolution),
+                     "prior_frame": (self._prior_frame or Pose()).as_array()}
         return {
+            **prior,
             "grid_logodds": self._logodds,
             "grid_flags": self._flags,
             "grid_offset": np.array(self._offset, dtype=np.int64),
@@ -516,3 +523,18 @@ class OccupancyGrid(_FollowingTheGraph):
             start += k
             self._records.setdefault(int(a["rec_submap"][i]), []).append(rec)
         self._seq = int(a["rec_seq"].max()) + 1 if n else 0
+        if "prior_logodds" in a:
+            self.set_prior(*self._saved_prior(a))
+
+    def _saved_prior(self, a: dict[str, np.ndarray]) -> tuple["OccupancyGrid", Pose]:
+        """The prior map :meth:`state_arrays` saved with the grid (a frozen grid, no records) and its frame."""
+        lo, fl = np.asarray(a["prior_logodds"]), np.asarray(a["prior_flags"])
+        if lo.ndim != 2 or lo.shape != fl.shape or lo.dtype != _LOGODDS or fl.dtype != np.uint8:
+            raise ValueError("prior_logodds and prior_flags must be int16 and uint8 arrays of one 2-D shape")
+        res, frame = float(a["prior_resolution"]), np.asarray(a["prior_frame"], dtype=np.float64)
+        if not (math.isfinite(res) and res > 0) or frame.shape != (3,) or not np.isfinite(frame).all():
+            raise ValueError("prior_resolution must be a positive cell size and prior_frame a finite (x, y, theta)")
+        prior = OccupancyGrid(self.cfg.model_copy(update={"resolution_m": res}))
+        prior._logodds, prior._flags = lo.copy(), fl.copy()
+        prior._offset = (int(a["prior_offset"][0]), int(a["prior_offset"][1]))
+        return prior, Pose.from_array(frame)
