@@ -86,6 +86,27 @@ def map_points(grid: OccupancyGrid) -> np.ndarray:
     return np.column_stack((ox + (cols + 0.5) * r, oy + (rows + 0.5) * r))
 
 
+class WallsNear:
+    """A map's walls within reach of a pose, prepared for a matcher; prepared again only after the pose moved
+    a share (``_REBUILD_SHARE``) of that reach, so a scan's cost does not grow with the map."""
+
+    def __init__(self, matcher, walls: np.ndarray, reach_m: float, tree: cKDTree | None = None) -> None:
+        self.matcher, self.walls, self.reach_m = matcher, walls, float(reach_m)
+        self._tree = tree if tree is not None else cKDTree(walls)
+        self._reference = None
+        self._centre: np.ndarray | None = None
+        self.built = 0  # references prepared so far
+
+    def __call__(self, pose: Pose):
+        here = np.array([pose.x, pose.y])
+        if self._centre is None or np.hypot(*(here - self._centre)) > _REBUILD_SHARE * self.reach_m:
+            idx = self._tree.query_ball_point(here, self.reach_m * (1.0 + _REBUILD_SHARE))
+            self._reference = self.matcher.prepare(self.walls[np.sort(np.asarray(idx, dtype=np.int64))])
+            self._centre = here
+            self.built += 1
+        return self._reference
+
+
 class GlobalSearch:
     """Where a scan is anywhere in a map: branch and bound over every position and heading of the map's
     walls at a coarse lattice, then the ordinary matcher around the optimum (module docstring)."""
@@ -140,8 +161,7 @@ class Localizer:
             raise ValueError("the map has no occupied cell to localize against")
         self._tree = cKDTree(self._walls)
         self._reach = cfg.matcher.max_point_range_m + cfg.matcher.search_xy_m + 1.0
-        self._reference = None
-        self._ref_centre: np.ndarray | None = None
+        self._near = WallsNear(self.matcher, self._walls, self._reach, self._tree)
         self._search: GlobalSearch | None = None  # built at the first global search
         self._pose: Pose | None = initial  # None: not localized (search globally)
         self._last_odom: Pose | None = None
@@ -281,15 +301,10 @@ class Localizer:
         return xy, th
 
     def _reference_near(self, pose: Pose):
-        """The map's walls within reach of ``pose``, prepared for the matcher; rebuilt only after the robot
-        moved a share of that reach, so a scan's cost does not grow with the map."""
-        here = np.array([pose.x, pose.y])
-        if self._ref_centre is None or np.hypot(*(here - self._ref_centre)) > _REBUILD_SHARE * self._reach:
-            idx = self._tree.query_ball_point(here, self._reach * (1.0 + _REBUILD_SHARE))
-            self._reference = self.matcher.prepare(self._walls[np.sort(np.asarray(idx, dtype=np.int64))])
-            self._ref_centre = here
-            self.counts.references_built += 1
-        return self._reference
+        """The map's walls within reach of ``pose``, prepared for the matcher (:class:`WallsNear`)."""
+        reference = self._near(pose)
+        self.counts.references_built = self._near.built
+        return reference
 
     def _global_fix(self, thinned: np.ndarray):
         self.counts.global_searches += 1

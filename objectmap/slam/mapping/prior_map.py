@@ -15,14 +15,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from objectmap.slam.relocalize import WallsNear
 from objectmap.types import Pose
 
 #: A map match farther than this from the keyframe's estimate is another place that looks the same.
 GATE_M = 0.5
 GATE_DEG = 10.0
-_REBUILD_SHARE = 0.25  # the walls near the robot are prepared again after it moved this share of their reach
 
 
 class MapAnchor:
@@ -32,11 +31,8 @@ class MapAnchor:
         if not len(walls):
             raise ValueError("the map has no occupied cell to match against")
         self.matcher, self.cfg, self.min_score = matcher, matcher_cfg, float(min_score)
-        self._walls = np.asarray(walls, dtype=np.float64)
-        self._tree = cKDTree(self._walls)
-        self._reach = matcher_cfg.max_point_range_m + matcher_cfg.search_xy_m + 1.0
-        self._reference = None
-        self._centre: np.ndarray | None = None
+        reach = matcher_cfg.max_point_range_m + matcher_cfg.search_xy_m + 1.0
+        self._near = WallsNear(matcher, np.asarray(walls, dtype=np.float64), reach)
         self.fixes = 0  # keyframes the map pinned
         self.tried = 0
         self.active = True  # False while the run is not placed in the map
@@ -50,7 +46,7 @@ class MapAnchor:
             return None
         there = self.frame.compose(pose)
         ref = self._near(there)
-        if ref is None or len(thinned) < 3:
+        if ref.size == 0 or len(thinned) < 3:
             return None
         self.tried += 1
         m = self.matcher.match(thinned, ref, there, search_xy_m=self.cfg.search_xy_m,
@@ -62,11 +58,3 @@ class MapAnchor:
             return None
         self.fixes += 1
         return self.frame.inverse().compose(m.pose), m
-
-    def _near(self, pose: Pose):
-        here = np.array([pose.x, pose.y])
-        if self._centre is None or np.hypot(*(here - self._centre)) > _REBUILD_SHARE * self._reach:
-            idx = self._tree.query_ball_point(here, self._reach * (1.0 + _REBUILD_SHARE))
-            self._reference = self.matcher.prepare(self._walls[np.sort(np.asarray(idx, dtype=np.int64))]) if idx else None
-            self._centre = here
-        return self._reference
