@@ -471,6 +471,20 @@ def test_cli_damaged_state_exits_2_with_one_line_naming_it(tmp_path, capsys):
     assert not (tmp_path / "B").exists()
 
 
+def test_cli_unreadable_object_library_exits_2_with_one_line_naming_it(tmp_path, capsys):
+    a = _log_excerpt(tmp_path, "a.clf", 0, 30)
+    assert main(["run", str(a), "--out", str(tmp_path / "A"), "--quiet"]) == 0
+    manifest = tmp_path / "A" / "state.json"
+    doc = json.loads(manifest.read_text())
+    doc["objects"]["objects"] = [{"id": 1, "category": 0, "position": [0.0, "x"], "hull": [], "points": []}]
+    manifest.write_text(json.dumps(doc))
+    capsys.readouterr()
+    assert main(["run", str(a), "--out", str(tmp_path / "B"), "--from", str(tmp_path / "A")]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(manifest) in err[0] and "objects.objects[0]" in err[0]
+    assert not (tmp_path / "B").exists()
+
+
 def test_initial_pose_is_in_degrees():
     p = parse_initial_pose(["1", "2", "90"])
     assert (p.x, p.y) == (1.0, 2.0) and math.isclose(p.theta, math.pi / 2)
