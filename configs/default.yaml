@@ -389,7 +389,7 @@ experimental:
       # moving window, needs one moving verdict, not mover_min_moving_frames, to become a
       # mover (0: off). [m]
       mover_sure_travel_m: 0.6
-      # Missed frames a mover survives (null: missing_frames_tolerated).
+      # Missed frames a mover survives (null: as many as any other tracker).
       mover_missing_frames_tolerated: 3
       # A mover whose successor is claimed by other trackers too (a merge) or is ambiguous
       # (a split, e.g. two legs) continues on its nearest snapshot instead of ending; in a

@@ -127,13 +127,9 @@ def open_prior(source: str | Path, cfg: Config, *, localize: bool, initial_pose:
             slam = Localizer(cfg.slam, cfg.grid, grid, initial=initial_pose)
         else:
             from objectmap.slam.mapping import Slam
-            from objectmap.slam.relocalize import GlobalSearch, map_points
 
-            walls = map_points(grid)
-            if not len(walls):
-                raise ValueError("the map has no occupied cell to find the robot in")
             slam = Slam(cfg.slam, cfg.grid)
-            slam.start_on_map(grid, initial_pose, search=lambda pts: GlobalSearch(cfg.slam.matcher, walls).find(pts))
+            slam.start_on_map(grid, initial_pose)
     except ValueError as exc:
         raise PriorError(f"{src}: {exc}") from None
     info["load_seconds"] = round(time.perf_counter() - t0, 4)

@@ -391,7 +391,7 @@ class TrackingConfig(_Section):
         "step of its moving window, needs one moving verdict, not mover_min_moving_frames, to become a mover (0: off).",
     )
     mover_missing_frames_tolerated: int | None = experimental(
-        3, ge=0, le=1000, description="Missed frames a mover survives (null: missing_frames_tolerated).",
+        3, ge=0, le=1000, description="Missed frames a mover survives (null: as many as any other tracker).",
     )
     movers_survive_merges: bool = experimental(
         True, description="A mover whose successor is claimed by other trackers too (a merge) or is ambiguous (a "

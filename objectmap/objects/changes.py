@@ -50,16 +50,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from objectmap.config import ChangesConfig
-from objectmap.objects.dissimilarity import d_D
 from objectmap.errors import InputError
+from objectmap.objects.dissimilarity import d_D
+from objectmap.objects.individuation import nearest_beams
 from objectmap.objects.scene import DECIMALS, TrackRecord, convex_hull
+from objectmap.objects.tracking import SEE_THROUGH_M
 from objectmap.types import LocalizedScan
 
 LIBRARY_FORMAT = "objectmap-objects"
 LIBRARY_VERSION = 1  # of the library and of changes.json
 CHANGES_FORMAT = "objectmap-changes"
-#: How far beyond a surface point a beam must return for the point to be seen through, and how near it to hit it.
-SEE_THROUGH_M = 0.1
 _THIN_M = 0.05  # a known object's surface points are kept one per cell of this size
 STATUSES = ("unchanged", "moved", "gone", "present", "unobserved")
 
@@ -171,22 +171,19 @@ class ChangeDetection:
         if not len(self._all):
             return
         raw = scan.scan
-        n = raw.num_beams
-        if n < 2 or raw.angles[-1] == raw.angles[0]:
-            return
         # Only the objects within the laser's reach: per-scan work grows with the objects near the robot.
         near = np.hypot(*(self._centres - (scan.pose.x, scan.pose.y)).T) < raw.max_range + self._reach
         if not near.any():
             return
         mine = near[self._owner]
         owner = self._owner[mine]
-        pts = scan.pose.inverse().transform(self._all[mine])
-        dist = np.hypot(pts[:, 0], pts[:, 1])
-        step = (raw.angles[-1] - raw.angles[0]) / (n - 1)
-        centre = np.rint((np.arctan2(pts[:, 1], pts[:, 0]) - raw.angles[0]) / step).astype(np.int64)
-        full = n * abs(step) >= 2 * np.pi - 1e-9
+        found = nearest_beams(scan, self._all[mine])
+        if found is None:
+            return
+        dist, centre, full = found
+        n = raw.num_beams
         in_reach = dist < raw.max_range
-        hit = np.zeros(len(pts), dtype=bool)
+        hit = np.zeros(len(dist), dtype=bool)
         through = in_reach.copy()
         for k in (-1, 0, 1):
             beam = centre + k
@@ -256,7 +253,6 @@ class ChangeDetection:
             if j is not None:
                 e["now"] = now[j].to_json()
                 e["moved_m"] = round(math.dist(k.position, now[j].position), DECIMALS)
-            if j is not None:
                 library.append(now[j])
             elif status[i] != "gone":
                 library.append(k)  # still where it was, as far as this session knows

@@ -250,10 +250,9 @@ class ObjectDiscovery:
         changes, library = self.changes.report(now)
         return library, changes
 
-    def outputs(self, slam, run_id: str | None = None) -> dict[str, dict]:
-        """``scene.json``, ``objects.json`` and ``categories.json`` contents, and ``changes.json``'s when the
-        session started from an object library."""
-        library, changes = self.object_library(run_id)
+    def outputs(self, slam, changes: dict | None = None) -> dict[str, dict]:
+        """``scene.json``, ``objects.json`` and ``categories.json`` contents, and ``changes.json``'s when given
+        (the second half of :meth:`object_library`)."""
         records = self.history.records()
         grid = slam.grid
         stamps, poses = slam.poses()

@@ -370,26 +370,39 @@ def surface_run(scan, beams: np.ndarray) -> int:
     return int((edges[1::2] - edges[::2]).max() + 1) if len(edges) else 1
 
 
+def nearest_beams(scan: LocalizedScan, points) -> tuple[np.ndarray, np.ndarray, bool] | None:
+    """Map points as the scan sees them: (distance from the sensor, index of the beam nearest each one's
+    bearing, whether the beams span a full circle, where an index wraps); the index may lie outside the
+    beams of a narrower laser. None for a scan without a bearing step or for no points."""
+    pts = scan.pose.inverse().transform(np.asarray(points, dtype=np.float64).reshape(-1, 2))
+    raw = scan.scan
+    n = raw.num_beams
+    if n < 2 or len(pts) == 0:
+        return None
+    step = (raw.angles[-1] - raw.angles[0]) / (n - 1)
+    if step == 0:
+        return None
+    beam = np.rint((np.arctan2(pts[:, 1], pts[:, 0]) - raw.angles[0]) / step).astype(np.int64)
+    full = bool(n * abs(step) >= 2 * np.pi - 1e-9)
+    if full:
+        beam %= n  # a full circle: straight behind is beam 0 as well as beam n
+    return np.hypot(pts[:, 0], pts[:, 1]), beam, full
+
+
 def seen_through(scan: LocalizedScan, points, margin_m: float) -> np.ndarray:
     """Per map point, whether the scan's beam at its bearing returns from at
     least ``margin_m`` beyond it: whatever stood there has left the line of
     sight. A beam that returned nothing says nothing (a dropout looks the
     same as open space), nor does a point outside the field of view."""
-    pts = scan.pose.inverse().transform(np.asarray(points, dtype=np.float64).reshape(-1, 2))
+    out = np.zeros(len(np.asarray(points).reshape(-1, 2)), dtype=bool)
+    found = nearest_beams(scan, points)
+    if found is None:
+        return out
+    dist, beam, _ = found
     raw = scan.scan
-    out = np.zeros(len(pts), dtype=bool)
-    n = raw.num_beams
-    if n < 2 or len(pts) == 0:
-        return out
-    step = (raw.angles[-1] - raw.angles[0]) / (n - 1)
-    if step == 0:
-        return out
-    beam = np.rint((np.arctan2(pts[:, 1], pts[:, 0]) - raw.angles[0]) / step).astype(np.int64)
-    if n * abs(step) >= 2 * np.pi - 1e-9:
-        beam %= n  # a full circle: straight behind is beam 0 as well as beam n
-    inside = (beam >= 0) & (beam < n)
+    inside = (beam >= 0) & (beam < raw.num_beams)
     b = beam[inside]
-    out[inside] = raw.valid[b] & (raw.ranges[b] > np.hypot(pts[inside, 0], pts[inside, 1]) + margin_m)
+    out[inside] = raw.valid[b] & (raw.ranges[b] > dist[inside] + margin_m)
     return out
 
 

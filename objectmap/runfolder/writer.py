@@ -183,12 +183,16 @@ def write_outputs(pipe: Pipeline, out: Path, run_id: str | None = None) -> list[
     if cfg.output.graph and pipe.slam.graph is not None:
         write_text(out / "graph.g2o", pipe.slam.graph.to_g2o())
         written.append("graph.g2o")
+    library = None
     if pipe.objects is not None:
-        for name, data in pipe.objects.outputs(pipe.slam, run_id).items():
+        from objectmap.objects.changes import library_json
+
+        objects, changes = pipe.objects.object_library(run_id)
+        library = library_json(objects)
+        for name, data in pipe.objects.outputs(pipe.slam, changes).items():
             write_json(out / name, data)
             written.append(name)
     if cfg.output.state and getattr(pipe.slam, "finished", False):  # not a live snapshot, nor a frozen map
-        from objectmap.objects.changes import library_json
         from objectmap.slam.state import save_state
 
         st = pipe.slam.grid.stats()
@@ -196,6 +200,6 @@ def write_outputs(pipe: Pipeline, out: Path, run_id: str | None = None) -> list[
             "keyframes": pipe.slam.counts.keyframes, "scans": len(pipe.slam.trajectory.stamps),
             "grid_cells": int(st.shape[0] * st.shape[1]), "grid_record_entries": int(st.record_entries)},
             categories=None if pipe.objects is None else pipe.objects.library.to_json(),
-            objects=None if pipe.objects is None else library_json(pipe.objects.object_library(run_id)[0]))
+            objects=library)
     return written
 

@@ -121,18 +121,28 @@ class _Resume:
         that no loop closure moves, a ROS map): its cells label readings too (``OccupancyGrid.set_prior``) and
         its walls pin keyframes (:class:`~objectmap.slam.mapping.prior_map.MapAnchor`). The first scan is at
         ``start`` (the sensor in the map frame) or, without it, where ``search`` (thinned points -> a match in
-        the map, or None) finds it. Not found there, the run maps in its own frame (the first scan at the
+        the map, or None; without it, the global search over the map's walls, built once when first needed)
+        finds it. Not found there, the run maps in its own frame (the first scan at the
         origin) and the search is tried again every :data:`MAP_RETRY_SCANS` scans, at most
         :data:`MAP_RETRIES` times; once found, the prior is read through the transform between the two
         frames."""
         if self.counts.scans or self.counts.keyframes:
             raise RuntimeError("Slam.start_on_map: this Slam has already processed scans")
         from objectmap.slam.mapping.prior_map import MapAnchor
-        from objectmap.slam.relocalize import map_points
+        from objectmap.slam.relocalize import GlobalSearch, map_points
 
-        self._map_anchor = MapAnchor(self.matcher, self.cfg.matcher, map_points(prior), TRUSTED_MATCH_SCORE)
+        walls = map_points(prior)
+        self._map_anchor = MapAnchor(self.matcher, self.cfg.matcher, walls, TRUSTED_MATCH_SCORE)
         self._map_prior = prior
         self._start_pose = start
+        if start is None and search is None:
+            searches: list[GlobalSearch] = []
+
+            def search(points):  # built at the first search, kept for the retries
+                if not searches:
+                    searches.append(GlobalSearch(self.cfg.matcher, walls))
+                return searches[0].find(points)
+
         self._map_search = None if start is not None else search
         self._map_tries = 0
         if start is not None:
