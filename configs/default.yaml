@@ -297,6 +297,11 @@ experimental:
     # After loop closures, re-compose the grid at most once per this many keyframes (and at
     # the end).
     recompose_every_keyframes: 10
+    # A submap this many submaps older than the newest is folded into the base layer: its cell
+    # changes join one record per 64-cell tile, which follows the anchor nearest to it, so the
+    # grid's records grow with the area mapped, not with the scans (null: every submap keeps
+    # its own record and moves on its own at every re-composition).
+    fold_after_submaps: 5
     # The robot-centred local grid that labels the readings where the map is blind
     # (objectmap/slam/local_grid.py).
     local:

@@ -144,8 +144,8 @@ def test_to_dict_puts_experimental_keys_under_experimental_and_round_trips():
 
 def test_digest_does_not_depend_on_the_layout():
     # The hash of the effective values, whichever section a key is written in: sweep results stay addressable.
-    # (A new key changes it: the objects.changes section came with the object library.)
-    assert Config().digest() == "7c35ea2d0c50e00c"
+    # (A new key changes it: grid.fold_after_submaps came with the base layer.)
+    assert Config().digest() == "5b5e89a283ea94f0"
 
 
 def test_experimental_key_in_the_users_section_says_where_it_moved(tmp_path):

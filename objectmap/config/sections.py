@@ -284,6 +284,12 @@ class GridConfig(_Section):
     recompose_every_keyframes: int = experimental(
         10, ge=1, le=1_000_000, description="After loop closures, re-compose the grid at most once per this many keyframes (and at the end)."
     )
+    fold_after_submaps: int | None = experimental(
+        5, ge=1, le=1_000_000, description="A submap this many submaps older than the newest is folded into the "
+        "base layer: its cell changes join one record per 64-cell tile, which follows the anchor nearest to it, so "
+        "the grid's records grow with the area mapped, not with the scans (null: every submap keeps its own record "
+        "and moves on its own at every re-composition).",
+    )
     local: LocalGridConfig = experimental(LocalGridConfig())
 
 

@@ -187,21 +187,74 @@ def replay_record(
             row = min(max(np.int64(np.floor(s * xd + c * yd + ty)) - sy0, 0), rh - 1)
             e = raster[row, col]
             if e >= 0:
-                gy, gx = yy - oy, xx - ox
-                v = logodds[gy, gx] + delta[e]
-                logodds[gy, gx] = min(max(v, l_min), l_max)
-                old = np.int64(flags[gy, gx])
-                new = old | np.int64(rec_flags[e])
-                if new & 4:
-                    # TRANSIENT implies WAS_FREE: a record moved by a closure can
-                    # bring one without the other (they came from different scans).
-                    new = new | 2
-                if new != old:
-                    gained = new & ~old
-                    for b in range(3):
-                        if gained & (1 << b):
-                            raised[b] += 1
-                    flags[gy, gx] = new
+                _add_entry(logodds, flags, yy - oy, xx - ox, delta[e], rec_flags[e], l_min, l_max, raised)
+    return raised
+
+
+@njit_cached(nogil=True, inline="always")
+def _add_entry(logodds, flags, gy, gx, delta, rec_flags, l_min, l_max, raised) -> None:
+    """One replayed entry into its cell: ``l ← clamp(l + Δ)``, flags raised, and the bits gained counted."""
+    v = logodds[gy, gx] + delta
+    logodds[gy, gx] = min(max(v, l_min), l_max)
+    old = np.int64(flags[gy, gx])
+    new = old | np.int64(rec_flags)
+    if new & 4:
+        # TRANSIENT implies WAS_FREE: a record moved by a closure can
+        # bring one without the other (they came from different scans).
+        new = new | 2
+    if new != old:
+        gained = new & ~old
+        for b in range(3):
+            if gained & (1 << b):
+                raised[b] += 1
+        flags[gy, gx] = new
+
+
+@njit_cached(nogil=True)
+def replay_tiles(
+    logodds: np.ndarray,
+    flags: np.ndarray,
+    offset: tuple,
+    starts: np.ndarray,
+    iy: np.ndarray,
+    ix: np.ndarray,
+    delta: np.ndarray,
+    rec_flags: np.ndarray,
+    boxes: np.ndarray,
+    inverse: np.ndarray,
+    l_min: int,
+    l_max: int,
+) -> np.ndarray:
+    """:func:`replay_record` for many small records at once (the grid's base tiles): record k holds the
+    entries ``starts[k]:starts[k + 1]`` of the concatenated absolute cells ``iy``, ``ix`` and their
+    ``delta``, ``rec_flags``; its destination box is ``boxes[k]`` and its T⁻¹ ``inverse[k]`` (cos, sin,
+    x, y in cells). Each record's raster of entry indices is built here, so thousands of tiles cost one
+    call, not thousands of rasters and calls. Returns the flag counts as :func:`replay_record` does."""
+    oy, ox = offset
+    raised = np.zeros(3, dtype=np.int64)
+    for k in range(len(starts) - 1):
+        a, b = starts[k], starts[k + 1]
+        if a == b:
+            continue
+        ymin, ymax, xmin, xmax = iy[a], iy[a], ix[a], ix[a]
+        for e in range(a, b):
+            ymin, ymax = min(ymin, iy[e]), max(ymax, iy[e])
+            xmin, xmax = min(xmin, ix[e]), max(xmax, ix[e])
+        sy0, sx0 = np.int64(ymin) - 1, np.int64(xmin) - 1
+        rh, rw = np.int64(ymax) - sy0 + 2, np.int64(xmax) - sx0 + 2
+        raster = np.full(rh * rw, -1, dtype=np.int64)
+        for e in range(a, b):
+            raster[(np.int64(iy[e]) - sy0) * rw + np.int64(ix[e]) - sx0] = e
+        c, s, tx, ty = inverse[k, 0], inverse[k, 1], inverse[k, 2], inverse[k, 3]
+        for yy in range(boxes[k, 0], boxes[k, 1] + 1):
+            yd = yy + 0.5
+            for xx in range(boxes[k, 2], boxes[k, 3] + 1):
+                xd = xx + 0.5
+                col = min(max(np.int64(np.floor(c * xd - s * yd + tx)) - sx0, 0), rw - 1)
+                row = min(max(np.int64(np.floor(s * xd + c * yd + ty)) - sy0, 0), rh - 1)
+                e = raster[row * rw + col]
+                if e >= 0:
+                    _add_entry(logodds, flags, yy - oy, xx - ox, delta[e], rec_flags[e], l_min, l_max, raised)
     return raised
 
 
@@ -240,5 +293,16 @@ def warm_up() -> None:
     raster = np.full((2, 2), -1, dtype=np.int32)
     replay_record(
         np.zeros((2, 2), dtype=np.int16), np.zeros((2, 2), dtype=np.uint8), raster, np.zeros(1, dtype=np.int16),
+        np.zeros(1, dtype=np.uint8), (0, 0, 0, 0), (0, 0), (0, 0), (1.0, 0.0, 0.0, 0.0), -1000, 1000,
+    )  # fmt: skip
+    one = np.zeros(2, dtype=np.int64)
+    for canvas in (np.int32, np.int16):  # a fold's sums, and the grid (objectmap.slam.grid.fold)
+        replay_tiles(
+            np.zeros((2, 2), dtype=canvas), np.zeros((2, 2), dtype=np.uint8), (0, 0), one, np.zeros(1, dtype=np.int32),
+            np.zeros(1, dtype=np.int32), np.zeros(1, dtype=np.int32), np.zeros(1, dtype=np.uint8),
+            np.zeros((1, 4), dtype=np.int64), np.zeros((1, 4)), -1000, 1000,
+        )  # fmt: skip
+    replay_record(  # the sums a fold adds up (objectmap.slam.grid.fold)
+        np.zeros((2, 2), dtype=np.int32), np.zeros((2, 2), dtype=np.uint8), raster, np.zeros(1, dtype=np.int32),
         np.zeros(1, dtype=np.uint8), (0, 0, 0, 0), (0, 0), (0, 0), (1.0, 0.0, 0.0, 0.0), -1000, 1000,
     )  # fmt: skip

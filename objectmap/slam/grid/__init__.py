@@ -90,6 +90,22 @@ each record cell to its nearest destination cell would leave holes and
 double-counted cells in a moiré pattern as soon as ``T`` rotates the lattice.
 If a submap's anchor estimate drifts by more than the move tolerance between
 two of its scans, its later scans start a new record with the new reference.
+
+The base layer (settled submaps folded)
+---------------------------------------
+Every submap keeps one entry per cell it touched, so a place seen on a
+hundred passes costs a hundred entries a cell, and the records grow with the
+scans. With ``grid.fold_after_submaps`` = N, a submap N submaps older than
+the newest gives up its records: their changes are added, at their current
+placement, into the base tiles under them (squares of 64 cells on the world
+lattice), and each tile is a record of its own whose anchor is the settled
+anchor nearest to its centre. A cell then costs one entry in the base layer
+plus one for each recent submap that touched it. Folding changes no cell of
+the grid, and as long as nothing moves the replay stays exact: the folded
+submaps are a prefix of every cell's history (they are folded oldest first),
+so their summed changes telescope as the records' do. What it gives up: after
+a later closure, a folded submap moves with its tile's anchor instead of its
+own, and a tile rotated by that closure is resampled from a resampled image.
 """
 
 from __future__ import annotations

@@ -26,13 +26,14 @@ from objectmap.slam.grid.cells import (
     _moved,
     _points,
 )
+from objectmap.slam.grid.fold import _Folding
 from objectmap.slam.grid.recompose import _FollowingTheGraph
 from objectmap.slam.grid.records import _grown, _Recomposition, _Record, _regrown, _SlotWindow
 from objectmap.slam.state import Parts
 from objectmap.types import CellLabel, Pose, ReadingLabel
 
 
-class OccupancyGrid(_FollowingTheGraph):
+class OccupancyGrid(_FollowingTheGraph, _Folding):
     """A growing log-odds occupancy grid with transient/permanent labels.
 
     Array layout: ``array[row, col]`` is the cell whose lower-left corner is
@@ -83,6 +84,9 @@ class OccupancyGrid(_FollowingTheGraph):
         self._logodds = np.zeros((0, 0), dtype=_LOGODDS)
         self._flags = np.zeros((0, 0), dtype=np.uint8)
         self._records: dict[int, list[_Record]] = {}
+        self._base: dict[tuple[int, int], list[_Record]] = {}  # tile -> its base records (objectmap.slam.grid.fold)
+        self._anchor_pose: dict[int, Pose] = {}  # every submap's anchor as last placed
+        self._fold_due = False
         self._prior: OccupancyGrid | None = None  # set_prior
         self._prior_frame: Pose | None = None
         self._seq = 0
@@ -250,7 +254,7 @@ class OccupancyGrid(_FollowingTheGraph):
             cells_transient=n_trans,
             cells_permanent=n_obs - n_free,
             cells_rim=n_free - n_trans,
-            submaps=len(self._records),
+            submaps=len(self._anchor_pose),
             records=sum(len(recs) for recs in self._records.values()),
             record_entries=sum(r.n for recs in self._records.values() for r in recs),
         )
@@ -303,6 +307,9 @@ class OccupancyGrid(_FollowingTheGraph):
             math.floor(us.max()) + _MARGIN_CELLS,
         )
         self._ensure(*box)
+        if int(submap) not in self._anchor_pose:
+            self._fold_due = True
+        self._anchor_pose[int(submap)] = anchor
         recs = self._records.setdefault(int(submap), [])
         if not recs or _moved(recs[-1].ref, anchor, self.resolution) or not recs[-1].fits(*box):
             # The anchor estimate moved since this record began: cells cast now
@@ -331,6 +338,8 @@ class OccupancyGrid(_FollowingTheGraph):
             entry[fresh] = rec.add_cells(r[fresh], c[fresh])
             self._slots.assign(r[fresh], c[fresh], entry[fresh])
         rec.accumulate(entry, after - before, recorded)
+        if self._fold_due:
+            self._fold_settled()
 
     def _checked_scan(self, submap, anchor, sensor_in_anchor, points_sensor, free_points_sensor, bounded_free_sensor,
                       hits) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -474,6 +483,9 @@ class OccupancyGrid(_FollowingTheGraph):
             "rec_placed": np.array([r.placed.as_array() for r in recs], dtype=np.float64).reshape(-1, 3),
             "rec_base": np.array([r.base for r in recs], dtype=np.int64).reshape(-1, 2),
             "rec_count": counts,
+            "rec_folded": np.array([r.folded for r in recs], dtype=bool),
+            "grid_anchor_submap": np.array(list(self._anchor_pose), dtype=np.int64),
+            "grid_anchor_pose": np.array([p.as_array() for p in self._anchor_pose.values()], dtype=np.float64).reshape(-1, 3),
             "rec_dy": cat("_dy", self._coord_dtype),
             "rec_dx": cat("_dx", self._coord_dtype),
             "rec_delta": cat("_delta", np.int16),
@@ -508,6 +520,9 @@ class OccupancyGrid(_FollowingTheGraph):
         self._logodds, self._flags = lo.copy(), fl.copy()
         self._offset = (int(a["grid_offset"][0]), int(a["grid_offset"][1]))
         self._counts = np.array([np.count_nonzero(fl & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)], dtype=np.int64)
+        folded = np.asarray(a.get("rec_folded", np.zeros(n, dtype=bool)), dtype=bool)
+        if folded.shape != (n,):
+            raise ValueError(f"rec_folded has shape {folded.shape}, expected {(n,)}")
         start = 0
         for i in range(n):
             rec = _Record(int(a["rec_seq"][i]), Pose.from_array(a["rec_ref"][i]),
@@ -521,7 +536,17 @@ class OccupancyGrid(_FollowingTheGraph):
             rec._flags = a["rec_flags"][sl].astype(np.uint8)
             rec.n = k
             start += k
-            self._records.setdefault(int(a["rec_submap"][i]), []).append(rec)
+            sub = int(a["rec_submap"][i])
+            self._records.setdefault(sub, []).append(rec)
+            self._anchor_pose[sub] = rec.placed
+            if folded[i]:
+                rec.folded, rec.owner_submap = True, sub
+                self._base.setdefault(self._tile_key(rec), []).append(rec)
+        if "grid_anchor_submap" in a:
+            subs, poses = np.asarray(a["grid_anchor_submap"]), np.asarray(a["grid_anchor_pose"], dtype=np.float64)
+            if subs.ndim != 1 or poses.shape != (len(subs), 3):
+                raise ValueError(f"grid_anchor_pose has shape {poses.shape}, expected {(len(subs), 3)}")
+            self._anchor_pose.update({int(k): Pose.from_array(p) for k, p in zip(subs, poses)})
         self._seq = int(a["rec_seq"].max()) + 1 if n else 0
         if "prior_logodds" in a:
             self.set_prior(*self._saved_prior(a))

@@ -31,6 +31,7 @@ class _FollowingTheGraph:
         for sub, pose in anchors.items():
             if not isinstance(pose, Pose):
                 raise TypeError(f"update_anchors: anchor of submap {sub!r} must be a Pose, got {type(pose).__name__}")
+        self._note_anchors(anchors)
         recs = [(sub, r) for sub, lst in self._records.items() for r in lst]
         moved = any(sub in anchors and _moved(anchors[sub], r.placed, self.resolution) for sub, r in recs)
         if not moved and self._job is None:  # a pending deferred one is finished here too
@@ -43,10 +44,12 @@ class _FollowingTheGraph:
 
     def _recompose(self, records: list[_Record]) -> None:
         """Replay records in the order they were made: l ← clamp(l + Δ_record)."""
-        placements = [self._placement(rec) for rec in records if rec.n]
-        if not placements:
+        tiles = [rec for rec in records if rec.folded and rec.n]  # the base layer: older than every record
+        placements = [self._placement(rec) for rec in records if rec.n and not rec.folded]
+        if not placements and not tiles:
             return
-        boxes = np.array([box for box, _ in placements])
+        tile_boxes, tile_inverse = self._tile_geometry(tiles)
+        boxes = np.concatenate((tile_boxes, np.array([box for box, _ in placements], dtype=np.int64).reshape(-1, 4)))
         self._ensure(
             int(boxes[:, 0].min()) - _MARGIN_CELLS,
             int(boxes[:, 1].max()) + _MARGIN_CELLS,
@@ -56,6 +59,9 @@ class _FollowingTheGraph:
         self._logodds[:] = 0
         self._flags[:] = 0
         raised = np.zeros(3, dtype=np.int64)
+        if tiles:
+            raised += self._replay_tiles(self._logodds, self._flags, self._offset, tiles, tile_boxes, tile_inverse,
+                                         self._q_min, self._q_max)
         for box, rec in placements:
             raised += self._replay(self._logodds, self._flags, self._offset, box, rec)
         self._job = None  # whatever was pending is superseded
@@ -101,6 +107,7 @@ class _FollowingTheGraph:
         for sub, pose in anchors.items():
             if not isinstance(pose, Pose):
                 raise TypeError(f"request_recompose: anchor of submap {sub!r} must be a Pose, got {type(pose).__name__}")
+        self._note_anchors(anchors)
         recs = [(sub, r) for sub, lst in self._records.items() for r in lst]
         if not any(sub in anchors and _moved(anchors[sub], r.placed, self.resolution) for sub, r in recs):
             return False
@@ -124,7 +131,8 @@ class _FollowingTheGraph:
         # same grid as update_anchors would at the swap.
         final = sorted((r for lst in self._records.values() for r in lst if r.n and r is not self._slots.owner), key=lambda r: r.seq)
         job = _Recomposition(final)
-        boxes = [self._placement(r)[0] for r in final]
+        tiles = [r for r in final if r.folded]
+        boxes = [tuple(b) for b in self._tile_geometry(tiles)[0]] + [self._placement(r)[0] for r in final if not r.folded]
         h, w = self._logodds.shape
         if h:
             oy, ox = self._offset
@@ -145,6 +153,9 @@ class _FollowingTheGraph:
         spent = 0
         while job.next < len(job.records) and (spent == 0 or spent < max_cells):
             rec = job.records[job.next]
+            if rec.folded and job.box is None:
+                spent += self._advance_tiles(job, max_cells - spent)
+                continue
             if job.box is None:
                 job.box, _ = self._placement(rec)
                 job.row = job.box[0]
@@ -186,6 +197,23 @@ class _FollowingTheGraph:
         self._counts[:] = job.raised  # the shadow started empty: every flag it holds was raised by a replay
         self._job = self._new_job() if job.again else None
         return True
+
+    def _advance_tiles(self, job: _Recomposition, budget: int) -> int:
+        """Replay the run of base tiles at ``job.next`` in one call, as many as about ``budget`` cells of
+        their boxes allow (at least one); returns the cells their boxes hold."""
+        run = []
+        for rec in job.records[job.next :]:
+            if not rec.folded or len(run) >= 4096:
+                break
+            run.append(rec)
+        boxes, inverse = self._tile_geometry(run)
+        area = np.cumsum((boxes[:, 1] - boxes[:, 0] + 1) * (boxes[:, 3] - boxes[:, 2] + 1))
+        n = max(1, int(np.searchsorted(area, max(budget, 1), side="right")))
+        run, boxes, inverse = run[:n], boxes[:n], inverse[:n]
+        job.canvas_cover((int(boxes[:, 0].min()), int(boxes[:, 1].max()), int(boxes[:, 2].min()), int(boxes[:, 3].max())))
+        job.raised += self._replay_tiles(job.logodds, job.flags, job.offset, run, boxes, inverse, self._q_min, self._q_max)
+        job.next += n
+        return int(area[n - 1])
 
     def _placement(self, rec: _Record) -> tuple[tuple[int, int, int, int], _Record]:
         """Destination box (iy0, iy1, ix0, ix1; absolute lattice, inclusive) of a

@@ -50,13 +50,17 @@ class _Record:
     into the record through a cell -> entry index (see OccupancyGrid._bind).
     """
 
-    __slots__ = ("_delta", "_dx", "_dy", "_flags", "base", "n", "placed", "ref", "seq")
+    __slots__ = ("_delta", "_dx", "_dy", "_flags", "base", "cells_box", "folded", "n", "owner_submap", "placed", "ref", "seq")
 
     def __init__(self, seq: int, ref: Pose, base: tuple[int, int], coord_dtype=np.int16) -> None:
         self.seq = seq
         self.ref = ref
         self.placed = ref
         self.n = 0
+        # A base tile (objectmap.slam.grid.fold) holds settled submaps' changes and follows owner_submap's anchor.
+        self.folded = False
+        self.owner_submap: int | None = None
+        self.cells_box: tuple[int, int, int, int] | None = None  # a base tile's bounds(), kept: tiles are many
         # Cells are kept relative to ``base`` (the centre of the first scan's
         # cells), in int16 where a record cannot span more (4 bytes an entry
         # instead of 8; outdoors records hold more entries than the grid has cells).
