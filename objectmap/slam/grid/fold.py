@@ -25,20 +25,24 @@ class _Folding:
     later closure it moves with its tile's anchor (see the package doc, "The base layer")."""
 
     def _fold_settled(self) -> None:
-        """Fold the oldest submap at least ``fold_after_submaps`` older than the newest one (never while a
-        deferred re-composition holds the records, and never the record scans merge into)."""
+        """Fold the oldest record of the oldest submap at least ``fold_after_submaps`` older than the newest
+        one (never while a deferred re-composition holds the records, and never the record scans merge into)."""
         keep = self.cfg.fold_after_submaps
         if keep is None or self._job is not None or not self._records:
             return
         newest = max(self._anchor_pose)
         due = [s for s in sorted(self._records) if s <= newest - keep
                and any(not r.folded and r is not self._slots.owner for r in self._records[s])]
-        if due:  # one submap a scan: a continued run folds its whole saved map without a stall
-            self._fold(due[0])
-        self._fold_due = len(due) > 1
+        if not due:
+            self._fold_due = False
+            return
+        # One record a scan, oldest first (a long-range submap's dozen records at once would stall the scan):
+        # the folded records stay a prefix of every cell's history.
+        recs = sorted((r for r in self._records[due[0]] if not r.folded and r is not self._slots.owner), key=lambda r: r.seq)
+        self._fold(due[0], recs[:1])
+        self._fold_due = len(due) > 1 or len(recs) > 1
 
-    def _fold(self, sub: int) -> None:
-        recs = [r for r in self._records[sub] if not r.folded and r is not self._slots.owner]
+    def _fold(self, sub: int, recs: list[_Record]) -> None:
         rest = [r for r in self._records[sub] if r not in recs]
         if rest:
             self._records[sub] = rest
