@@ -25,35 +25,30 @@ class _Folding:
     later closure it moves with its tile's anchor (see the package doc, "The base layer")."""
 
     def _fold_settled(self) -> None:
-        """Fold the oldest record of the oldest submap at least ``fold_after_submaps`` older than the newest
-        one (never while a deferred re-composition holds the records, and never the record scans merge into)."""
+        """Fold the oldest record not folded yet, once its submap is at least ``fold_after_submaps`` older than
+        the newest: one record a scan (a long-range submap's records all at once would stall the scan), never
+        while a deferred re-composition holds the records. Oldest first keeps the folded records a prefix of
+        every cell's history. O(1) when nothing is due."""
         keep = self.cfg.fold_after_submaps
-        if keep is None or self._job is not None or not self._records:
+        if keep is None or self._job is not None or not self._settling:
             return
-        newest = max(self._anchor_pose)
-        due = [s for s in sorted(self._records) if s <= newest - keep
-               and any(not r.folded and r is not self._slots.owner for r in self._records[s])]
-        if not due:
-            self._fold_due = False
+        sub, rec = self._settling[0]
+        if sub > self._newest_submap - keep or rec is self._slots.owner:
             return
-        # One record a scan, oldest first (a long-range submap's dozen records at once would stall the scan):
-        # the folded records stay a prefix of every cell's history.
-        recs = sorted((r for r in self._records[due[0]] if not r.folded and r is not self._slots.owner), key=lambda r: r.seq)
-        self._fold(due[0], recs[:1])
-        self._fold_due = len(due) > 1 or len(recs) > 1
+        self._settling.popleft()
+        self._fold(sub, rec)
 
-    def _fold(self, sub: int, recs: list[_Record]) -> None:
-        rest = [r for r in self._records[sub] if r not in recs]
+    def _fold(self, sub: int, rec: _Record) -> None:
+        rest = [r for r in self._records[sub] if r is not rec]
         if rest:
             self._records[sub] = rest
         else:
             del self._records[sub]
-        recs = [r for r in recs if r.n]
-        if not recs:
+        if not rec.n:
             return
-        boxes = np.array([self._placement(r)[0] for r in recs])
-        y0, y1, x0, x1 = int(boxes[:, 0].min()), int(boxes[:, 1].max()), int(boxes[:, 2].min()), int(boxes[:, 3].max())
-        # The tiles already under these records are merged with them, so a cell keeps one entry.
+        box, _ = self._placement(rec)
+        y0, y1, x0, x1 = box
+        # The tiles already under the record are merged with it, so a cell keeps one entry.
         old = [t for ty in range(y0 // TILE_CELLS, y1 // TILE_CELLS + 1)
                for tx in range(x0 // TILE_CELLS, x1 // TILE_CELLS + 1) for t in self._base.get((ty, tx), ())]
         if old:
@@ -66,25 +61,22 @@ class _Folding:
         delta = np.zeros((y1 - y0 + 1, x1 - x0 + 1), dtype=np.int32)
         flags = np.zeros(delta.shape, dtype=np.uint8)
         wide = np.iinfo(np.int32)
-        # Sums: nothing is clamped until the grid replays them. The tiles are older than the records.
+        # Sums: nothing is clamped until the grid replays them. The tiles are older than the record.
         if old:
             self._replay_tiles(delta, flags, (y0, x0), old, ob, inverse, int(wide.min), int(wide.max))
-        for rec in sorted(recs, key=lambda r: r.seq):
-            box, _ = self._placement(rec)
-            raster, origin, t = self._prepare_replay(rec)
-            kernels.replay_record(delta, flags, raster, rec.delta.astype(np.int32), rec.flags, tuple(int(b) for b in box),
-                                  (y0, x0), origin, t, int(wide.min), int(wide.max))
-        seq = max(r.seq for r in old + recs)
-        for t in old:
-            key = self._tile_key(t)
-            self._base[key].remove(t)
+        raster, origin, t = self._prepare_replay(rec)
+        kernels.replay_record(delta, flags, raster, rec.delta.astype(np.int32), rec.flags, tuple(int(b) for b in box),
+                              (y0, x0), origin, t, int(wide.min), int(wide.max))
+        for tile in old:
+            key = self._tile_key(tile)
+            self._base[key].remove(tile)
             if not self._base[key]:
                 del self._base[key]
-            lst = self._records[t.owner_submap]
-            lst.remove(t)
+            lst = self._records[tile.owner_submap]
+            lst.remove(tile)
             if not lst:
-                del self._records[t.owner_submap]
-        self._add_tiles(delta, flags, (y0, x0), seq, sub)
+                del self._records[tile.owner_submap]
+        self._add_tiles(delta, flags, (y0, x0), max(r.seq for r in old + [rec]), sub)
 
     def _add_tiles(self, delta, flags, origin, seq, sub: int) -> None:
         """The canvas (``delta``, ``flags`` at absolute ``origin``) cut into tile records, one per tile with a
@@ -120,7 +112,7 @@ class _Folding:
         for i, (k, s, e, near) in enumerate(zip(keys, starts, ends, nearest)):
             follow = int(near)
             tile = _Record(seq, self._anchor_pose[follow], (k[0] * T + half, k[1] * T + half), self._coord_dtype)
-            tile.folded, tile.owner_submap = True, follow
+            tile.owner_submap = follow
             tile._dy, tile._dx, tile._delta, tile._flags = dy[s:e].copy(), dx[s:e].copy(), d[s:e].copy(), f[s:e].copy()
             tile.n = e - s
             y, x = k[0] * T, k[1] * T
@@ -137,9 +129,6 @@ class _Folding:
         placed = np.array([t.placed.as_array() for t in tiles], dtype=np.float64).reshape(-1, 3)
         t = _compose(placed, _inverse(ref))
         inv = _compose(ref, _inverse(placed))
-        for tl in tiles:
-            if tl.cells_box is None:  # a restored tile
-                tl.cells_box = tl.bounds()
         b = np.array([tl.cells_box for tl in tiles], dtype=np.int64).reshape(-1, 4)
         sy0, sx0, sy1, sx1 = b[:, 0], b[:, 2], b[:, 1] + 1, b[:, 3] + 1
         cx = np.stack((sx0, sx1, sx0, sx1), axis=1) * self.resolution

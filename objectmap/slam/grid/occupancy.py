@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -86,7 +87,9 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
         self._records: dict[int, list[_Record]] = {}
         self._base: dict[tuple[int, int], list[_Record]] = {}  # tile -> its base records (objectmap.slam.grid.fold)
         self._anchor_pose: dict[int, Pose] = {}  # every submap's anchor as last placed
-        self._fold_due = False
+        # Records not folded yet, oldest first: the next fold is always the left one (objectmap.slam.grid.fold).
+        self._settling: deque[tuple[int, _Record]] = deque()
+        self._newest_submap = -1
         self._prior: OccupancyGrid | None = None  # set_prior
         self._prior_frame: Pose | None = None
         self._seq = 0
@@ -307,9 +310,8 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
             math.floor(us.max()) + _MARGIN_CELLS,
         )
         self._ensure(*box)
-        if int(submap) not in self._anchor_pose:
-            self._fold_due = True
         self._anchor_pose[int(submap)] = anchor
+        self._newest_submap = max(self._newest_submap, int(submap))
         recs = self._records.setdefault(int(submap), [])
         if not recs or _moved(recs[-1].ref, anchor, self.resolution) or not recs[-1].fits(*box):
             # The anchor estimate moved since this record began: cells cast now
@@ -317,6 +319,8 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
             # (as they do when the record's int16 offsets cannot reach them).
             recs.append(_Record(self._seq, anchor, ((box[0] + box[1]) // 2, (box[2] + box[3]) // 2), self._coord_dtype))
             self._seq += 1
+            if self.cfg.fold_after_submaps is not None:
+                self._settling.append((int(submap), recs[-1]))
         rec = recs[-1]
         self._bind(rec)
         crossed, occupied = self._cells_of(su, sv, ends, pts_w if hits is None else pts_w[hits])
@@ -338,8 +342,7 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
             entry[fresh] = rec.add_cells(r[fresh], c[fresh])
             self._slots.assign(r[fresh], c[fresh], entry[fresh])
         rec.accumulate(entry, after - before, recorded)
-        if self._fold_due:
-            self._fold_settled()
+        self._fold_settled()
 
     def _checked_scan(self, submap, anchor, sensor_in_anchor, points_sensor, free_points_sensor, bounded_free_sensor,
                       hits) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -540,13 +543,16 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
             self._records.setdefault(sub, []).append(rec)
             self._anchor_pose[sub] = rec.placed
             if folded[i]:
-                rec.folded, rec.owner_submap = True, sub
+                rec.owner_submap, rec.cells_box = sub, rec.bounds() if k else None
                 self._base.setdefault(self._tile_key(rec), []).append(rec)
+            elif self.cfg.fold_after_submaps is not None:
+                self._settling.append((sub, rec))
         if "grid_anchor_submap" in a:
             subs, poses = np.asarray(a["grid_anchor_submap"]), np.asarray(a["grid_anchor_pose"], dtype=np.float64)
             if subs.ndim != 1 or poses.shape != (len(subs), 3):
                 raise ValueError(f"grid_anchor_pose has shape {poses.shape}, expected {(len(subs), 3)}")
             self._anchor_pose.update({int(k): Pose.from_array(p) for k, p in zip(subs, poses)})
+        self._newest_submap = max(self._anchor_pose, default=-1)
         self._seq = int(a["rec_seq"].max()) + 1 if n else 0
         if "prior_logodds" in a:
             self.set_prior(*self._saved_prior(a))

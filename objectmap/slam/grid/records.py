@@ -50,17 +50,17 @@ class _Record:
     into the record through a cell -> entry index (see OccupancyGrid._bind).
     """
 
-    __slots__ = ("_delta", "_dx", "_dy", "_flags", "base", "cells_box", "folded", "n", "owner_submap", "placed", "ref", "seq")
+    __slots__ = ("_delta", "_dx", "_dy", "_flags", "base", "cells_box", "n", "owner_submap", "placed", "ref", "seq")
 
     def __init__(self, seq: int, ref: Pose, base: tuple[int, int], coord_dtype=np.int16) -> None:
         self.seq = seq
         self.ref = ref
         self.placed = ref
         self.n = 0
-        # A base tile (objectmap.slam.grid.fold) holds settled submaps' changes and follows owner_submap's anchor.
-        self.folded = False
+        # A base tile (objectmap.slam.grid.fold) holds settled submaps' changes and follows owner_submap's
+        # anchor; its bounds() are kept in cells_box, since tiles are many and their geometry is batched.
         self.owner_submap: int | None = None
-        self.cells_box: tuple[int, int, int, int] | None = None  # a base tile's bounds(), kept: tiles are many
+        self.cells_box: tuple[int, int, int, int] | None = None
         # Cells are kept relative to ``base`` (the centre of the first scan's
         # cells), in int16 where a record cannot span more (4 bytes an entry
         # instead of 8; outdoors records hold more entries than the grid has cells).
@@ -69,6 +69,11 @@ class _Record:
         self._dx = np.empty(0, dtype=coord_dtype)
         self._delta = np.empty(0, dtype=np.int16)  # thousandths of log-odds
         self._flags = np.empty(0, dtype=np.uint8)
+
+    @property
+    def folded(self) -> bool:
+        """A base tile, not a submap's own record."""
+        return self.owner_submap is not None
 
     def fits(self, y0: int, y1: int, x0: int, x1: int) -> bool:
         """Can cells in [y0..y1] × [x0..x1] (absolute) be stored?"""
