@@ -58,8 +58,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
 
 from objectmap.config import SmoothingConfig
 
@@ -84,6 +82,8 @@ def process_noise(dt: float, acceleration_sigma_mps2: float) -> np.ndarray:
     """
     if dt == 0.0:
         return np.zeros((4, 4))
+    from filterpy.common import Q_discrete_white_noise
+
     return Q_discrete_white_noise(
         dim=2, dt=dt, var=acceleration_sigma_mps2**2, block_size=2, order_by_dim=False
     )
@@ -107,7 +107,11 @@ def _initial_covariance(measurement_sigma_m: float, initial_speed_sigma_mps: flo
     return np.diag([measurement_sigma_m**2] * 2 + [initial_speed_sigma_mps**2] * 2)
 
 
-def _make_kf(cfg: SmoothingConfig, z0: np.ndarray, initial_speed_sigma_mps: float) -> KalmanFilter:
+def _make_kf(cfg: SmoothingConfig, z0: np.ndarray, initial_speed_sigma_mps: float):
+    # filterpy is imported on first use: it loads scipy.stats (about 20 MB), which a run without
+    # smoothing never needs.
+    from filterpy.kalman import KalmanFilter
+
     kf = KalmanFilter(dim_x=4, dim_z=2)
     kf.x = np.array([[z0[0]], [z0[1]], [0.0], [0.0]])
     kf.P = _initial_covariance(cfg.measurement_sigma_m, initial_speed_sigma_mps)
