@@ -3,8 +3,9 @@
     python -m bench.grid_memory RUN [RUN ...]
 
 Area observed: cells with the observed flag in the run's ``state.npz``. Grid arrays: 3 bytes per
-cell of the grid's bounding box (int16 log-odds and uint8 flags); records: 7 bytes per entry (int16
-offsets and change, uint8 flags), as ``run.json`` → ``memory`` counts them. Prints a Markdown table.
+cell the grid stores (int16 log-odds and uint8 flags: the tiles written, or the whole bounding box for
+a run made before the grid was tiled); records: 7 bytes per entry (int16 offsets and change, uint8
+flags), as ``run.json`` → ``memory`` counts them. Prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -24,11 +25,12 @@ CELL_BYTES, ENTRY_BYTES = 3, 7
 
 def row(run: Path) -> dict:
     info = json.loads((run / "run.json").read_text())
-    state = load_state(run, required=("grid_flags",))
+    state = load_state(run, required=("grid_offset",))
     res = state.resolution
-    observed_m2 = int(np.count_nonzero(state.arrays["grid_flags"] & _OBSERVED)) * res * res
+    flags = state.arrays["grid_tile_flags"] if "grid_tile_flags" in state.arrays else state.arrays["grid_flags"]
+    observed_m2 = int(np.count_nonzero(flags & _OBSERVED)) * res * res
     mem, scans = info["memory"], info["counts"]["scans"]
-    grid_mb = mem["grid_cells"] * CELL_BYTES / 1e6
+    grid_mb = mem.get("grid_cells_stored", mem["grid_cells"]) * CELL_BYTES / 1e6
     records_mb = mem["grid_record_entries"] * ENTRY_BYTES / 1e6
     return {"run": run.name, "scans": scans, "observed_m2": observed_m2, "box_m2": mem["grid_cells"] * res * res,
             "grid_mb": grid_mb, "records_mb": records_mb, "peak_rss_mb": mem["peak_rss_mb"]}

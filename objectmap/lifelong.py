@@ -78,7 +78,7 @@ def open_prior(source: str | Path, cfg: Config, *, localize: bool, initial_pose:
     t0 = time.perf_counter()
     info: dict = {"source": str(src.resolve()), "mode": "localize" if localize else "continue"}
     if src.is_dir() and has_state(src):
-        state = load_state(src, required=("grid_logodds", "kf_keys"))
+        state = load_state(src, required=("grid_offset", "kf_keys"))
         info["state_version"] = state.manifest["version"]
         info["state_bytes"] = state.manifest["bytes"]
         try:

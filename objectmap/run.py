@@ -284,6 +284,7 @@ def memory_report(pipe) -> dict:
     return {
         "peak_rss_mb": None if peak is None else round(peak, 1),
         "grid_cells": int(st.shape[0] * st.shape[1]),
+        "grid_cells_stored": int(st.cells_stored),
         "grid_record_entries": int(st.record_entries),
     }
 

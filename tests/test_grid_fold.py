@@ -115,7 +115,9 @@ def test_the_tiles_boxes_and_transforms_in_one_pass_are_the_records_own():
     g = fill(make(2), range(8))
     g.update_anchors({sub: Pose(a.x + 0.21, a.y + 0.13, a.theta - 0.02) for sub, a in enumerate(ANCHORS[:8])})
     ts = [r for lst in g._records.values() for r in lst if r.folded]
-    boxes, inverse = g._tile_geometry(ts)
-    for t, box, inv in zip(ts, boxes, inverse):
+    boxes, inverse, reach = g._tile_geometry(ts)
+    for t, box, inv, r in zip(ts, boxes, inverse, reach):
         assert tuple(box) == g._placement(t)[0]
         np.testing.assert_allclose(inv, g._prepare_replay(t)[2], rtol=0, atol=1e-9)
+        assert tuple(r) == tuple(g._reach([t])[0])
+        assert box[0] <= r[0] <= r[1] <= box[1] and box[2] <= r[2] <= r[3] <= box[3]  # within the replay's box

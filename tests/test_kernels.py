@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from objectmap.slam import kernels
+from objectmap.slam.grid.tiles import TiledCells
 
 
 def _numpy_stamp(table, rel, radius, sx, scale, cutoff_cells, quant):
@@ -66,11 +67,14 @@ def test_replay_matches_numpy_resampling():
     box, offset, origin = (3, 40, -2, 45), (0, -5), (1, -3)
     th = 0.3
     inv = (np.cos(th), np.sin(th), 2.7, -1.3)
-    lo_a = rng.normal(0.0, 1.0, size=(50, 60))
-    fl_a = rng.integers(0, 8, size=(50, 60)).astype(np.uint8)
-    lo_b, fl_b = lo_a.copy(), fl_a.copy()
-    before = fl_a.copy()
-    raised = kernels.replay_record(lo_a, fl_a, raster, delta, rec_flags, box, offset, origin, inv, -2.0, 2.0)
+    lo_b = rng.normal(0.0, 1.0, size=(50, 60))
+    fl_b = rng.integers(0, 8, size=(50, 60)).astype(np.uint8)
+    before = fl_b.copy()
+    cells = TiledCells.from_dense(offset, lo_b, fl_b)  # the grid's cells, by tiles
+    cells.allocate_boxes(box)
+    raised = kernels.replay_record(cells.index, cells.lo, cells.fl, cells.t0, raster, delta, rec_flags, box, origin, inv,
+                                   -2.0, 2.0)
+    lo_a, fl_a = cells.dense()
 
     y0, y1, x0, x1 = box
     c, s, tx, ty = inv
@@ -89,7 +93,7 @@ def test_replay_matches_numpy_resampling():
     np.testing.assert_array_equal(fl_a, fl_b)
     assert hit.any() and not hit.all()
     gained = fl_b & ~before
-    assert raised.tolist() == [int(np.count_nonzero(gained & bit)) for bit in (1, 2, 4)]
+    assert raised.tolist() == [int(np.count_nonzero(gained & bit)) for bit in (1, 2, 4)] + [0]  # none unallocated
 
 
 def test_distinct_cells_matches_unique_and_leaves_the_flags_as_they_were():
@@ -97,12 +101,14 @@ def test_distinct_cells_matches_unique_and_leaves_the_flags_as_they_were():
     flags = rng.integers(0, 8, size=500).astype(np.uint8)  # the grid's own bits, never the mark
     before = flags.copy()
     cells = rng.integers(0, 500, size=2000).astype(np.int64)
-    out = kernels.distinct_cells(cells, flags, np.uint8(128))
+    at = kernels.distinct_cells(cells, cells, flags, np.uint8(128))  # flags addressed by the cell itself
+    out = cells[at]
     assert sorted(out.tolist()) == np.unique(cells).tolist()
     first = {}
     for k, c in enumerate(cells.tolist()):
         first.setdefault(c, k)
     assert out.tolist() == sorted(first, key=first.get)  # first occurrences, in order
     assert np.array_equal(flags, before)
-    assert kernels.distinct_cells(np.empty(0, dtype=np.int64), flags, np.uint8(128)).size == 0
+    none = np.empty(0, dtype=np.int64)
+    assert kernels.distinct_cells(none, none, flags, np.uint8(128)).size == 0
 

@@ -81,8 +81,8 @@ def test_state_round_trip_gives_the_same_grid_graph_and_trajectory(session_a, sa
     slam = Slam(_cfg().slam, _cfg().grid)
     slam.resume(state.arrays)
     a = session_a.slam
-    assert np.array_equal(slam.grid._logodds, a.grid._logodds)
-    assert np.array_equal(slam.grid._flags, a.grid._flags)
+    for mine, theirs in zip(slam.grid.arrays(), a.grid.arrays()):
+        assert np.array_equal(mine, theirs)
     assert slam.grid.origin == a.grid.origin
     assert slam.grid.stats() == a.grid.stats()
     assert np.array_equal(slam.grid.cell_labels(), a.grid.cell_labels())
@@ -98,9 +98,24 @@ def test_state_round_trip_gives_the_same_grid_graph_and_trajectory(session_a, sa
     assert slam.counts.keyframes == a.counts.keyframes
 
 
+def test_a_state_of_version_1_with_dense_cells_still_loads(session_a, tmp_path):
+    # Version 1 saved the grid's cells as two dense arrays over the bounding box; version 2 saves its tiles.
+    arrays = dict(session_a.slam.state_arrays())
+    for k in [k for k in arrays if k.startswith("grid_tile_")] + ["grid_shape"]:
+        del arrays[k]
+    arrays["grid_logodds"], arrays["grid_flags"] = session_a.slam.grid.arrays()
+    save_state(arrays, tmp_path)
+    (tmp_path / "state.json").write_text(json.dumps({**json.loads((tmp_path / "state.json").read_text()), "version": 1}))
+    slam = Slam(_cfg().slam, _cfg().grid)
+    slam.resume(load_state(tmp_path).arrays)
+    for mine, theirs in zip(slam.grid.arrays(), session_a.slam.grid.arrays()):
+        assert np.array_equal(mine, theirs)
+    assert slam.grid.stats() == session_a.slam.grid.stats()
+
+
 def test_state_files_are_plain_arrays_with_a_manifest(saved_a):
     manifest = json.loads((saved_a / "state.json").read_text())
-    assert manifest["format"] == "objectmap-state" and manifest["version"] == 1
+    assert manifest["format"] == "objectmap-state" and manifest["version"] == 2
     data = (saved_a / "state.npz").read_bytes()
     assert manifest["sha256"] == hashlib.sha256(data).hexdigest() and manifest["bytes"] == len(data)
     with np.load(saved_a / "state.npz", allow_pickle=False) as z:
@@ -212,7 +227,7 @@ def test_localize_from_a_given_pose_tracks_the_whole_run(scans, whole, saved_who
     assert loc.report()["scans_not_localized"] == 0
     assert np.median(err) < 0.1, f"median pose error {np.median(err):.3f} m"
     # the frozen map is unchanged by localization
-    assert np.array_equal(loc.grid.state_arrays()["grid_logodds"], load_state(saved_whole).arrays["grid_logodds"])
+    assert np.array_equal(loc.grid.state_arrays()["grid_tile_logodds"], load_state(saved_whole).arrays["grid_tile_logodds"])
 
 
 def test_localize_without_a_start_finds_it_by_global_search(scans, whole, saved_whole):
@@ -325,7 +340,7 @@ def test_a_ros_map_continued_is_mapped_in_its_frame_and_labels_by_its_cells(scan
     save_state(pipe.slam.state_arrays(), folder)
     for localize in (False, True):
         restored = open_prior(folder, _cfg(), localize=localize, initial_pose=Pose()).slam.grid
-        assert np.array_equal(restored._prior._flags, ros._flags) and np.array_equal(restored._prior._logodds, ros._logodds)
+        assert all(np.array_equal(a, b) for a, b in zip(restored._prior.arrays(), ros.arrays()))
         assert (restored.label_readings(free_pts[::50]) == 1).all()
 
 

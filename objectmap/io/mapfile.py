@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from objectmap.io.atomic import write_bytes, write_text
+from objectmap.io.atomic import atomic_open, write_text
 
 
 def write_map(
@@ -26,7 +26,9 @@ def write_map(
     image = np.ascontiguousarray(image, dtype=np.uint8)
     h, w = image.shape
     pgm = folder / f"{name}.pgm"
-    write_bytes(pgm, f"P5\n# objectmap occupancy grid\n{w} {h}\n255\n".encode() + image.tobytes())
+    with atomic_open(pgm, "wb") as fh:  # the raster as it is, not joined to the header in a copy
+        fh.write(f"P5\n# objectmap occupancy grid\n{w} {h}\n255\n".encode())
+        fh.write(memoryview(image).cast("B"))
     meta = {
         "image": pgm.name,
         "resolution": float(resolution),

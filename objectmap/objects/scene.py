@@ -87,6 +87,10 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
     return p[[int(np.argmin(s)), int(np.argmax(s))]]
 
 
+#: Rows of the cell labels turned into runs at once (StaticEnvironment.from_labels).
+_RUN_BAND_ROWS = 256
+
+
 # -------------------------------------------------------------- track data
 @dataclass(frozen=True, eq=False)
 class TrackRecord:
@@ -223,15 +227,21 @@ class StaticEnvironment:
             raise ValueError(f"resolution_m must be > 0, got {resolution_m}")
         if len(origin) != 2:
             raise ValueError(f"origin: expected (x, y), got {origin!r}")
-        occ = labels == int(CellLabel.PERMANENT)
-        padded = np.zeros((occ.shape[0], occ.shape[1] + 2), dtype=np.int8)
-        padded[:, 1:-1] = occ
-        edges = np.diff(padded, axis=1)
-        r0, c0 = np.nonzero(edges == 1)  # row-major, so starts and ends pair up
-        _, c1 = np.nonzero(edges == -1)
-        runs = np.column_stack((r0, c0, c1 - c0)).astype(np.int64)
+        h, w = labels.shape
+        parts = []
+        # A band of rows at a time: a campus-sized map is tens of millions of cells, and each temporary here
+        # would be another array of that size.
+        for top in range(0, h, _RUN_BAND_ROWS):
+            occ = labels[top : top + _RUN_BAND_ROWS] == int(CellLabel.PERMANENT)
+            padded = np.zeros((occ.shape[0], w + 2), dtype=np.int8)
+            padded[:, 1:-1] = occ
+            edges = np.diff(padded, axis=1)
+            r0, c0 = np.nonzero(edges == 1)  # row-major, so starts and ends pair up
+            _, c1 = np.nonzero(edges == -1)
+            parts.append(np.column_stack((r0 + top, c0, c1 - c0)).astype(np.int64))
+        runs = np.concatenate(parts) if parts else np.zeros((0, 3), dtype=np.int64)
         runs.flags.writeable = False
-        return cls((float(origin[0]), float(origin[1])), float(resolution_m), (int(occ.shape[0]), int(occ.shape[1])), runs)
+        return cls((float(origin[0]), float(origin[1])), float(resolution_m), (int(h), int(w)), runs)
 
     @property
     def n_cells(self) -> int:

@@ -241,7 +241,7 @@ RUN_JSON = {
     "seconds": {"wall": (float, None), "data": (float, None)},
     "stage_seconds": MapOf(float),
     "realtime_factor": (float, None),
-    "memory": {"peak_rss_mb": (float, None), "grid_cells": int, "grid_record_entries": int},
+    "memory": {"peak_rss_mb": (float, None), "grid_cells": int, "grid_cells_stored": int, "grid_record_entries": int},
     "skipped_lines": int,
     "warnings": ListOf(str),
     "input_quality": dict,

@@ -153,13 +153,14 @@ def block_max_tiles(src: np.ndarray, sy: int, sx: int, count: int, stride: int, 
 
 @njit_cached(nogil=True)
 def replay_record(
+    index: np.ndarray,
     logodds: np.ndarray,
     flags: np.ndarray,
+    t0: tuple,
     raster: np.ndarray,
     delta: np.ndarray,
     rec_flags: np.ndarray,
     box: tuple,
-    offset: tuple,
     raster_origin: tuple,
     inverse: tuple,
     l_min: int,
@@ -169,34 +170,43 @@ def replay_record(
     destination ``box`` (iy0, iy1, ix0, ix1; absolute lattice): the record
     entry nearest to T⁻¹(cell centre) is read from ``raster`` (entry index
     per record cell, -1 where none), and ``l ← clamp(l + Δ)``, ``flags |= f``.
-    ``inverse`` is T⁻¹ as (cos, sin, x, y) with x, y in cells. Returns how
-    many cells gained each of the grid's flag bits 1, 2 and 4 (OBSERVED,
+    ``inverse`` is T⁻¹ as (cos, sin, x, y) with x, y in cells. The cells are
+    tiled (:class:`objectmap.slam.grid.tiles.TiledCells`: ``index`` of pool
+    rows from absolute tile ``t0``, pools ``logodds`` and ``flags``). Returns
+    how many cells gained each of the grid's flag bits 1, 2 and 4 (OBSERVED,
     WAS_FREE, TRANSIENT), so a re-composed grid's counts need no pass over
-    the whole grid."""
+    the whole grid, and fourth how many entries fell in a tile not allocated
+    (skipped: the caller allocates the box first, so any is a bug)."""
     y0, y1, x0, x1 = box
-    oy, ox = offset
     sy0, sx0 = raster_origin
     c, s, tx, ty = inverse
     rh, rw = raster.shape
-    raised = np.zeros(3, dtype=np.int64)
+    raised = np.zeros(4, dtype=np.int64)
     for yy in range(y0, y1 + 1):
         yd = yy + 0.5
+        trow = (yy >> 6) - t0[0]
         for xx in range(x0, x1 + 1):
             xd = xx + 0.5
             col = min(max(np.int64(np.floor(c * xd - s * yd + tx)) - sx0, 0), rw - 1)
             row = min(max(np.int64(np.floor(s * xd + c * yd + ty)) - sy0, 0), rh - 1)
             e = raster[row, col]
             if e >= 0:
-                _add_entry(logodds, flags, yy - oy, xx - ox, delta[e], rec_flags[e], l_min, l_max, raised)
+                _add_entry(index, logodds, flags, trow, (xx >> 6) - t0[1], yy & 63, xx & 63, delta[e], rec_flags[e],
+                           l_min, l_max, raised)
     return raised
 
 
 @njit_cached(nogil=True, inline="always")
-def _add_entry(logodds, flags, gy, gx, delta, rec_flags, l_min, l_max, raised) -> None:
-    """One replayed entry into its cell: ``l ← clamp(l + Δ)``, flags raised, and the bits gained counted."""
-    v = logodds[gy, gx] + delta
-    logodds[gy, gx] = min(max(v, l_min), l_max)
-    old = np.int64(flags[gy, gx])
+def _add_entry(index, logodds, flags, trow, tcol, r, c, delta, rec_flags, l_min, l_max, raised) -> None:
+    """One replayed entry into its cell (tile ``index[trow, tcol]``, cell (r, c) in it): ``l ← clamp(l + Δ)``,
+    flags raised, and the bits gained counted."""
+    t = index[trow, tcol]
+    if t <= 0:
+        raised[3] += 1
+        return
+    v = logodds[t, r, c] + delta
+    logodds[t, r, c] = min(max(v, l_min), l_max)
+    old = np.int64(flags[t, r, c])
     new = old | np.int64(rec_flags)
     if new & 4:
         # TRANSIENT implies WAS_FREE: a record moved by a closure can
@@ -207,14 +217,15 @@ def _add_entry(logodds, flags, gy, gx, delta, rec_flags, l_min, l_max, raised) -
         for b in range(3):
             if gained & (1 << b):
                 raised[b] += 1
-        flags[gy, gx] = new
+        flags[t, r, c] = new
 
 
 @njit_cached(nogil=True)
 def replay_tiles(
+    index: np.ndarray,
     logodds: np.ndarray,
     flags: np.ndarray,
-    offset: tuple,
+    t0: tuple,
     starts: np.ndarray,
     iy: np.ndarray,
     ix: np.ndarray,
@@ -229,9 +240,8 @@ def replay_tiles(
     entries ``starts[k]:starts[k + 1]`` of the concatenated absolute cells ``iy``, ``ix`` and their
     ``delta``, ``rec_flags``; its destination box is ``boxes[k]`` and its T⁻¹ ``inverse[k]`` (cos, sin,
     x, y in cells). Each record's raster of entry indices is built here, so thousands of tiles cost one
-    call, not thousands of rasters and calls. Returns the flag counts as :func:`replay_record` does."""
-    oy, ox = offset
-    raised = np.zeros(3, dtype=np.int64)
+    call, not thousands of rasters and calls. Returns the counts as :func:`replay_record` does."""
+    raised = np.zeros(4, dtype=np.int64)
     for k in range(len(starts) - 1):
         a, b = starts[k], starts[k + 1]
         if a == b:
@@ -248,33 +258,37 @@ def replay_tiles(
         c, s, tx, ty = inverse[k, 0], inverse[k, 1], inverse[k, 2], inverse[k, 3]
         for yy in range(boxes[k, 0], boxes[k, 1] + 1):
             yd = yy + 0.5
+            trow = (yy >> 6) - t0[0]
             for xx in range(boxes[k, 2], boxes[k, 3] + 1):
                 xd = xx + 0.5
                 col = min(max(np.int64(np.floor(c * xd - s * yd + tx)) - sx0, 0), rw - 1)
                 row = min(max(np.int64(np.floor(s * xd + c * yd + ty)) - sy0, 0), rh - 1)
                 e = raster[row * rw + col]
                 if e >= 0:
-                    _add_entry(logodds, flags, yy - oy, xx - ox, delta[e], rec_flags[e], l_min, l_max, raised)
+                    _add_entry(index, logodds, flags, trow, (xx >> 6) - t0[1], yy & 63, xx & 63, delta[e],
+                               rec_flags[e], l_min, l_max, raised)
     return raised
 
 
 @njit_cached(nogil=True)
-def distinct_cells(cells: np.ndarray, flags: np.ndarray, mark: np.uint8) -> np.ndarray:
-    """The distinct values of ``cells`` (flat indices into ``flags``), in the
-    order of their first occurrence, in O(len(cells)): a cell is kept when
-    its ``mark`` bit is not yet set, and the marks are cleared again before
-    returning, so ``flags`` is unchanged. The mark lives in the grid's own
-    flags, so deduplicating needs no grid-sized scratch array."""
+def distinct_cells(cells: np.ndarray, addresses: np.ndarray, flags: np.ndarray, mark: np.uint8) -> np.ndarray:
+    """The positions in ``cells`` of the first occurrence of each distinct
+    value, in order, in O(len(cells)): ``addresses[i]`` is where cell i's
+    flags are in ``flags`` (one per cell), a cell is kept when its ``mark``
+    bit is not yet set, and the marks are cleared again before returning, so
+    ``flags`` is unchanged. The mark lives in the grid's own flags, so
+    deduplicating needs no grid-sized scratch array."""
     out = np.empty(len(cells), dtype=np.int64)
     n = 0
-    for c in cells:
-        if flags[c] & mark == 0:
-            flags[c] |= mark
-            out[n] = c
+    for i in range(len(cells)):
+        a = addresses[i]
+        if flags[a] & mark == 0:
+            flags[a] |= mark
+            out[n] = i
             n += 1
     clear = ~mark
     for k in range(n):
-        flags[out[k]] &= clear
+        flags[addresses[out[k]]] &= clear
     return out[:n]
 
 
@@ -289,20 +303,19 @@ def warm_up() -> None:
     score_fast(table, idx, nodes, nodes, nodes, 4)
     score_clipped(table, idx, idx, nodes, nodes, nodes, 4, 4)
     stamp_max(np.zeros(17, dtype=np.uint8), np.full((1, 2), 2.0, dtype=np.float32), 1, 4, -0.5, 3.0, 255.0)
-    distinct_cells(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.uint8), np.uint8(128))
+    distinct_cells(nodes, nodes, np.zeros(1, dtype=np.uint8), np.uint8(128))
     raster = np.full((2, 2), -1, dtype=np.int32)
-    replay_record(
-        np.zeros((2, 2), dtype=np.int16), np.zeros((2, 2), dtype=np.uint8), raster, np.zeros(1, dtype=np.int16),
-        np.zeros(1, dtype=np.uint8), (0, 0, 0, 0), (0, 0), (0, 0), (1.0, 0.0, 0.0, 0.0), -1000, 1000,
-    )  # fmt: skip
+    index = np.zeros((1, 1), dtype=np.int32)
+    pool_flags = np.zeros((1, 64, 64), dtype=np.uint8)
     one = np.zeros(2, dtype=np.int64)
-    for canvas in (np.int32, np.int16):  # a fold's sums, and the grid (objectmap.slam.grid.fold)
-        replay_tiles(
-            np.zeros((2, 2), dtype=canvas), np.zeros((2, 2), dtype=np.uint8), (0, 0), one, np.zeros(1, dtype=np.int32),
-            np.zeros(1, dtype=np.int32), np.zeros(1, dtype=np.int32), np.zeros(1, dtype=np.uint8),
-            np.zeros((1, 4), dtype=np.int64), np.zeros((1, 4)), -1000, 1000,
+    for canvas in (np.int16, np.int32):  # the grid, and a fold's sums (objectmap.slam.grid.fold)
+        pool = np.zeros((1, 64, 64), dtype=canvas)
+        replay_record(
+            index, pool, pool_flags, (0, 0), raster, np.zeros(1, dtype=np.int16 if canvas is np.int16 else np.int32),
+            np.zeros(1, dtype=np.uint8), (0, 0, 0, 0), (0, 0), (1.0, 0.0, 0.0, 0.0), -1000, 1000,
         )  # fmt: skip
-    replay_record(  # the sums a fold adds up (objectmap.slam.grid.fold)
-        np.zeros((2, 2), dtype=np.int32), np.zeros((2, 2), dtype=np.uint8), raster, np.zeros(1, dtype=np.int32),
-        np.zeros(1, dtype=np.uint8), (0, 0, 0, 0), (0, 0), (0, 0), (1.0, 0.0, 0.0, 0.0), -1000, 1000,
-    )  # fmt: skip
+        replay_tiles(
+            index, pool, pool_flags, (0, 0), one, np.zeros(1, dtype=np.int32), np.zeros(1, dtype=np.int32),
+            np.zeros(1, dtype=np.int32), np.zeros(1, dtype=np.uint8), np.zeros((1, 4), dtype=np.int64),
+            np.zeros((1, 4)), -1000, 1000,
+        )  # fmt: skip

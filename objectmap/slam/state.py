@@ -25,7 +25,9 @@ from objectmap.errors import InputError
 from objectmap.io.atomic import atomic_open, write_json
 
 FORMAT = "objectmap-state"
-VERSION = 1
+VERSION = 2
+#: Versions this objectmap reads: 1 saved the grid's cells as dense arrays, 2 by tiles (docs/state-format.md).
+READABLE = (1, 2)
 ARRAYS = "state.npz"
 MANIFEST = "state.json"
 
@@ -142,9 +144,9 @@ def load_state(folder: str | Path, required: tuple[str, ...] = ()) -> SavedState
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise StateError(mpath, f"not an objectmap state (expected \"format\": \"{FORMAT}\")")
     version = manifest.get("version")
-    if version != VERSION:
-        raise StateError(mpath, f"state format version {version!r}; this objectmap reads version {VERSION} "
-                                "(re-run the log with this version to make a state it can read)")
+    if version not in READABLE or isinstance(version, bool):
+        raise StateError(mpath, f"state format version {version!r}; this objectmap reads versions "
+                                f"{', '.join(map(str, READABLE))} (re-run the log with this version to make a state it can read)")
     specs = manifest.get("arrays")
     if not isinstance(specs, dict) or not isinstance(manifest.get("sha256"), str):
         raise StateError(mpath, "damaged: no \"arrays\" or \"sha256\" entry")

@@ -13,8 +13,10 @@ is the paper's "changes in occupancy are quickly washed out". A cell with
 ``l = 0`` (p = 0.5) that no beam has touched is *unknown*. Log-odds are
 stored in thousandths as int16, so every update is an exact integer sum (and
 replaying records, below, gives back the live grid bit for bit), and a cell
-costs 3 bytes with its flags: an outdoor campus log maps tens of millions.
-A record entry (below) costs 7 bytes: int16 offsets of its cell from the
+costs 3 bytes with its flags: an outdoor campus log maps tens of millions. Only
+the tiles of 64 × 64 cells that a beam or a replay wrote are stored
+(:mod:`objectmap.slam.grid.tiles`), so the cells cost what was seen, not the
+bounding box, most of which a long trajectory never sees. A record entry (below) costs 7 bytes: int16 offsets of its cell from the
 record's base, its int16 change and its flags.
 
 Within one scan a cell gets at most one free and one occupied update, however

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -79,6 +79,9 @@ class GridStats:
     submaps: int
     records: int  # a submap has several when its anchor estimate moved while it was filled
     record_entries: int  # cells stored in all records (their memory)
+    # Cells of the tiles the grid stores (objectmap.slam.grid.tiles): memory, not content, so not compared (a
+    # reloaded grid stores only the tiles that hold anything).
+    cells_stored: int = field(default=0, compare=False)
 
 
 @dataclass(frozen=True)

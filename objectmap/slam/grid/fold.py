@@ -7,12 +7,13 @@ import numpy as np
 from objectmap.slam import kernels
 from objectmap.slam.grid.cells import _LOGODDS
 from objectmap.slam.grid.records import _Record
+from objectmap.slam.grid.tiles import TILE, TiledCells, checked_replay, reach_boxes
 from objectmap.types import Pose
 
 # Base tiles are squares of this many cells on the world lattice (3.2 m at 5 cm): small enough that a tile
 # moved rigidly with its nearest anchor follows a trajectory the graph bends, large enough that a tile's
 # record costs little beyond its entries.
-TILE_CELLS = 64
+TILE_CELLS = TILE
 
 
 class _Folding:
@@ -52,21 +53,23 @@ class _Folding:
         old = [t for ty in range(y0 // TILE_CELLS, y1 // TILE_CELLS + 1)
                for tx in range(x0 // TILE_CELLS, x1 // TILE_CELLS + 1) for t in self._base.get((ty, tx), ())]
         if old:
-            ob, inverse = self._tile_geometry(old)
+            ob, inverse, old_reach = self._tile_geometry(old)
             y0, y1 = min(y0, int(ob[:, 0].min())), max(y1, int(ob[:, 1].max()))
             x0, x1 = min(x0, int(ob[:, 2].min())), max(x1, int(ob[:, 3].max()))
         # Tiles are cut on the tile lattice: the canvas starts and ends on tile edges.
         y0, x0 = (y0 // TILE_CELLS) * TILE_CELLS, (x0 // TILE_CELLS) * TILE_CELLS
         y1, x1 = (y1 // TILE_CELLS + 1) * TILE_CELLS - 1, (x1 // TILE_CELLS + 1) * TILE_CELLS - 1
-        delta = np.zeros((y1 - y0 + 1, x1 - x0 + 1), dtype=np.int32)
-        flags = np.zeros(delta.shape, dtype=np.uint8)
+        canvas = TiledCells(np.int32)
+        canvas.regrow((y0, x0), (y1 - y0 + 1, x1 - x0 + 1))
+        # Only the tiles the replays below write: a long-range submap's box is mostly cells it never saw.
+        canvas.allocate_boxes(np.concatenate((old_reach, self._reach([rec]))) if old else self._reach([rec]))
         wide = np.iinfo(np.int32)
         # Sums: nothing is clamped until the grid replays them. The tiles are older than the record.
         if old:
-            self._replay_tiles(delta, flags, (y0, x0), old, ob, inverse, int(wide.min), int(wide.max))
+            self._replay_tiles(canvas, old, ob, inverse, int(wide.min), int(wide.max))
         raster, origin, t = self._prepare_replay(rec)
-        kernels.replay_record(delta, flags, raster, rec.delta.astype(np.int32), rec.flags, tuple(int(b) for b in box),
-                              (y0, x0), origin, t, int(wide.min), int(wide.max))
+        checked_replay(kernels.replay_record(canvas.index, canvas.lo, canvas.fl, canvas.t0, raster, rec.delta.astype(np.int32),
+                                       rec.flags, tuple(int(b) for b in box), origin, t, int(wide.min), int(wide.max)))
         for tile in old:
             key = self._tile_key(tile)
             self._base[key].remove(tile)
@@ -76,32 +79,32 @@ class _Folding:
             lst.remove(tile)
             if not lst:
                 del self._records[tile.owner_submap]
-        self._add_tiles(delta, flags, (y0, x0), max(r.seq for r in old + [rec]), sub)
+        self._add_tiles(canvas, max(r.seq for r in old + [rec]), sub)
 
-    def _add_tiles(self, delta, flags, origin, seq, sub: int) -> None:
-        """The canvas (``delta``, ``flags`` at absolute ``origin``) cut into tile records, one per tile with a
-        cell it observed; each follows the settled anchor (submap ``sub`` or older) nearest to its centre.
-        Cut a few rows of tiles at a time: the cells of a long-range submap's box number millions."""
+    def _add_tiles(self, canvas: TiledCells, seq, sub: int) -> None:
+        """The canvas (sums of log-odds changes and flags, every tile under it allocated) cut into tile records,
+        one per tile with a cell it observed; each follows the settled anchor (submap ``sub`` or older) nearest to
+        its centre. Cut a few rows of tiles at a time: the cells of a long-range submap's box number millions."""
         subs, centres = zip(*((s, (p.x, p.y)) for s, p in self._anchor_pose.items() if s <= sub))
         subs, centres = np.array(subs), np.array(centres) / self.resolution
-        band = 4 * TILE_CELLS
-        for r0 in range(0, flags.shape[0], band):
-            self._cut(delta[r0 : r0 + band], flags[r0 : r0 + band], (origin[0] + r0, origin[1]), seq, subs, centres)
+        band = 4
+        for r0 in range(0, canvas.index.shape[0], band):
+            self._cut(canvas, r0, band, seq, subs, centres)
 
-    def _cut(self, delta, flags, origin, seq, subs, centres) -> None:
+    def _cut(self, canvas: TiledCells, r0: int, band: int, seq, subs, centres) -> None:
         T = TILE_CELLS
-        nty, ntx = flags.shape[0] // T, flags.shape[1] // T
-        # Seen tile by tile (the canvas starts and ends on tile edges), the cells come out grouped by tile.
-        ty, tx, r, c = (a.astype(np.int32) for a in np.nonzero(flags.reshape(nty, T, ntx, T).transpose(0, 2, 1, 3)))
-        if not len(ty):
+        rows_of_tiles = canvas.index[r0 : r0 + band]
+        ty, tx = np.nonzero(rows_of_tiles)
+        pool_rows = rows_of_tiles[ty, tx]
+        # Tile by tile (row-major), then cell by cell within a tile: the cells come out grouped by tile.
+        k, r, c = (a.astype(np.int32) for a in np.nonzero(canvas.fl[pool_rows]))
+        if not len(k):
             return
-        rows, cols = ty * T + r, tx * T + c
-        key = ty * ntx + tx
-        d = np.clip(delta[rows, cols], np.iinfo(_LOGODDS).min, np.iinfo(_LOGODDS).max).astype(_LOGODDS)
-        f = flags[rows, cols]
-        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-        ends = np.r_[starts[1:], len(key)]
-        keys = [(int(ty[s]) + origin[0] // T, int(tx[s]) + origin[1] // T) for s in starts]
+        d = np.clip(canvas.lo[pool_rows[k], r, c], np.iinfo(_LOGODDS).min, np.iinfo(_LOGODDS).max).astype(_LOGODDS)
+        f = canvas.fl[pool_rows[k], r, c]
+        starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+        ends = np.r_[starts[1:], len(k)]
+        keys = [(int(ty[k[s]]) + r0 + canvas.t0[0], int(tx[k[s]]) + canvas.t0[1]) for s in starts]
         tile_xy = (np.array(keys, dtype=float)[:, ::-1] + 0.5) * T
         d2 = ((tile_xy[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)
         nearest = subs[np.argmin(d2, axis=1)]
@@ -120,11 +123,12 @@ class _Folding:
             self._records.setdefault(follow, []).append(tile)
             self._base.setdefault(k, []).append(tile)
 
-    def _tile_geometry(self, tiles: list[_Record]) -> tuple[np.ndarray, np.ndarray]:
-        """Each tile's destination box (as ``_placement`` gives it) and its T⁻¹
-        (cos, sin, x, y in cells), for all tiles in one pass of numpy instead of a Pose chain each."""
+    def _tile_geometry(self, tiles: list[_Record]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each tile's destination box (as ``_placement`` gives it), its T⁻¹ (cos, sin, x, y in cells) and the
+        cells its replay can write (:func:`~objectmap.slam.grid.tiles.reach_boxes`, what to allocate), for all
+        tiles in one pass of numpy instead of a Pose chain each."""
         if not tiles:
-            return np.zeros((0, 4), dtype=np.int64), np.zeros((0, 4))
+            return np.zeros((0, 4), dtype=np.int64), np.zeros((0, 4)), np.zeros((0, 4), dtype=np.int64)
         ref = np.array([t.ref.as_array() for t in tiles], dtype=np.float64).reshape(-1, 3)
         placed = np.array([t.placed.as_array() for t in tiles], dtype=np.float64).reshape(-1, 3)
         t = _compose(placed, _inverse(ref))
@@ -139,12 +143,13 @@ class _Folding:
                           np.floor(wx.min(axis=1) / self.resolution) - 1, np.floor(wx.max(axis=1) / self.resolution) + 1),
                          axis=1).astype(np.int64)
         inverse = np.stack((np.cos(inv[:, 2]), np.sin(inv[:, 2]), inv[:, 0] / self.resolution, inv[:, 1] / self.resolution), axis=1)
-        return boxes, inverse
+        return boxes, inverse, reach_boxes(wx / self.resolution, wy / self.resolution)
 
     @staticmethod
-    def _replay_tiles(logodds, flags, offset, tiles: list[_Record], boxes, inverse, l_min: int, l_max: int) -> np.ndarray:
-        """The tiles replayed at their placements (``boxes``, ``inverse`` from :meth:`_tile_geometry`):
-        ``l ← clamp(l + Δ)``; returns the cells that gained each flag, as ``_replay`` does."""
+    def _replay_tiles(cells: TiledCells, tiles: list[_Record], boxes, inverse, l_min: int, l_max: int) -> np.ndarray:
+        """The tiles replayed at their placements (``boxes``, ``inverse`` from :meth:`_tile_geometry`; the
+        tiles of ``cells`` under them allocated): ``l ← clamp(l + Δ)``; returns the cells that gained each flag,
+        as ``_replay`` does."""
         raised = np.zeros(3, dtype=np.int64)
         counts = np.array([t.n for t in tiles], dtype=np.int64)
         # A call's entries are copied into one array: in groups of about a million, not the whole base layer.
@@ -154,11 +159,11 @@ class _Folding:
             part = [tiles[i] for i in idx]
             starts = np.zeros(len(part) + 1, dtype=np.int64)
             starts[1:] = np.cumsum(counts[idx])
-            raised += kernels.replay_tiles(
-                logodds, flags, (int(offset[0]), int(offset[1])), starts, np.concatenate([t.iy for t in part]),
+            raised += checked_replay(kernels.replay_tiles(
+                cells.index, cells.lo, cells.fl, cells.t0, starts, np.concatenate([t.iy for t in part]),
                 np.concatenate([t.ix for t in part]), np.concatenate([t.delta for t in part]).astype(np.int32),
                 np.concatenate([t.flags for t in part]), boxes[idx], inverse[idx], l_min, l_max,
-            )  # fmt: skip
+            ))  # fmt: skip
         return raised
 
     @staticmethod

@@ -29,12 +29,13 @@ from objectmap.slam.grid.cells import (
 )
 from objectmap.slam.grid.fold import _Folding
 from objectmap.slam.grid.recompose import _FollowingTheGraph
-from objectmap.slam.grid.records import _grown, _Recomposition, _Record, _regrown, _SlotWindow
-from objectmap.slam.state import Parts
+from objectmap.slam.grid.records import _grown, _Recomposition, _Record, _SlotWindow
+from objectmap.slam.grid.saved import _Saving
+from objectmap.slam.grid.tiles import TILE, TiledCells
 from objectmap.types import CellLabel, Pose, ReadingLabel
 
 
-class OccupancyGrid(_FollowingTheGraph, _Folding):
+class OccupancyGrid(_FollowingTheGraph, _Folding, _Saving):
     """A growing log-odds occupancy grid with transient/permanent labels.
 
     Array layout: ``array[row, col]`` is the cell whose lower-left corner is
@@ -82,8 +83,7 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
         # the sensor, both ways) span well under its range, else int32.
         span = 2 * math.ceil(cfg.max_extent_m / self.resolution) + 2 * _MARGIN_CELLS + 2
         self._coord_dtype = np.int16 if span < np.iinfo(np.int16).max else np.int32
-        self._logodds = np.zeros((0, 0), dtype=_LOGODDS)
-        self._flags = np.zeros((0, 0), dtype=np.uint8)
+        self._cells = TiledCells(_LOGODDS)  # log-odds and flags of the window, by tiles (objectmap.slam.grid.tiles)
         self._records: dict[int, list[_Record]] = {}
         self._base: dict[tuple[int, int], list[_Record]] = {}  # tile -> its base records (objectmap.slam.grid.fold)
         self._anchor_pose: dict[int, Pose] = {}  # every submap's anchor as last placed
@@ -109,7 +109,7 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self._logodds.shape
+        return self._cells.shape
 
     def world_to_cell(self, points) -> tuple[np.ndarray, np.ndarray]:
         """(rows, cols) int64 of the cells containing world points (N, 2).
@@ -121,9 +121,9 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
 
     def _ensure(self, iy_lo: int, iy_hi: int, ix_lo: int, ix_hi: int) -> None:
         """Grow the arrays so absolute lattice cells [iy_lo..iy_hi] × [ix_lo..ix_hi] fit."""
-        grown = _grown(self._offset, self._logodds.shape, (iy_lo, iy_hi, ix_lo, ix_hi), first_pad=_GROW_MIN_CELLS // 2)
+        grown = _grown(self._offset, self.shape, (iy_lo, iy_hi, ix_lo, ix_hi), first_pad=_GROW_MIN_CELLS // 2)
         if grown is not None:
-            self._logodds, self._flags = _regrown(self._logodds, self._flags, self._offset, *grown)
+            self._cells.regrow(*grown)
             self._offset = grown[0]
 
     def _within_extent(self, pts: np.ndarray, free: np.ndarray, hits: np.ndarray | None = None):
@@ -154,10 +154,11 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
                 self._slots.owner.trim()
             self._slots.bind(rec)
 
-    def _distinct(self, cells: np.ndarray) -> np.ndarray:
-        """The distinct values of ``cells`` (linear indices), in O(n) without
-        sorting (a mark bit in the flags, :func:`kernels.distinct_cells`)."""
-        return kernels.distinct_cells(cells, self._flags.reshape(-1), _MARK)
+    def _distinct(self, cells: np.ndarray, addresses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The distinct values of ``cells`` (flat indices of allocated cells at ``addresses``) and their
+        addresses, in O(n) without sorting (a mark bit in the flags, :func:`kernels.distinct_cells`)."""
+        first = kernels.distinct_cells(cells, addresses, self._cells.fl_flat, _MARK)
+        return cells[first], addresses[first]
 
     # ---------------------------------------------------------------- labels
     def label_readings(self, endpoints) -> np.ndarray:
@@ -190,12 +191,13 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
         seen_free = np.zeros(len(rows), dtype=bool)
         h, w = self.shape
         inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
-        f = self._flags[rows[inside], cols[inside]]
+        at = self._cells.addresses(rows[inside] + self._offset[0], cols[inside] + self._offset[1])
+        f = self._cells.fl_flat[at]
         lab = np.full(len(f), ReadingLabel.UNLABELLED, dtype=np.int8)
         lab[(f & _OBSERVED).astype(bool) & ~(f & _WAS_FREE).astype(bool)] = ReadingLabel.STATIC
         lab[(f & _TRANSIENT).astype(bool)] = ReadingLabel.DYNAMIC
         out[inside] = lab
-        lo = self._logodds[rows[inside], cols[inside]]
+        lo = self._cells.lo_flat[at]
         held[inside] = lo > 0
         seen_free[inside] = (lo < 0) | ((f & _WAS_FREE) != 0)
         if self._prior is not None:
@@ -210,22 +212,23 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
 
     def cell_labels(self) -> np.ndarray:
         """(H, W) uint8 :class:`CellLabel` of every cell."""
-        f = self._flags
+        f = self._cells.fl
         out = np.full(f.shape, CellLabel.UNKNOWN, dtype=np.uint8)
         out[(f & _OBSERVED) != 0] = CellLabel.PERMANENT
         out[(f & _WAS_FREE) != 0] = CellLabel.RIM
         out[(f & _TRANSIENT) != 0] = CellLabel.TRANSIENT
-        return out
+        return self._cells.paint(out, CellLabel.UNKNOWN, np.uint8)
 
     def observed(self) -> np.ndarray:
         """(H, W) bool: touched by at least one beam."""
-        return (self._flags & _OBSERVED) != 0
+        return self._cells.paint((self._cells.fl & _OBSERVED) != 0, False, bool)
 
     def probability(self) -> np.ndarray:
         """(H, W) float64 occupancy probability ``1 - 1/(1 + e^l)``; NaN where unknown
         (an observed cell can sit at exactly 0.5, so 0.5 would be ambiguous)."""
-        p = 1.0 - 1.0 / (1.0 + np.exp(self._logodds / _LOGODDS_PER_UNIT))
-        p[~self.observed()] = np.nan
+        lo, fl = self._cells.dense()
+        p = 1.0 - 1.0 / (1.0 + np.exp(lo / _LOGODDS_PER_UNIT))
+        p[(fl & _OBSERVED) == 0] = np.nan
         return p
 
     def map_image(self) -> np.ndarray:
@@ -233,13 +236,18 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
         0 (black) where p > occupied_probability, 254 (white) where
         p < unoccupied_probability, 205 elsewhere and where unknown. Use
         :meth:`map_metadata` for the matching ``map.yaml``."""
-        # Thresholds compared in log-odds (p is monotonic in l): no float64
-        # probability raster, which for a campus-sized map is half a gigabyte.
-        lo, seen = self._logodds, self.observed()
+        # Thresholds compared in log-odds (p is monotonic in l), tile by tile: no float64
+        # probability raster (half a gigabyte for a campus-sized map), no dense copy of the cells.
+        lo, seen = self._cells.lo, (self._cells.fl & _OBSERVED) != 0
         img = np.full(lo.shape, 205, dtype=np.uint8)
         img[seen & (lo > self._l_occupied * _LOGODDS_PER_UNIT)] = 0
         img[seen & (lo < self._q_unoccupied)] = 254
-        return np.ascontiguousarray(img[::-1])
+        return self._cells.paint(img, 205, np.uint8, flip_rows=True)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(log-odds in thousandths int16, flags uint8) of every cell of the window, as dense (H, W) copies:
+        for tools and tests (the grid itself stores only the tiles written, :mod:`objectmap.slam.grid.tiles`)."""
+        return self._cells.dense()
 
     def map_metadata(self) -> MapMetadata:
         return MapMetadata(
@@ -260,6 +268,7 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
             submaps=len(self._anchor_pose),
             records=sum(len(recs) for recs in self._records.values()),
             record_entries=sum(r.n for recs in self._records.values() for r in recs),
+            cells_stored=self._cells.tiles * TILE * TILE,
         )
 
     # ---------------------------------------------------------------- insert
@@ -323,16 +332,16 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
                 self._settling.append((int(submap), recs[-1]))
         rec = recs[-1]
         self._bind(rec)
-        crossed, occupied = self._cells_of(su, sv, ends, pts_w if hits is None else pts_w[hits])
+        (crossed, occupied), addresses = self._cells_of(su, sv, ends, pts_w if hits is None else pts_w[hits])
         touched = np.concatenate((crossed, occupied))
         increment = np.concatenate(
             (np.full(len(crossed), self._q_free, dtype=np.int32), np.full(len(occupied), self._q_occ, dtype=np.int32))
         )
-        before, after, recorded = self._update_cells(touched, increment)
+        before, after, recorded = self._update_cells(touched, addresses, increment)
         # Merge into the record: touched cells are distinct, so plain
         # fancy-indexed updates are exact.
         oy, ox = self._offset
-        r, c = np.divmod(touched, self._logodds.shape[1])
+        r, c = np.divmod(touched, self.shape[1])
         r += oy
         c += ox
         self._slots.cover(*box)
@@ -382,46 +391,50 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
         keep = np.clip(1.0 - margin / np.maximum(rng, 1e-9), 0.0, 1.0)
         return sensor.transform(pts * keep[:, None]) / self.resolution
 
-    def _cells_of(self, su: float, sv: float, ends: np.ndarray, hit_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _cells_of(self, su: float, sv: float, ends: np.ndarray, hit_w: np.ndarray):
         """The distinct cells (flat indices) the beams from the sensor (su, sv) to ``ends`` cross, and those the
-        returns ``hit_w`` fall in; a cell both crossed and hit counts as hit only (cell units, world frame)."""
+        returns ``hit_w`` fall in; a cell both crossed and hit counts as hit only (cell units, world frame). Returns
+        (crossed, occupied) and the addresses of both, concatenated; their tiles are allocated here."""
         oy, ox = self._offset
-        w = self._logodds.shape[1]
+        w = self.shape[1]
         # Cells are found on the absolute lattice (floor(x / resolution), as in
         # world_to_cell) and only then shifted by the integer offset: floor(a - o)
         # can differ from floor(a) - o when a is within rounding of a cell edge.
         rows, cols = traverse(su, sv, ends[:, 0], ends[:, 1])
         hit = np.floor(hit_w).astype(np.int64)
-        occupied = self._distinct((hit[:, 1] - oy) * w + (hit[:, 0] - ox))
-        crossed = self._distinct((rows - oy) * w + (cols - ox))
+        cells = self._cells
+        cells.allocate_cells(np.concatenate((hit[:, 1], rows)), np.concatenate((hit[:, 0], cols)))
+        occupied, occ_at = self._distinct((hit[:, 1] - oy) * w + (hit[:, 0] - ox), cells.addresses(hit[:, 1], hit[:, 0]))
+        crossed, crossed_at = self._distinct((rows - oy) * w + (cols - ox), cells.addresses(rows, cols))
         # The hit wins over the crossing: drop crossed cells that are also hit.
-        fl = self._flags.reshape(-1)
-        fl[occupied] |= _HIT
-        crossed = crossed[(fl[crossed] & _HIT) == 0]
-        fl[occupied] &= ~_HIT
-        return crossed, occupied
+        fl = cells.fl_flat
+        fl[occ_at] |= _HIT
+        keep = (fl[crossed_at] & _HIT) == 0
+        crossed, crossed_at = crossed[keep], crossed_at[keep]
+        fl[occ_at] &= ~_HIT
+        return (crossed, occupied), np.concatenate((crossed_at, occ_at))
 
-    def _update_cells(self, touched: np.ndarray, increment: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Add ``increment`` to the log-odds of the distinct cells ``touched`` and raise their flags; returns their
-        log-odds before and after (int32) and the flags the submap's record keeps."""
-        w = self._logodds.shape[1]
-        fl = self._flags.reshape(-1)
-        lo = self._logodds.reshape(-1)
-        before = lo[touched].astype(np.int32)
+    def _update_cells(self, touched: np.ndarray, at: np.ndarray, increment: np.ndarray):
+        """Add ``increment`` to the log-odds of the distinct cells ``touched`` (flat indices; ``at``: their
+        addresses, allocated) and raise their flags; returns their log-odds before and after (int32) and the flags
+        the submap's record keeps."""
+        fl = self._cells.fl_flat
+        lo = self._cells.lo_flat
+        before = lo[at].astype(np.int32)
         after = np.clip(before + increment, self._q_min, self._q_max)
-        lo[touched] = after
+        lo[at] = after
         below = after < self._q_unoccupied
         if self.cfg.neighbour_rule:
             qualifies = np.zeros(len(touched), dtype=bool)
-            qualifies[below] = self._rim_ok(touched[below], lo, fl, w)
+            qualifies[below] = self._rim_ok(touched[below], at[below], lo, fl)
         else:
             qualifies = below
         seen = np.full(len(touched), _OBSERVED, dtype=np.uint8)
         seen[below] |= _WAS_FREE
         seen[qualifies] |= _TRANSIENT
-        old_flags = fl[touched]
+        old_flags = fl[at]
         new_flags = old_flags | seen
-        fl[touched] = new_flags
+        fl[at] = new_flags
         raised = new_flags & ~old_flags
         self._counts += [np.count_nonzero(raised & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)]
         # The record keeps the labels this scan *raised*, not every label it
@@ -431,18 +444,27 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
         # this submap's walls once the misalignment is corrected.
         return before, after, _OBSERVED | raised
 
-    def _rim_ok(self, cand: np.ndarray, lo: np.ndarray, fl: np.ndarray, w: int) -> np.ndarray:
+    def _rim_ok(self, cand: np.ndarray, cand_at: np.ndarray, lo: np.ndarray, fl: np.ndarray) -> np.ndarray:
         """Footnote 1 for the flat cell indices ``cand`` (below the threshold
-        now): whether their neighbourhood lets them turn transient, under
-        ``grid.rim_rule``. The array margin keeps every neighbour inside."""
+        now; ``cand_at``: their addresses): whether their neighbourhood lets them turn transient, under
+        ``grid.rim_rule``, read from the pools ``lo``, ``fl``. The window's margin keeps every neighbour
+        inside; a neighbour in a tile never written reads unknown."""
         r = self._rim_cells
         rule = self.cfg.rim_rule
         ok = np.ones(len(cand), dtype=bool)
+        iy, ix = np.divmod(cand, self.shape[1])
+        iy += self._offset[0]
+        ix += self._offset[1]
+        ty, tx = iy & (TILE - 1), ix & (TILE - 1)
         for dy in range(-r, r + 1):
             for dx in range(-r, r + 1):
                 if dy == 0 and dx == 0:
                     continue
-                n = cand + dy * w + dx
+                # Within a tile a neighbour is a fixed step away in the pool; across a tile's edge it is looked up.
+                n = cand_at + (dy * TILE + dx)
+                edge = (ty + dy < 0) | (ty + dy >= TILE) | (tx + dx < 0) | (tx + dx >= TILE)
+                if edge.any():
+                    n[edge] = self._cells.addresses(iy[edge] + dy, ix[edge] + dx)
                 if rule == "simultaneous":
                     ok &= lo[n] < self._q_unoccupied
                 elif rule == "ever_free":
@@ -450,122 +472,3 @@ class OccupancyGrid(_FollowingTheGraph, _Folding):
                 else:  # permanent_only: observed and never unoccupied blocks; unknown does not
                     ok &= ~(((fl[n] & _OBSERVED) != 0) & ((fl[n] & _WAS_FREE) == 0) & (lo[n] >= self._q_unoccupied))
         return ok
-
-    # ------------------------------------------------- saved state (objectmap.slam.state)
-    def state_arrays(self) -> dict[str, np.ndarray]:
-        """The cells and every submap's record as plain arrays, for a saved
-        run state: enough to keep mapping (records follow the graph as they
-        would have) or to label readings against the frozen map. The cells
-        and the records' entries are the grid's own arrays, not copies (the
-        entries as :class:`~objectmap.slam.state.Parts`): save them before
-        the grid changes again."""
-        while self._job is not None:
-            self.advance(1 << 40)
-        recs = sorted((r for lst in self._records.values() for r in lst), key=lambda r: r.seq)
-        sub_of = {id(r): sub for sub, lst in self._records.items() for r in lst}
-        counts = np.array([r.n for r in recs], dtype=np.int64)
-
-        def cat(name: str, dtype) -> Parts:
-            return Parts(tuple(getattr(r, name)[: r.n] for r in recs), np.dtype(dtype))
-
-        prior = {}
-        if self._prior is not None:  # a ROS map this run labelled by: the next session reads it too
-            p = self._prior
-            prior = {"prior_logodds": p._logodds, "prior_flags": p._flags,
-                     "prior_offset": np.array(p._offset, dtype=np.int64), "prior_resolution": np.array(p.resolution),
-                     "prior_frame": (self._prior_frame or Pose()).as_array()}
-        return {
-            **prior,
-            "grid_logodds": self._logodds,
-            "grid_flags": self._flags,
-            "grid_offset": np.array(self._offset, dtype=np.int64),
-            "grid_resolution": np.array(self.resolution),
-            "rec_submap": np.array([sub_of[id(r)] for r in recs], dtype=np.int64),
-            "rec_seq": np.array([r.seq for r in recs], dtype=np.int64),
-            "rec_ref": np.array([r.ref.as_array() for r in recs], dtype=np.float64).reshape(-1, 3),
-            "rec_placed": np.array([r.placed.as_array() for r in recs], dtype=np.float64).reshape(-1, 3),
-            "rec_base": np.array([r.base for r in recs], dtype=np.int64).reshape(-1, 2),
-            "rec_count": counts,
-            "rec_folded": np.array([r.folded for r in recs], dtype=bool),
-            "grid_anchor_submap": np.array(list(self._anchor_pose), dtype=np.int64),
-            "grid_anchor_pose": np.array([p.as_array() for p in self._anchor_pose.values()], dtype=np.float64).reshape(-1, 3),
-            "rec_dy": cat("_dy", self._coord_dtype),
-            "rec_dx": cat("_dx", self._coord_dtype),
-            "rec_delta": cat("_delta", np.int16),
-            "rec_flags": cat("_flags", np.uint8),
-        }
-
-    def restore_arrays(self, a: dict[str, np.ndarray]) -> None:
-        """The grid :meth:`state_arrays` gave, on a fresh grid of the same resolution.
-        Raises ValueError (what is inconsistent) for arrays that do not fit together."""
-        if self._records or self.shape[0]:
-            raise RuntimeError("OccupancyGrid.restore_arrays: the grid is not empty")
-        a = {k: np.asarray(v) if isinstance(v, Parts) else v for k, v in a.items()}  # state_arrays' own output
-        if not math.isclose(float(a["grid_resolution"]), self.resolution, rel_tol=1e-9):
-            raise ValueError(f"the saved grid has cells of {float(a['grid_resolution']):g} m, this configuration "
-                             f"{self.resolution:g} m (grid.resolution_m)")
-        lo, fl = np.asarray(a["grid_logodds"]), np.asarray(a["grid_flags"])
-        if lo.ndim != 2 or lo.shape != fl.shape or lo.dtype != _LOGODDS or fl.dtype != np.uint8:
-            raise ValueError("grid_logodds and grid_flags must be int16 and uint8 arrays of one 2-D shape")
-        counts = np.asarray(a["rec_count"], dtype=np.int64)
-        n = len(counts)
-        for name, shape in (("rec_submap", (n,)), ("rec_seq", (n,)), ("rec_ref", (n, 3)), ("rec_placed", (n, 3)),
-                            ("rec_base", (n, 2))):
-            if np.shape(a[name]) != shape:
-                raise ValueError(f"{name} has shape {np.shape(a[name])}, expected {shape}")
-        total = int(counts.sum()) if n else 0
-        if (counts < 0).any() or any(len(a[k]) != total for k in ("rec_dy", "rec_dx", "rec_delta", "rec_flags")):
-            raise ValueError(f"the records' entry arrays do not hold the {total} entries rec_count says")
-        info = np.iinfo(self._coord_dtype)
-        for k in ("rec_dy", "rec_dx"):
-            if total and (int(a[k].min()) < info.min or int(a[k].max()) > info.max):
-                raise ValueError(f"{k} holds offsets beyond this grid's record range")
-        self._logodds, self._flags = lo.copy(), fl.copy()
-        self._offset = (int(a["grid_offset"][0]), int(a["grid_offset"][1]))
-        self._counts = np.array([np.count_nonzero(fl & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)], dtype=np.int64)
-        folded = np.asarray(a.get("rec_folded", np.zeros(n, dtype=bool)), dtype=bool)
-        if folded.shape != (n,):
-            raise ValueError(f"rec_folded has shape {folded.shape}, expected {(n,)}")
-        start = 0
-        for i in range(n):
-            rec = _Record(int(a["rec_seq"][i]), Pose.from_array(a["rec_ref"][i]),
-                          (int(a["rec_base"][i][0]), int(a["rec_base"][i][1])), self._coord_dtype)
-            rec.placed = Pose.from_array(a["rec_placed"][i])
-            k = int(counts[i])
-            sl = slice(start, start + k)
-            rec._dy = a["rec_dy"][sl].astype(self._coord_dtype)
-            rec._dx = a["rec_dx"][sl].astype(self._coord_dtype)
-            rec._delta = a["rec_delta"][sl].astype(np.int16)
-            rec._flags = a["rec_flags"][sl].astype(np.uint8)
-            rec.n = k
-            start += k
-            sub = int(a["rec_submap"][i])
-            self._records.setdefault(sub, []).append(rec)
-            self._anchor_pose[sub] = rec.placed
-            if folded[i]:
-                rec.owner_submap, rec.cells_box = sub, rec.bounds() if k else None
-                self._base.setdefault(self._tile_key(rec), []).append(rec)
-            elif self.cfg.fold_after_submaps is not None:
-                self._settling.append((sub, rec))
-        if "grid_anchor_submap" in a:
-            subs, poses = np.asarray(a["grid_anchor_submap"]), np.asarray(a["grid_anchor_pose"], dtype=np.float64)
-            if subs.ndim != 1 or poses.shape != (len(subs), 3):
-                raise ValueError(f"grid_anchor_pose has shape {poses.shape}, expected {(len(subs), 3)}")
-            self._anchor_pose.update({int(k): Pose.from_array(p) for k, p in zip(subs, poses)})
-        self._newest_submap = max(self._anchor_pose, default=-1)
-        self._seq = int(a["rec_seq"].max()) + 1 if n else 0
-        if "prior_logodds" in a:
-            self.set_prior(*self._saved_prior(a))
-
-    def _saved_prior(self, a: dict[str, np.ndarray]) -> tuple["OccupancyGrid", Pose]:
-        """The prior map :meth:`state_arrays` saved with the grid (a frozen grid, no records) and its frame."""
-        lo, fl = np.asarray(a["prior_logodds"]), np.asarray(a["prior_flags"])
-        if lo.ndim != 2 or lo.shape != fl.shape or lo.dtype != _LOGODDS or fl.dtype != np.uint8:
-            raise ValueError("prior_logodds and prior_flags must be int16 and uint8 arrays of one 2-D shape")
-        res, frame = float(a["prior_resolution"]), np.asarray(a["prior_frame"], dtype=np.float64)
-        if not (math.isfinite(res) and res > 0) or frame.shape != (3,) or not np.isfinite(frame).all():
-            raise ValueError("prior_resolution must be a positive cell size and prior_frame a finite (x, y, theta)")
-        prior = OccupancyGrid(self.cfg.model_copy(update={"resolution_m": res}))
-        prior._logodds, prior._flags = lo.copy(), fl.copy()
-        prior._offset = (int(a["prior_offset"][0]), int(a["prior_offset"][1]))
-        return prior, Pose.from_array(frame)

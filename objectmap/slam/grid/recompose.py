@@ -9,6 +9,7 @@ import numpy as np
 from objectmap.slam import kernels
 from objectmap.slam.grid.cells import _MARGIN_CELLS, _moved
 from objectmap.slam.grid.records import _Recomposition, _Record
+from objectmap.slam.grid.tiles import TiledCells, checked_replay, reach_boxes
 from objectmap.types import Pose
 
 
@@ -48,7 +49,7 @@ class _FollowingTheGraph:
         placements = [self._placement(rec) for rec in records if rec.n and not rec.folded]
         if not placements and not tiles:
             return
-        tile_boxes, tile_inverse = self._tile_geometry(tiles)
+        tile_boxes, tile_inverse, tile_reach = self._tile_geometry(tiles)
         boxes = np.concatenate((tile_boxes, np.array([box for box, _ in placements], dtype=np.int64).reshape(-1, 4)))
         self._ensure(
             int(boxes[:, 0].min()) - _MARGIN_CELLS,
@@ -56,18 +57,17 @@ class _FollowingTheGraph:
             int(boxes[:, 2].min()) - _MARGIN_CELLS,
             int(boxes[:, 3].max()) + _MARGIN_CELLS,
         )
-        self._logodds[:] = 0
-        self._flags[:] = 0
+        self._cells.clear()
+        self._cells.allocate_boxes(np.concatenate((tile_reach, self._reach([rec for _, rec in placements]))))
         raised = np.zeros(3, dtype=np.int64)
         if tiles:
-            raised += self._replay_tiles(self._logodds, self._flags, self._offset, tiles, tile_boxes, tile_inverse,
-                                         self._q_min, self._q_max)
+            raised += self._replay_tiles(self._cells, tiles, tile_boxes, tile_inverse, self._q_min, self._q_max)
         for box, rec in placements:
-            raised += self._replay(self._logodds, self._flags, self._offset, box, rec)
+            raised += self._replay(self._cells, box, rec)
         self._job = None  # whatever was pending is superseded
         self._counts[:] = raised
 
-    def _replay(self, logodds: np.ndarray, flags: np.ndarray, offset, box, rec: _Record, prepared=None) -> np.ndarray:
+    def _replay(self, cells: TiledCells, box, rec: _Record, prepared=None) -> np.ndarray:
         """One record's contribution at its placement: l ← clamp(l + Δ), flags |= its flags.
 
         Nearest-neighbour resampling of the record as an image: the nearest
@@ -78,12 +78,13 @@ class _FollowingTheGraph:
         placement box: cells are independent, so a record can be replayed a
         band of rows at a time (:meth:`advance`). Returns how many cells
         gained OBSERVED, WAS_FREE and TRANSIENT (counts without a pass over
-        the grid)."""
+        the grid). The tiles under ``box`` must be allocated."""
         raster, origin, t = prepared if prepared is not None else self._prepare_replay(rec)
-        return kernels.replay_record(
-            logodds, flags, raster, rec.delta, rec.flags, tuple(int(b) for b in box), (int(offset[0]), int(offset[1])),
+        raised = kernels.replay_record(
+            cells.index, cells.lo, cells.fl, cells.t0, raster, rec.delta, rec.flags, tuple(int(b) for b in box),
             origin, t, self._q_min, self._q_max,
         )  # fmt: skip
+        return checked_replay(raised)
 
     def _prepare_replay(self, rec: _Record):
         """The raster of entry indices (a one-cell border of -1), its origin and T⁻¹ for :meth:`_replay`."""
@@ -133,7 +134,7 @@ class _FollowingTheGraph:
         job = _Recomposition(final)
         tiles = [r for r in final if r.folded]
         boxes = [tuple(b) for b in self._tile_geometry(tiles)[0]] + [self._placement(r)[0] for r in final if not r.folded]
-        h, w = self._logodds.shape
+        h, w = self.shape
         if h:
             oy, ox = self._offset
             boxes.append((oy + _MARGIN_CELLS, oy + h - 1 - _MARGIN_CELLS, ox + _MARGIN_CELLS, ox + w - 1 - _MARGIN_CELLS))
@@ -161,13 +162,14 @@ class _FollowingTheGraph:
                 job.row = job.box[0]
                 job.prepared = self._prepare_replay(rec)
                 job.canvas_cover(job.box)
+                job.cells.allocate_boxes(self._reach([rec]))
             y0, y1, x0, x1 = job.box
             width = x1 - x0 + 1
             # A record's box can be tens of millions of cells outdoors: a band
             # of rows at a time keeps each call within the budget.
             rows = max(1, (max_cells - spent) // width)
             last = min(y1, job.row + rows - 1)
-            job.raised += self._replay(job.logodds, job.flags, job.offset, (job.row, last, x0, x1), rec, job.prepared)
+            job.raised += self._replay(job.cells, (job.row, last, x0, x1), rec, job.prepared)
             spent += (last - job.row + 1) * width
             job.row = last + 1
             if job.row > y1:
@@ -188,12 +190,13 @@ class _FollowingTheGraph:
         for rec in rest:  # the record scans still merge into: it is final only at the swap
             box, _ = self._placement(rec)
             job.canvas_cover(box)
-            job.raised += self._replay(job.logodds, job.flags, job.offset, box, rec)
-        h, w = self._logodds.shape
+            job.cells.allocate_boxes(self._reach([rec]))
+            job.raised += self._replay(job.cells, box, rec)
+        h, w = self.shape
         if h:
             oy, ox = self._offset  # the grid never shrinks
             job.canvas_cover((oy + _MARGIN_CELLS, oy + h - 1 - _MARGIN_CELLS, ox + _MARGIN_CELLS, ox + w - 1 - _MARGIN_CELLS))
-        self._logodds, self._flags, self._offset = job.logodds, job.flags, job.offset
+        self._cells, self._offset = job.cells, job.cells.offset
         self._counts[:] = job.raised  # the shadow started empty: every flag it holds was raised by a replay
         self._job = self._new_job() if job.again else None
         return True
@@ -206,14 +209,30 @@ class _FollowingTheGraph:
             if not rec.folded or len(run) >= 4096:
                 break
             run.append(rec)
-        boxes, inverse = self._tile_geometry(run)
+        boxes, inverse, reach = self._tile_geometry(run)
         area = np.cumsum((boxes[:, 1] - boxes[:, 0] + 1) * (boxes[:, 3] - boxes[:, 2] + 1))
         n = max(1, int(np.searchsorted(area, max(budget, 1), side="right")))
-        run, boxes, inverse = run[:n], boxes[:n], inverse[:n]
+        run, boxes, inverse, reach = run[:n], boxes[:n], inverse[:n], reach[:n]
         job.canvas_cover((int(boxes[:, 0].min()), int(boxes[:, 1].max()), int(boxes[:, 2].min()), int(boxes[:, 3].max())))
-        job.raised += self._replay_tiles(job.logodds, job.flags, job.offset, run, boxes, inverse, self._q_min, self._q_max)
+        job.cells.allocate_boxes(reach)
+        job.raised += self._replay_tiles(job.cells, run, boxes, inverse, self._q_min, self._q_max)
         job.next += n
         return int(area[n - 1])
+
+    def _reach(self, records: list[_Record]) -> np.ndarray:
+        """The cells each record's replay can write at its placement (:func:`~objectmap.slam.grid.tiles.reach_boxes`):
+        the tiles to allocate before replaying it."""
+        if not records:
+            return np.zeros((0, 4), dtype=np.int64)
+        wx, wy = [], []
+        for rec in records:
+            t = rec.placed.compose(rec.ref.inverse())
+            sy0, sy1, sx0, sx1 = rec.bounds()
+            edges = np.array([[sx0, sy0], [sx1 + 1, sy0], [sx0, sy1 + 1], [sx1 + 1, sy1 + 1]], float) * self.resolution
+            corners = t.transform(edges) / self.resolution
+            wx.append(corners[:, 0])
+            wy.append(corners[:, 1])
+        return reach_boxes(np.array(wx), np.array(wy))
 
     def _placement(self, rec: _Record) -> tuple[tuple[int, int, int, int], _Record]:
         """Destination box (iy0, iy1, ix0, ix1; absolute lattice, inclusive) of a

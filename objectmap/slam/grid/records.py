@@ -1,10 +1,11 @@
-"""Submap records: each submap's cell changes, kept to replay at a new anchor, and the arrays' growth."""
+"""Submap records: each submap's cell changes, kept to replay at a new anchor, and the windows' growth."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from objectmap.slam.grid.cells import _GROW_MIN_CELLS, _LOGODDS, _MARGIN_CELLS
+from objectmap.slam.grid.tiles import TiledCells
 from objectmap.types import Pose
 
 
@@ -26,18 +27,6 @@ def _grown(origin: tuple[int, int], shape: tuple[int, int], box: tuple[int, int,
     ny1 = oy + h - 1 if y1 < oy + h else y1 + sy
     nx1 = ox + w - 1 if x1 < ox + w else x1 + sx
     return (ny0, nx0), (ny1 - ny0 + 1, nx1 - nx0 + 1)
-
-
-def _regrown(logodds: np.ndarray, flags: np.ndarray, origin, new_origin, new_shape) -> tuple[np.ndarray, np.ndarray]:
-    """The grid arrays on a larger window, their cells where they were."""
-    lo = np.zeros(new_shape, dtype=_LOGODDS)
-    fl = np.zeros(new_shape, dtype=np.uint8)
-    h, w = logodds.shape
-    if h:
-        r, c = origin[0] - new_origin[0], origin[1] - new_origin[1]
-        lo[r : r + h, c : c + w] = logodds
-        fl[r : r + h, c : c + w] = flags
-    return lo, fl
 
 
 class _Record:
@@ -149,18 +138,15 @@ class _Recomposition:
         self.row = 0
         self.prepared = None
         self.raised = np.zeros(3, dtype=np.int64)  # cells that gained OBSERVED, WAS_FREE, TRANSIENT so far
-        self.offset = (0, 0)
-        self.logodds = np.zeros((0, 0), dtype=_LOGODDS)
-        self.flags = np.zeros((0, 0), dtype=np.uint8)
+        self.cells = TiledCells(_LOGODDS)  # the shadow: tiles are allocated as the replays reach them
 
     def canvas_cover(self, box: tuple[int, int, int, int]) -> None:
         # Sized once for every record at the start (OccupancyGrid._new_job); it
         # grows here only for what was inserted meanwhile, then as the grid does.
         y0, y1, x0, x1 = box[0] - _MARGIN_CELLS, box[1] + _MARGIN_CELLS, box[2] - _MARGIN_CELLS, box[3] + _MARGIN_CELLS
-        grown = _grown(self.offset, self.logodds.shape, (y0, y1, x0, x1), first_pad=0)
+        grown = _grown(self.cells.offset, self.cells.shape, (y0, y1, x0, x1), first_pad=0)
         if grown is not None:
-            self.logodds, self.flags = _regrown(self.logodds, self.flags, self.offset, *grown)
-            self.offset = grown[0]
+            self.cells.regrow(*grown)
 
 
 class _SlotWindow:
