@@ -4,7 +4,8 @@ final optimisation and the outputs (issue 27, docs/experiments/as-light-as-karto
     python -m bench.memory_timeline LOG [--step-mb 10] [--set KEY=VALUE ...]
 
 The defaults (objects on), as ``objectmap run`` uses them; the outputs are written to a temporary
-folder, as ``objectmap run`` writes them. Linux only (it reads ``/proc/self/status``). Unlike
+folder, as ``objectmap run`` writes them, and the allocator is set as ``objectmap`` commands set it
+(:mod:`objectmap.memory`; ``--heap-threshold``: not). Linux only (it reads ``/proc/self/status``). Unlike
 ``bench.memory_holders`` nothing is traced, so the run goes at its own speed and the peak is the one
 ``/usr/bin/time -v`` reports.
 """
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from objectmap import open_log
 from objectmap.config import load_config
+from objectmap.memory import return_large_blocks
 from objectmap.pipeline import Pipeline
 from objectmap.runfolder.writer import write_outputs
 
@@ -38,7 +40,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("log", type=Path)
     ap.add_argument("--step-mb", type=int, default=10, help="print a scan when it raised the peak by more than this")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
+    ap.add_argument("--heap-threshold", action="store_true",
+                    help="leave glibc's mmap threshold rising as it does by itself (objectmap commands fix it)")
     args = ap.parse_args(argv)
+    if not args.heap_threshold:
+        return_large_blocks()
     pipe = Pipeline(load_config(None, args.set))
     st = _status()
     print(f"set-up: rss {st['VmRSS']} MB, peak {st['VmHWM']} MB")

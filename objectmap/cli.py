@@ -475,9 +475,12 @@ def main(argv: list[str] | None = None) -> int:
     import signal
     import threading
 
+    from objectmap.memory import return_large_blocks
+
     if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
     tolerant_streams()
+    return_large_blocks()
     try:
         return _main(argv)
     except KeyboardInterrupt:

@@ -28,7 +28,7 @@ def write_map(
     pgm = folder / f"{name}.pgm"
     with atomic_open(pgm, "wb") as fh:  # the raster as it is, not joined to the header in a copy
         fh.write(f"P5\n# objectmap occupancy grid\n{w} {h}\n255\n".encode())
-        fh.write(memoryview(image).cast("B"))
+        fh.write(image.reshape(-1).data)
     meta = {
         "image": pgm.name,
         "resolution": float(resolution),

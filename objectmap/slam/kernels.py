@@ -292,6 +292,52 @@ def distinct_cells(cells: np.ndarray, addresses: np.ndarray, flags: np.ndarray, 
     return out[:n]
 
 
+@njit_cached(nogil=True)
+def tile_addresses(iy: np.ndarray, ix: np.ndarray, index: np.ndarray, t0y: int, t0x: int) -> np.ndarray:
+    """Flat positions in the tiled grid's pools of absolute cells (iy, ix)
+    (:meth:`objectmap.slam.grid.tiles.TiledCells.addresses`)."""
+    out = np.empty(len(iy), dtype=np.int64)
+    for i in range(len(iy)):
+        y, x = np.int64(iy[i]), np.int64(ix[i])
+        t = np.int64(index[(y >> 6) - t0y, (x >> 6) - t0x])
+        out[i] = (t << 12) | ((y & 63) << 6) | (x & 63)
+    return out
+
+
+@njit_cached(nogil=True)
+def rim_ok(iy: np.ndarray, ix: np.ndarray, index: np.ndarray, t0y: int, t0x: int, logodds: np.ndarray,
+           flags: np.ndarray, radius: int, rule: int, unoccupied: float) -> np.ndarray:
+    """The paper's footnote 1 for absolute cells (iy, ix) of the tiled grid: whether every neighbour within
+    ``radius`` lets them turn transient. ``rule`` 0 (simultaneous): the neighbour is below ``unoccupied``
+    now; 1 (ever_free): now or once (flag 2); 2 (permanent_only): it is not permanent (observed, never
+    free) and at or above the threshold. One pass; numpy needed a pass over all candidates per neighbour."""
+    n = len(iy)
+    ok = np.ones(n, dtype=np.bool_)
+    for i in range(n):
+        y0, x0 = np.int64(iy[i]), np.int64(ix[i])
+        good = True
+        for dy in range(-radius, radius + 1):
+            if not good:
+                break
+            for dx in range(-radius, radius + 1):
+                if dy == 0 and dx == 0:
+                    continue
+                y, x = y0 + dy, x0 + dx
+                t = index[(y >> 6) - t0y, (x >> 6) - t0x]
+                lo = logodds[t, y & 63, x & 63]
+                fl = flags[t, y & 63, x & 63]
+                if rule == 0:
+                    good = lo < unoccupied
+                elif rule == 1:
+                    good = lo < unoccupied or (fl & 2) != 0
+                else:
+                    good = not ((fl & 1) != 0 and (fl & 2) == 0 and lo >= unoccupied)
+                if not good:
+                    break
+        ok[i] = good
+    return ok
+
+
 def warm_up() -> None:
     """Load (or compile) every kernel for the argument types SLAM passes, so
     the first scan does not pay for it (numba types a read-only array apart
@@ -304,8 +350,10 @@ def warm_up() -> None:
     score_clipped(table, idx, idx, nodes, nodes, nodes, 4, 4)
     stamp_max(np.zeros(17, dtype=np.uint8), np.full((1, 2), 2.0, dtype=np.float32), 1, 4, -0.5, 3.0, 255.0)
     distinct_cells(nodes, nodes, np.zeros(1, dtype=np.uint8), np.uint8(128))
-    raster = np.full((2, 2), -1, dtype=np.int32)
     index = np.zeros((1, 1), dtype=np.int32)
+    tile_addresses(nodes, nodes, index, 0, 0)
+    rim_ok(nodes, nodes, index, 0, 0, np.zeros((1, 64, 64), dtype=np.int16), np.zeros((1, 64, 64), dtype=np.uint8), 1, 0, -0.5)
+    raster = np.full((2, 2), -1, dtype=np.int32)
     pool_flags = np.zeros((1, 64, 64), dtype=np.uint8)
     one = np.zeros(2, dtype=np.int64)
     for canvas in (np.int16, np.int32):  # the grid, and a fold's sums (objectmap.slam.grid.fold)

@@ -35,6 +35,9 @@ from objectmap.slam.grid.tiles import TILE, TiledCells
 from objectmap.types import CellLabel, Pose, ReadingLabel
 
 
+#: grid.rim_rule as kernels.rim_ok numbers it.
+_RIM_RULES = {"simultaneous": 0, "ever_free": 1, "permanent_only": 2}
+
 class OccupancyGrid(_FollowingTheGraph, _Folding, _Saving):
     """A growing log-odds occupancy grid with transient/permanent labels.
 
@@ -426,7 +429,7 @@ class OccupancyGrid(_FollowingTheGraph, _Folding, _Saving):
         below = after < self._q_unoccupied
         if self.cfg.neighbour_rule:
             qualifies = np.zeros(len(touched), dtype=bool)
-            qualifies[below] = self._rim_ok(touched[below], at[below], lo, fl)
+            qualifies[below] = self._rim_ok(touched[below])
         else:
             qualifies = below
         seen = np.full(len(touched), _OBSERVED, dtype=np.uint8)
@@ -444,31 +447,14 @@ class OccupancyGrid(_FollowingTheGraph, _Folding, _Saving):
         # this submap's walls once the misalignment is corrected.
         return before, after, _OBSERVED | raised
 
-    def _rim_ok(self, cand: np.ndarray, cand_at: np.ndarray, lo: np.ndarray, fl: np.ndarray) -> np.ndarray:
+    def _rim_ok(self, cand: np.ndarray) -> np.ndarray:
         """Footnote 1 for the flat cell indices ``cand`` (below the threshold
-        now; ``cand_at``: their addresses): whether their neighbourhood lets them turn transient, under
-        ``grid.rim_rule``, read from the pools ``lo``, ``fl``. The window's margin keeps every neighbour
-        inside; a neighbour in a tile never written reads unknown."""
-        r = self._rim_cells
-        rule = self.cfg.rim_rule
-        ok = np.ones(len(cand), dtype=bool)
+        now): whether their neighbourhood lets them turn transient, under
+        ``grid.rim_rule`` (:func:`kernels.rim_ok`). The window's margin keeps every neighbour inside; a
+        neighbour in a tile never written reads unknown."""
         iy, ix = np.divmod(cand, self.shape[1])
         iy += self._offset[0]
         ix += self._offset[1]
-        ty, tx = iy & (TILE - 1), ix & (TILE - 1)
-        for dy in range(-r, r + 1):
-            for dx in range(-r, r + 1):
-                if dy == 0 and dx == 0:
-                    continue
-                # Within a tile a neighbour is a fixed step away in the pool; across a tile's edge it is looked up.
-                n = cand_at + (dy * TILE + dx)
-                edge = (ty + dy < 0) | (ty + dy >= TILE) | (tx + dx < 0) | (tx + dx >= TILE)
-                if edge.any():
-                    n[edge] = self._cells.addresses(iy[edge] + dy, ix[edge] + dx)
-                if rule == "simultaneous":
-                    ok &= lo[n] < self._q_unoccupied
-                elif rule == "ever_free":
-                    ok &= (lo[n] < self._q_unoccupied) | ((fl[n] & _WAS_FREE) != 0)
-                else:  # permanent_only: observed and never unoccupied blocks; unknown does not
-                    ok &= ~(((fl[n] & _OBSERVED) != 0) & ((fl[n] & _WAS_FREE) == 0) & (lo[n] >= self._q_unoccupied))
-        return ok
+        c = self._cells
+        return kernels.rim_ok(iy, ix, c.index, c.t0[0], c.t0[1], c.lo, c.fl, self._rim_cells, _RIM_RULES[self.cfg.rim_rule],
+                              float(self._q_unoccupied))

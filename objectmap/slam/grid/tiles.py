@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from objectmap.slam import kernels
+
 SHIFT = 6
 TILE = 1 << SHIFT  # 3.2 m at 5 cm, the base layer's tile too (objectmap.slam.grid.fold)
 _MASK = TILE - 1
@@ -126,10 +128,9 @@ class TiledCells:
     def addresses(self, iy, ix) -> np.ndarray:
         """Positions in :attr:`lo_flat` / :attr:`fl_flat` of absolute cells (iy, ix) inside the window (a cell
         of a tile not allocated reads row 0's zeros)."""
-        iy = np.asarray(iy, dtype=np.int64)
-        ix = np.asarray(ix, dtype=np.int64)
-        t = self.index[(iy >> SHIFT) - self.t0[0], (ix >> SHIFT) - self.t0[1]].astype(np.int64)
-        return (t << (2 * SHIFT)) | ((iy & _MASK) << SHIFT) | (ix & _MASK)
+        iy = np.ascontiguousarray(iy, dtype=np.int64).reshape(-1)
+        ix = np.ascontiguousarray(ix, dtype=np.int64).reshape(-1)
+        return kernels.tile_addresses(iy, ix, self.index, self.t0[0], self.t0[1])
 
     def addresses_of_flat(self, flat) -> np.ndarray:
         """:meth:`addresses` of window cells given as flat indices ``row * w + col``."""
