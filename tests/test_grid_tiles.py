@@ -39,8 +39,9 @@ def test_addresses_read_the_cells_and_unwritten_tiles_read_unknown():
     c = rng.integers(0, lo.shape[1], size=500)
     at = cells.addresses(r + oy, c + ox)
     assert np.array_equal(cells.lo_flat[at], lo[r, c]) and np.array_equal(cells.fl_flat[at], fl[r, c])
-    flat = r * lo.shape[1] + c
-    assert np.array_equal(cells.addresses_of_flat(flat), at)
+    # The grid's flat indices count in the window (row * w + col), so they address the same cells.
+    fr, fc = np.divmod(r * lo.shape[1] + c, cells.shape[1])
+    assert np.array_equal(cells.addresses(fr + oy, fc + ox), at)
 
 
 def test_growing_the_window_moves_no_cell_and_writes_land_after_allocation():

@@ -38,6 +38,7 @@ from objectmap.types import CellLabel, Pose, ReadingLabel
 #: grid.rim_rule as kernels.rim_ok numbers it.
 _RIM_RULES = {"simultaneous": 0, "ever_free": 1, "permanent_only": 2}
 
+
 class OccupancyGrid(_FollowingTheGraph, _Folding, _Saving):
     """A growing log-odds occupancy grid with transient/permanent labels.
 
@@ -79,7 +80,6 @@ class OccupancyGrid(_FollowingTheGraph, _Folding, _Saving):
                 f"grid.log_odds_max = {self._l_max} cannot reach grid.occupied_probability = "
                 f"{cfg.occupied_probability} (log-odds {self._l_occupied:.3f}): no cell could ever be occupied"
             )
-        self._offset = (0, 0)  # absolute lattice (iy, ix) of array cell [0, 0]
         # cell -> entry index of the record scans are merged into (-1: none)
         self._slots = _SlotWindow()
         # Record offsets in int16 when one scan's cells (within max_extent_m of
@@ -114,6 +114,11 @@ class OccupancyGrid(_FollowingTheGraph, _Folding, _Saving):
     def shape(self) -> tuple[int, int]:
         return self._cells.shape
 
+    @property
+    def _offset(self) -> tuple[int, int]:
+        """Absolute lattice (iy, ix) of window cell [0, 0]: the cells' own window."""
+        return self._cells.offset
+
     def world_to_cell(self, points) -> tuple[np.ndarray, np.ndarray]:
         """(rows, cols) int64 of the cells containing world points (N, 2).
 
@@ -127,7 +132,6 @@ class OccupancyGrid(_FollowingTheGraph, _Folding, _Saving):
         grown = _grown(self._offset, self.shape, (iy_lo, iy_hi, ix_lo, ix_hi), first_pad=_GROW_MIN_CELLS // 2)
         if grown is not None:
             self._cells.regrow(*grown)
-            self._offset = grown[0]
 
     def _within_extent(self, pts: np.ndarray, free: np.ndarray, hits: np.ndarray | None = None):
         """Keep the map within ``max_extent_m`` of the trajectory: returns

@@ -196,7 +196,7 @@ class _FollowingTheGraph:
         if h:
             oy, ox = self._offset  # the grid never shrinks
             job.canvas_cover((oy + _MARGIN_CELLS, oy + h - 1 - _MARGIN_CELLS, ox + _MARGIN_CELLS, ox + w - 1 - _MARGIN_CELLS))
-        self._cells, self._offset = job.cells, job.cells.offset
+        self._cells = job.cells
         self._counts[:] = job.raised  # the shadow started empty: every flag it holds was raised by a replay
         self._job = self._new_job() if job.again else None
         return True
@@ -224,23 +224,20 @@ class _FollowingTheGraph:
         the tiles to allocate before replaying it."""
         if not records:
             return np.zeros((0, 4), dtype=np.int64)
-        wx, wy = [], []
-        for rec in records:
-            t = rec.placed.compose(rec.ref.inverse())
-            sy0, sy1, sx0, sx1 = rec.bounds()
-            edges = np.array([[sx0, sy0], [sx1 + 1, sy0], [sx0, sy1 + 1], [sx1 + 1, sy1 + 1]], float) * self.resolution
-            corners = t.transform(edges) / self.resolution
-            wx.append(corners[:, 0])
-            wy.append(corners[:, 1])
-        return reach_boxes(np.array(wx), np.array(wy))
+        corners = np.array([self._placed_corners(rec) for rec in records]) / self.resolution
+        return reach_boxes(corners[:, :, 0], corners[:, :, 1])
+
+    def _placed_corners(self, rec: _Record) -> np.ndarray:
+        """The four corners (x, y in metres) of the outer edges of a record's cells, moved by T = placed ∘ ref⁻¹."""
+        t = rec.placed.compose(rec.ref.inverse())
+        sy0, sy1, sx0, sx1 = rec.bounds()
+        sy1, sx1 = sy1 + 1, sx1 + 1
+        return t.transform(np.array([[sx0, sy0], [sx1, sy0], [sx0, sy1], [sx1, sy1]], float) * self.resolution)
 
     def _placement(self, rec: _Record) -> tuple[tuple[int, int, int, int], _Record]:
         """Destination box (iy0, iy1, ix0, ix1; absolute lattice, inclusive) of a
         record moved by T = placed ∘ ref⁻¹."""
-        t = rec.placed.compose(rec.ref.inverse())
-        sy0, sy1, sx0, sx1 = rec.bounds()
-        sy1, sx1 = sy1 + 1, sx1 + 1
-        corners = t.transform(np.array([[sx0, sy0], [sx1, sy0], [sx0, sy1], [sx1, sy1]], float) * self.resolution)
+        corners = self._placed_corners(rec)
         lo = np.floor(corners.min(axis=0) / self.resolution).astype(int) - 1
         hi = np.floor(corners.max(axis=0) / self.resolution).astype(int) + 1
         return (int(lo[1]), int(hi[1]), int(lo[0]), int(hi[0])), rec

@@ -80,7 +80,7 @@ class _Saving:
         for k in ("rec_dy", "rec_dx"):
             if total and (int(a[k].min()) < info.min or int(a[k].max()) > info.max):
                 raise ValueError(f"{k} holds offsets beyond this grid's record range")
-        self._cells, self._offset = cells, cells.offset
+        self._cells = cells
         fl = cells.fl[1 : cells.n]
         self._counts = np.array([np.count_nonzero(fl & bit) for bit in (_OBSERVED, _WAS_FREE, _TRANSIENT)], dtype=np.int64)
         folded = np.asarray(a.get("rec_folded", np.zeros(n, dtype=bool)), dtype=bool)
@@ -124,7 +124,7 @@ class _Saving:
         if not (math.isfinite(res) and res > 0) or frame.shape != (3,) or not np.isfinite(frame).all():
             raise ValueError("prior_resolution must be a positive cell size and prior_frame a finite (x, y, theta)")
         prior = type(self)(self.cfg.model_copy(update={"resolution_m": res}))
-        prior._cells, prior._offset = cells, cells.offset
+        prior._cells = cells
         return prior, Pose.from_array(frame)
 
 def _tile_arrays(name: str, cells: TiledCells) -> dict[str, np.ndarray]:

@@ -60,10 +60,6 @@ class TiledCells:
         """Tiles allocated."""
         return self.n - 1
 
-    @property
-    def nbytes(self) -> int:
-        return self.lo.nbytes + self.fl.nbytes + self.index.nbytes
-
     # ------------------------------------------------------------ allocation
     def _reserve(self, need: int) -> None:
         cap = len(self.lo)
@@ -131,11 +127,6 @@ class TiledCells:
         iy = np.ascontiguousarray(iy, dtype=np.int64).reshape(-1)
         ix = np.ascontiguousarray(ix, dtype=np.int64).reshape(-1)
         return kernels.tile_addresses(iy, ix, self.index, self.t0[0], self.t0[1])
-
-    def addresses_of_flat(self, flat) -> np.ndarray:
-        """:meth:`addresses` of window cells given as flat indices ``row * w + col``."""
-        r, c = np.divmod(np.asarray(flat, dtype=np.int64), self.shape[1])
-        return self.addresses(r + self.offset[0], c + self.offset[1])
 
     @property
     def lo_flat(self) -> np.ndarray:
