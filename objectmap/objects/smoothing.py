@@ -108,8 +108,8 @@ def _initial_covariance(measurement_sigma_m: float, initial_speed_sigma_mps: flo
 
 
 def _make_kf(cfg: SmoothingConfig, z0: np.ndarray, initial_speed_sigma_mps: float):
-    # filterpy is imported on first use: it loads scipy.stats (about 20 MB), which a run without
-    # smoothing never needs.
+    # filterpy is imported on first use: it loads scipy.stats, and with it scipy.optimize,
+    # integrate and ndimage (35 MB resident), which a run without smoothing never needs.
     from filterpy.kalman import KalmanFilter
 
     kf = KalmanFilter(dim_x=4, dim_z=2)

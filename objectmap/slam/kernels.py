@@ -1,6 +1,6 @@
 """Compiled inner loops of SLAM (numba): the correlative matcher's and the grid's.
 
-Four loops numpy cannot express without paying for temporaries it then
+Loops numpy cannot express without paying for temporaries it then
 throws away:
 
 - **Scoring branch-and-bound nodes.** A node's score is a sum of table
@@ -20,7 +20,11 @@ throws away:
 - **Re-composing the grid.** After a loop closure each submap's record is
   resampled at its new placement: per destination cell an inverse
   transform, a floor, a clip and a lookup, five box-sized temporaries in
-  numpy for what is one pass here.
+  numpy for what is one pass here. The grid's cells are tiled
+  (:mod:`objectmap.slam.grid.tiles`), so each cell also looks up its tile.
+- **A cell's tile, and its neighbours'.** Addressing a tiled cell is a
+  shift, a lookup and a mask; the footnote-1 test reads eight neighbours
+  per candidate, which numpy did as eight passes over all candidates.
 
 Compiled once per machine and cached next to this file (``cache=True``), so
 only the first import on a fresh clone pays for it (bench/profile_objects
