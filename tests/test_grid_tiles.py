@@ -126,3 +126,9 @@ def test_a_replay_writes_only_inside_its_reach():
         assert raised[3] == 0 and len(rows)
         assert (rows >= reach[0]).all() and (rows <= reach[1]).all()
         assert (cols >= reach[2]).all() and (cols <= reach[3]).all()
+
+
+def test_an_address_outside_the_window_is_an_error_not_a_stray_read():
+    cells = TiledCells.from_dense((0, 0), np.ones((10, 10), dtype=np.int16), np.ones((10, 10), dtype=np.uint8))
+    with pytest.raises(IndexError, match="outside the grid's window"):
+        cells.addresses(np.array([0, 500]), np.array([0, 0]))

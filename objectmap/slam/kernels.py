@@ -301,9 +301,13 @@ def tile_addresses(iy: np.ndarray, ix: np.ndarray, index: np.ndarray, t0y: int, 
     """Flat positions in the tiled grid's pools of absolute cells (iy, ix)
     (:meth:`objectmap.slam.grid.tiles.TiledCells.addresses`)."""
     out = np.empty(len(iy), dtype=np.int64)
+    nty, ntx = index.shape
     for i in range(len(iy)):
         y, x = np.int64(iy[i]), np.int64(ix[i])
-        t = np.int64(index[(y >> 6) - t0y, (x >> 6) - t0x])
+        ty, tx = (y >> 6) - t0y, (x >> 6) - t0x
+        if ty < 0 or ty >= nty or tx < 0 or tx >= ntx:  # compiled code checks no bounds by itself
+            raise IndexError("tile_addresses: a cell outside the grid's window")
+        t = np.int64(index[ty, tx])
         out[i] = (t << 12) | ((y & 63) << 6) | (x & 63)
     return out
 
@@ -327,7 +331,10 @@ def rim_ok(iy: np.ndarray, ix: np.ndarray, index: np.ndarray, t0y: int, t0x: int
                 if dy == 0 and dx == 0:
                     continue
                 y, x = y0 + dy, x0 + dx
-                t = index[(y >> 6) - t0y, (x >> 6) - t0x]
+                ty, tx = (y >> 6) - t0y, (x >> 6) - t0x
+                if ty < 0 or ty >= index.shape[0] or tx < 0 or tx >= index.shape[1]:
+                    raise IndexError("rim_ok: a neighbour outside the grid's window")
+                t = index[ty, tx]
                 lo = logodds[t, y & 63, x & 63]
                 fl = flags[t, y & 63, x & 63]
                 if rule == 0:
@@ -356,7 +363,8 @@ def warm_up() -> None:
     distinct_cells(nodes, nodes, np.zeros(1, dtype=np.uint8), np.uint8(128))
     index = np.zeros((1, 1), dtype=np.int32)
     tile_addresses(nodes, nodes, index, 0, 0)
-    rim_ok(nodes, nodes, index, 0, 0, np.zeros((1, 64, 64), dtype=np.int16), np.zeros((1, 64, 64), dtype=np.uint8), 1, 0, -0.5)
+    mid = np.full(1, 32, dtype=np.int64)  # a cell whose neighbours lie in its own tile
+    rim_ok(mid, mid, index, 0, 0, np.zeros((1, 64, 64), dtype=np.int16), np.zeros((1, 64, 64), dtype=np.uint8), 1, 0, -0.5)
     raster = np.full((2, 2), -1, dtype=np.int32)
     pool_flags = np.zeros((1, 64, 64), dtype=np.uint8)
     one = np.zeros(2, dtype=np.int64)
