@@ -11,6 +11,7 @@ on acapulco about 90 MB of the peak. Setting the threshold once turns the raisin
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
 
 _M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter number
@@ -23,9 +24,12 @@ MMAP_THRESHOLD_BYTES = 4 << 20
 
 def return_large_blocks() -> bool:
     """Fix glibc's mmap threshold at :data:`MMAP_THRESHOLD_BYTES`; True if the allocator took it (False on
-    another C library or system, where nothing changes). ``objectmap`` commands call it first; a program
-    embedding the pipeline may call it too."""
+    another C library or system, where nothing changes, and when the environment already sets the threshold:
+    ``MALLOC_MMAP_THRESHOLD_`` or a ``glibc.malloc.mmap_threshold`` tunable is the user's choice and stays).
+    ``objectmap`` commands call it first; a program embedding the pipeline may call it too."""
     if not sys.platform.startswith("linux"):
+        return False
+    if "MALLOC_MMAP_THRESHOLD_" in os.environ or "mmap_threshold" in os.environ.get("GLIBC_TUNABLES", ""):
         return False
     try:
         mallopt = ctypes.CDLL(None).mallopt
